@@ -1,0 +1,23 @@
+# Decides whether CUDA targets are built and enables the language if so.
+# Sets TANDEM_HAVE_CUDA. Architectures: sm_90 code plus compute_90 PTX so newer
+# GPUs can JIT it; override with -DCMAKE_CUDA_ARCHITECTURES.
+set(TANDEM_HAVE_CUDA OFF)
+if(NOT TANDEM_CUDA STREQUAL "OFF")
+  if(NOT CMAKE_CUDA_COMPILER AND EXISTS /usr/local/cuda/bin/nvcc)
+    set(CMAKE_CUDA_COMPILER /usr/local/cuda/bin/nvcc)
+  endif()
+  include(CheckLanguage)
+  check_language(CUDA)
+  if(CMAKE_CUDA_COMPILER)
+    if(NOT DEFINED CMAKE_CUDA_ARCHITECTURES)
+      set(CMAKE_CUDA_ARCHITECTURES 90-real 90-virtual)
+    endif()
+    enable_language(CUDA)
+    find_package(CUDAToolkit REQUIRED)
+    set(CMAKE_CUDA_STANDARD 17)
+    set(CMAKE_CUDA_STANDARD_REQUIRED ON)
+    set(TANDEM_HAVE_CUDA ON)
+  elseif(TANDEM_CUDA STREQUAL "ON")
+    message(FATAL_ERROR "TANDEM_CUDA=ON but no CUDA compiler was found (looked in PATH and /usr/local/cuda)")
+  endif()
+endif()

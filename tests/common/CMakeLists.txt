@@ -1,0 +1,6 @@
+tandem_test(geometry_test SOURCES geometry_test.cpp DEPS tandem_common)
+tandem_test(camera_test SOURCES camera_test.cpp DEPS tandem_common)
+tandem_test(image_test SOURCES image_test.cpp DEPS tandem_common)
+tandem_test(io_test SOURCES io_test.cpp DEPS tandem_common)
+tandem_test(mesh_io_test SOURCES mesh_io_test.cpp DEPS tandem_common)
+tandem_test(config_test SOURCES config_test.cpp DEPS tandem_config)
