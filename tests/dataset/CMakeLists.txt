@@ -1,0 +1,6 @@
+tandem_test(dataset_test SOURCES dataset_test.cpp DEPS tandem_dataset)
+if(TARGET tandem_dataset_live)
+  find_package(OpenCV REQUIRED COMPONENTS core videoio)
+  tandem_test(live_camera_test SOURCES live_camera_test.cpp DEPS tandem_dataset_live opencv_core opencv_videoio)
+  target_include_directories(live_camera_test SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+endif()
