@@ -18,3 +18,6 @@ tandem_library(tandem_config
 add_subdirectory(dataset)
 add_subdirectory(render)
 add_subdirectory(eval)
+if(TANDEM_HAVE_CUDA)
+  add_subdirectory(cuda)
+endif()
