@@ -112,3 +112,14 @@ TEST(IoTest, ReadsSharedTumFiles) {
 
 }  // namespace
 }  // namespace tandem
+
+namespace tandem {
+namespace {
+TEST(IoTest, Crc32KnownAnswer) {
+  // The standard check value of CRC-32/IEEE.
+  EXPECT_EQ(Crc32("123456789", 9), 0xCBF43926u);
+  const uint32_t part = Crc32("12345", 5);
+  EXPECT_EQ(Crc32("6789", 4, part), 0xCBF43926u);
+}
+}  // namespace
+}  // namespace tandem

@@ -4,6 +4,7 @@
 // 5000: 0.2 mm steps, at most 13.1 m); 0 means no depth.
 #pragma once
 
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -41,6 +42,10 @@ using Trajectory = std::vector<StampedPose>;
 StatusOr<Trajectory> ReadTumTrajectory(const std::string& path);
 /// Writes with 9 decimals for the time stamp and translation.
 Status WriteTumTrajectory(const std::string& path, const Trajectory& trajectory);
+
+/// CRC-32 (IEEE 802.3, as zlib and PNG) of a byte range; pass the previous
+/// result as `crc` to continue over several ranges.
+uint32_t Crc32(const void* data, size_t size, uint32_t crc = 0);
 
 /// Whole file into a string / string into a file (created or truncated).
 StatusOr<std::string> ReadFile(const std::string& path);

@@ -1,0 +1,3 @@
+# server/: the mapping server. The GPU-heavy libraries (tsdf/, later mvs/)
+# need only Eigen, CUDA and LibTorch, so they build on a bare GPU host.
+add_subdirectory(tsdf)

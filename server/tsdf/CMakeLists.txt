@@ -1,0 +1,5 @@
+# The voxel-hashed TSDF: CPU reference implementation (+ CUDA when enabled).
+tandem_library(tandem_tsdf
+  SOURCES src/tsdf_map.cpp src/marching_cubes.cpp
+  INCLUDES ${CMAKE_CURRENT_SOURCE_DIR}/include
+  DEPS tandem_common)

@@ -1,0 +1,122 @@
+// The CPU voxel-hashed TSDF map: the reference implementation of
+// integration, ray-casting, incremental meshing, the memory budget and map
+// files. The CUDA map (tsdf_map_cuda.h) follows the same behaviour.
+//
+// Frames: poses are T_world_cam (camera -> world); depth maps hold z-depth
+// along the optical axis (0 = none) for the given pinhole intrinsics.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+#include "tandem/common/camera.h"
+#include "tandem/common/geometry.h"
+#include "tandem/common/image.h"
+#include "tandem/common/mesh.h"
+#include "tandem/common/status.h"
+#include "tandem/tsdf/types.h"
+
+namespace tandem::tsdf {
+
+struct IntegrateStats {
+  size_t blocks_touched = 0;    // blocks in the frame's truncation band
+  size_t blocks_allocated = 0;  // of those, new
+  size_t blocks_refused = 0;    // not allocated: budget reached (kRefuse, or nothing left to evict)
+  size_t blocks_evicted = 0;    // removed to make room (kEvictFarthest)
+};
+
+struct RaycastOptions {
+  float min_depth_m = 0.05f;
+  float max_depth_m = 10.0f;
+  bool compute_color = true;
+  bool compute_normals = false;
+};
+
+/// A ray-cast view. Depth is z-depth, 0 where no surface was hit.
+struct RaycastResult {
+  DepthMap depth;
+  ImageRgb color;                        // when asked for
+  Image<Eigen::Vector3f> normals_world;  // unit normals (world frame), when asked for; zero where no hit
+};
+
+/// The mesh of one block. Its cubes are those whose lowest corner lies in the
+/// block, so neighbouring blocks' meshes share border vertices exactly.
+struct BlockMesh {
+  BlockIndex index;
+  uint64_t version = 0;  // the map generation at which this mesh was made
+  TriangleMesh mesh;     // empty: the block has no surface or was removed
+};
+
+/// Blocks whose mesh changed after a given generation.
+struct MeshDelta {
+  uint64_t generation = 0;  // the map's generation now: ask for changes since it next time
+  std::vector<BlockMesh> blocks;
+};
+
+class TsdfMap {
+ public:
+  /// Fails when the options are invalid (the message names the field).
+  static StatusOr<std::unique_ptr<TsdfMap>> Create(const TsdfOptions& options);
+
+  const TsdfOptions& options() const { return options_; }
+  size_t num_blocks() const { return blocks_.size(); }
+  /// Voxel memory in use (the pool), in bytes.
+  size_t voxel_bytes() const { return pool_.size() * sizeof(Voxel); }
+
+  /// Fuses a depth map (and optionally a colour image of the same size).
+  StatusOr<IntegrateStats> Integrate(const DepthMap& depth, const ImageRgb* color, const PinholeCamera& camera,
+                                     const SE3& T_world_cam);
+
+  /// Renders depth (and colour, normals) by marching each pixel's ray with
+  /// trilinear interpolation and refining the zero crossing linearly.
+  StatusOr<RaycastResult> Raycast(const PinholeCamera& camera, const SE3& T_world_cam,
+                                  const RaycastOptions& options = {}) const;
+
+  /// Re-meshes the blocks changed since the last call; returns how many.
+  size_t UpdateMesh();
+  /// The current generation (bumped by every UpdateMesh that changed a block).
+  uint64_t generation() const { return generation_; }
+  /// Block meshes (and removed blocks, as empty meshes) newer than
+  /// `since`; since = 0 gives the whole current mesh. Call UpdateMesh first.
+  MeshDelta MeshChangesSince(uint64_t since) const;
+  /// All block meshes joined (call UpdateMesh first).
+  TriangleMesh ExtractMesh() const;
+
+  /// The voxels of a block (kVoxelsPerBlock, VoxelLinearIndex order), or
+  /// nullptr when it is not allocated.
+  const Voxel* FindBlock(const BlockIndex& index) const;
+  std::vector<BlockIndex> BlockIndices() const;
+  /// Trilinear SDF at a world point; false where any of the 8 voxels is
+  /// unallocated or unobserved.
+  bool InterpolateSdf(const Eigen::Vector3f& p_world, float* sdf) const;
+
+  /// Versioned binary file with a checksum; Load verifies both.
+  Status Save(const std::string& path) const;
+  static StatusOr<std::unique_ptr<TsdfMap>> Load(const std::string& path);
+
+ private:
+  explicit TsdfMap(const TsdfOptions& options) : options_(options) {}
+  struct BlockInfo {
+    int slot = 0;           // block number in the pool
+    bool mesh_dirty = false;
+  };
+
+  Voxel* Slot(int slot) { return pool_.data() + size_t(slot) * kVoxelsPerBlock; }
+  const Voxel* Slot(int slot) const { return pool_.data() + size_t(slot) * kVoxelsPerBlock; }
+  int AllocateSlot();
+  void RemoveBlock(const BlockIndex& index);
+  void MarkMeshDirty(const BlockIndex& index);
+  TriangleMesh MeshBlock(const BlockIndex& index) const;
+
+  TsdfOptions options_;
+  std::unordered_map<BlockIndex, BlockInfo, BlockIndexHash> blocks_;
+  std::vector<Voxel> pool_;
+  std::vector<int> free_slots_;
+  std::unordered_map<BlockIndex, BlockMesh, BlockIndexHash> meshes_;
+  uint64_t generation_ = 0;
+};
+
+}  // namespace tandem::tsdf
