@@ -64,9 +64,12 @@ bool PoseAt(const Trajectory& gt, double t, double max_gap, SE3* pose) {
   if (gt.empty()) return false;
   auto it = std::lower_bound(gt.begin(), gt.end(), t,
                              [](const StampedPose& p, double v) { return p.timestamp < v; });
-  if (it != gt.end() && std::abs(it->timestamp - t) < 1e-6) {
-    *pose = it->T_world_cam;
-    return true;
+  // Exact matches (within rounding of the files' decimals) on either side.
+  for (auto c : {it, it == gt.begin() ? gt.end() : it - 1}) {
+    if (c != gt.end() && std::abs(c->timestamp - t) < 1e-6) {
+      *pose = c->T_world_cam;
+      return true;
+    }
   }
   if (it == gt.begin() || it == gt.end()) return false;
   const StampedPose& a = *(it - 1);
