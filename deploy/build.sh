@@ -9,7 +9,9 @@ gen=()
 command -v ninja >/dev/null && gen=(-G Ninja)
 if [ ! -f "$build/CMakeCache.txt" ]; then
   cmake -S . -B "$build" "${gen[@]}" -DCMAKE_BUILD_TYPE=Release "$@"
-elif [ $# -gt 0 ]; then
+else
+  # Re-running configure is cheap and repairs a build tree whose last
+  # configure failed.
   cmake -S . -B "$build" "$@"
 fi
 cmake --build "$build" -j "$jobs"
