@@ -1,0 +1,8 @@
+# Tests of client/vo. Suites are named vo* and labelled "client".
+tandem_test(tandem_vo_test
+  SOURCES
+    vo_test_scene.cpp
+    coarse_tracker_test.cpp
+  DEPS tandem_vo tandem_render tandem_dataset tandem_eval
+  LABELS client
+  TIMEOUT 300)
