@@ -1,3 +1,4 @@
 # server/: the mapping server. The GPU-heavy libraries (tsdf/, later mvs/)
 # need only Eigen, CUDA and LibTorch, so they build on a bare GPU host.
 add_subdirectory(tsdf)
+add_subdirectory(mvs)

@@ -1,0 +1,235 @@
+// CVA-MVSNet as LibTorch modules (internal: includes torch/torch.h; only the
+// mvs library's sources include it).
+//
+// Layers (k kernel, s stride, p padding; "BN" = batch norm + ReLU, stored
+// separately or folded into the convolution's weight and bias):
+//
+// Feature network (2D, shared by all views; C = 8):
+//   conv0_0  3 -> C    k3 s1 p1 BN      conv0_1  C -> C    k3 s1 p1 BN   -> f3 (1/1)
+//   conv1_0  C -> 2C   k5 s2 p2 BN      conv1_1,2 2C -> 2C k3 s1 p1 BN   -> f2 (1/2)
+//   conv2_0  2C -> 4C  k5 s2 p2 BN      conv2_1,2 4C -> 4C k3 s1 p1 BN   -> f1 (1/4)
+//   out1     4C -> 4C  k1, no bias                         stage-1 features = out1(f1)
+//   skip2    2C -> 4C  k1 + bias        i2 = up2(f1) + skip2(f2);  stage 2 = out2(i2)
+//   out2     4C -> 2C  k3 p1, no bias
+//   skip3    C -> 4C   k1 + bias        i3 = up2(i2) + skip3(f3);  stage 3 = out3(i3)
+//   out3     4C -> C   k3 p1, no bias                     (up2: nearest, x2)
+//
+// View aggregation (3D, per stage, Cf = feature channels 32/16/8):
+//   conv0 Cf -> 1 k1 + bias BN,  conv1 1 -> 1 k1 + bias BN;  W = conv1(conv0(d)),
+//   d = (V_i - V_ref)^2.
+//
+// Cost regularisation, a 3D U-Net (per stage; B = 8; "s2*" is stride
+// (1, 2, 2) when the stage has 4 planes, else 2; output padding likewise):
+//   conv0  Cf -> B  k3 s1 p1 BN                                  -> c0
+//   conv1  B -> 2B  k3 s2 p1 BN,  conv2 2B -> 2B k3 s1 p1 BN     -> c2
+//   conv3  2B -> 4B k3 s2 p1 BN,  conv4 4B -> 4B k3 s1 p1 BN     -> c4
+//   conv5  4B -> 8B k3 s2* p1 BN, conv6 8B -> 8B k3 s1 p1 BN
+//   deconv7  8B -> 4B transposed k3 s2* p1 op1* BN, no bias;  x = c4 + deconv7
+//   deconv9  4B -> 2B transposed k3 s2 p1 op1 BN, no bias;    x = c2 + deconv9
+//   deconv11 2B -> B  transposed k3 s2 p1 op1 BN, no bias;    x = c0 + deconv11
+//   prob   B -> 1   k3 s1 p1, no bias, no ReLU               -> logits (1, D, H, W)
+#pragma once
+
+#include <array>
+#include <map>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include <torch/torch.h>
+
+#include "tandem/mvs/cva_mvsnet.h"
+#include "tandem/mvs/mvs_options.h"
+
+namespace tandem::mvs {
+
+struct MvsWeights::Impl {
+  std::map<std::string, torch::Tensor> tensors;  // CPU, float32
+};
+
+struct MvsFeatures::Impl {
+  std::array<torch::Tensor, kNumStages> stages;  // (1, C_s, H_s, W_s) on the device
+  int width = 0, height = 0;
+};
+
+namespace internal {
+
+/// What one convolution layer is; the importer matches the authors' layers
+/// against it.
+struct ConvSpec {
+  int dims = 2;  // 2 or 3 spatial dimensions
+  int64_t in = 0, out = 0;
+  std::vector<int64_t> kernel, stride, padding, output_padding;
+  bool transposed = false;
+  bool bias = false;        // its own bias (besides a batch norm's)
+  bool batch_norm = false;  // followed by batch norm
+  bool relu = false;        // followed by ReLU
+
+  /// (out, in, k...) or, transposed, (in, out, k...).
+  std::vector<int64_t> WeightShape() const;
+  std::string Describe() const;
+};
+
+ConvSpec Conv2dSpec(int64_t in, int64_t out, int64_t k, int64_t s, int64_t p, bool bias, bool bn);
+ConvSpec Conv3dSpec(int64_t in, int64_t out, int64_t k, std::vector<int64_t> s, int64_t p, bool bias, bool bn);
+ConvSpec Deconv3dSpec(int64_t in, int64_t out, std::vector<int64_t> s, std::vector<int64_t> output_padding);
+
+/// Batch-norm statistics and affine parameters of one layer.
+class BatchNormImpl : public torch::nn::Module {
+ public:
+  explicit BatchNormImpl(int64_t channels);
+  torch::Tensor weight, bias, running_mean, running_var;
+  double eps = 1e-5;
+  double momentum = 0.1;
+};
+TORCH_MODULE(BatchNorm);
+
+/// Convolution [+ batch norm] [+ ReLU].
+class ConvUnitImpl : public torch::nn::Module {
+ public:
+  explicit ConvUnitImpl(ConvSpec spec);
+  torch::Tensor forward(torch::Tensor x);
+
+  const ConvSpec& spec() const { return spec_; }
+  bool has_batch_norm() const { return !bn_.is_empty(); }
+  /// Folds the batch norm (eval statistics) into weight and bias.
+  void FoldBatchNorm();
+  /// Replaces the batch norm by an own bias (for weights that were folded
+  /// elsewhere); weight and bias are set after this.
+  void DropBatchNorm();
+  torch::Tensor& weight() { return weight_; }
+  /// Undefined when the layer has no bias.
+  torch::Tensor& bias() { return bias_; }
+  BatchNorm& bn() { return bn_; }
+
+ private:
+  void EnsureBias();
+  ConvSpec spec_;
+  torch::Tensor weight_, bias_;
+  BatchNorm bn_{nullptr};
+};
+TORCH_MODULE(ConvUnit);
+
+/// A named layer of the network.
+using NamedLayer = std::pair<std::string, ConvUnit>;
+
+class FeatureNetImpl : public torch::nn::Module {
+ public:
+  explicit FeatureNetImpl(int64_t base_channels = 8);
+  /// x (N, 3, H, W) RGB in [0, 1] -> features of stages 1, 2, 3.
+  std::array<torch::Tensor, kNumStages> forward(const torch::Tensor& x);
+  std::vector<NamedLayer> Layers() const;
+
+ private:
+  ConvUnit conv0_0, conv0_1, conv1_0, conv1_1, conv1_2, conv2_0, conv2_1, conv2_2;
+  ConvUnit out1, skip2, out2, skip3, out3;
+};
+TORCH_MODULE(FeatureNet);
+
+class ViewAggregationNetImpl : public torch::nn::Module {
+ public:
+  explicit ViewAggregationNetImpl(int64_t feature_channels);
+  /// (N, Cf, D, H, W) squared differences -> (N, 1, D, H, W) weights >= 0.
+  torch::Tensor forward(const torch::Tensor& squared_difference);
+  std::vector<NamedLayer> Layers() const;
+
+ private:
+  ConvUnit conv0, conv1;
+};
+TORCH_MODULE(ViewAggregationNet);
+
+class CostRegNetImpl : public torch::nn::Module {
+ public:
+  CostRegNetImpl(int64_t in_channels, int64_t base_channels, bool four_planes);
+  /// (N, Cf, D, H, W) cost -> (N, 1, D, H, W) logits.
+  torch::Tensor forward(const torch::Tensor& cost);
+  std::vector<NamedLayer> Layers() const;
+
+ private:
+  ConvUnit conv0, conv1, conv2, conv3, conv4, conv5, conv6, deconv7, deconv9, deconv11, prob;
+};
+TORCH_MODULE(CostRegNet);
+
+/// One cascade stage's learned parts.
+class StageNetImpl : public torch::nn::Module {
+ public:
+  StageNetImpl(int64_t feature_channels, int planes, bool view_aggregation);
+  ViewAggregationNet aggregation{nullptr};  // null without view aggregation
+  CostRegNet regularization{nullptr};
+};
+TORCH_MODULE(StageNet);
+
+/// Geometry of one window for the cost-volume step.
+struct WindowGeometry {
+  /// Per stage: (V - 1, 3, 4) float; row-major [A | b] maps a reference
+  /// pixel (x, y) at depth d to the homogeneous source pixel A (x, y, 1) d + b.
+  std::array<torch::Tensor, kNumStages> ref_to_src;
+  torch::Tensor depth_min, depth_max;  // (1,) float
+};
+
+struct StageResult {
+  torch::Tensor depth;       // (1, H_s, W_s)
+  torch::Tensor confidence;  // (1, H_s, W_s)
+};
+
+/// The whole network.
+class CvaMvsNetModuleImpl : public torch::nn::Module {
+ public:
+  explicit CvaMvsNetModuleImpl(const MvsOptions& options);
+  /// `features[v][s]`: (1, C_s, H_s, W_s) of view v (reference first).
+  std::array<StageResult, kNumStages> PredictDepth(const std::vector<std::array<torch::Tensor, kNumStages>>& features,
+                                                   const WindowGeometry& geometry);
+  /// Every layer, named by its module path ("stage2.regularization.conv5").
+  std::vector<NamedLayer> Layers() const;
+  void FoldBatchNorm();
+
+  FeatureNet feature{nullptr};
+  std::array<StageNet, kNumStages> stages{StageNet{nullptr}, StageNet{nullptr}, StageNet{nullptr}};
+
+ private:
+  MvsOptions options_;
+};
+TORCH_MODULE(CvaMvsNetModule);
+
+// ---- The stages' fixed operations (exposed for tests) ----------------------
+
+/// (1, D, H, W) planes uniform in [min, max] and the interval (1,).
+std::pair<torch::Tensor, torch::Tensor> UniformHypotheses(const torch::Tensor& depth_min,
+                                                          const torch::Tensor& depth_max, int planes, int64_t height,
+                                                          int64_t width);
+/// (1, D, H, W) planes `interval` apart around `depth` (1, H, W): the lowest
+/// at max(depth - D/2 interval, 0.001).
+torch::Tensor AdaptiveHypotheses(const torch::Tensor& depth, const torch::Tensor& interval, int planes);
+/// Source features (1, C, H, W) sampled at the reference pixels' projections
+/// for every hypothesis (1, D, H, W): (1, C, D, H, W); 0 outside the image,
+/// behind the camera (z < 0.001) and where the projection is not finite.
+torch::Tensor WarpFeatures(const torch::Tensor& src_features, const torch::Tensor& hypotheses,
+                           const torch::Tensor& ref_to_src);
+/// Softmax over the planes of (1, D, H, W) logits: the expected depth and the
+/// probability of planes [i-1, i+2] around the expected plane index i.
+StageResult RegressDepth(const torch::Tensor& logits, const torch::Tensor& hypotheses);
+/// Sets depth and confidence to 0 at the `percentage` % of pixels with the
+/// largest local discontinuity (the 15th smallest of the 25 absolute depth
+/// differences to the 5x5 neighbourhood).
+void FilterEdges(StageResult* result, double percentage);
+
+/// The (V - 1, 3, 4) reference-pixel -> source-pixel maps of one stage, for
+/// intrinsics K_stage shared by all views. `T_world_cam[0]` is the reference.
+torch::Tensor RefToSourceMaps(const Eigen::Matrix3d& K_stage, const std::vector<SE3>& T_world_cam);
+/// Stage intrinsics: the first two rows of K scaled by 1/4, 1/2, 1.
+Eigen::Matrix3d StageIntrinsics(const PinholeCamera& camera, int stage);
+
+/// Window images as (V, 3, H, W) float RGB in [0, 1], reference first, and
+/// the poses in the same order.
+torch::Tensor ImagesToTensor(const std::vector<const ImageRgb*>& images);
+/// The window's views with the reference first, the others in order.
+std::vector<int> ViewOrder(const MvsWindow& window);
+
+/// Copies a (1, H, W) tensor into an image.
+ImageF TensorToImage(const torch::Tensor& t);
+
+/// Parses options.device.
+StatusOr<torch::Device> ParseDevice(const std::string& device);
+
+}  // namespace internal
+}  // namespace tandem::mvs

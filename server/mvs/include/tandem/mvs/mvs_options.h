@@ -1,0 +1,48 @@
+// Options of CVA-MVSNet (TANDEM, Koestler et al. 2021): the cascade of three
+// stages at 1/4, 1/2 and full resolution, their depth hypotheses, the window
+// size and the view aggregation.
+#pragma once
+
+#include <array>
+#include <string>
+
+#include "tandem/common/status.h"
+
+namespace tandem::mvs {
+
+/// Number of cascade stages (1/4, 1/2, 1 of the image size).
+inline constexpr int kNumStages = 3;
+
+struct MvsOptions {
+  /// Depth planes per stage. Stage 1 spreads them uniformly over
+  /// [depth_min, depth_max]; later stages place them around the upsampled
+  /// depth of the previous stage, `interval_ratios[s]` times the stage-1
+  /// interval apart. Each count is 4 or a multiple of 8 (the 3D U-Net halves
+  /// the depth axis three times; with 4 planes its deepest level keeps the
+  /// depth axis). The authors' released model: 48, 4, 4.
+  std::array<int, kNumStages> planes_per_stage = {48, 4, 4};
+  /// Plane spacing of each stage relative to stage 1's
+  /// (depth_max - depth_min) / (planes_per_stage[0] - 1); [0] must be 1.
+  std::array<double, kNumStages> interval_ratios = {1.0, 0.5, 0.25};
+  /// Views per window (reference + sources), >= 2. TANDEM: 7.
+  int num_views = 7;
+  /// Learned per-voxel view weights (PVSNet-style): cost
+  /// C = sum_i (1 + W_i) (V_i - V_ref)^2 / (n - 1). Off: the variance of the
+  /// n feature volumes (MVSNet). Weights trained for one do not fit the other.
+  bool view_aggregation = true;
+  /// Edge filter of the authors' model: the share (percent, [0, 100)) of the
+  /// reference pixels with the largest local depth discontinuity whose depth
+  /// and confidence are set to 0. 0 keeps every pixel.
+  double discard_percentage = 0.0;
+  /// "cpu", "cuda" or "cuda:N".
+  std::string device = "cpu";
+
+  /// Ok, or InvalidArgument naming the offending field.
+  Status Validate() const;
+};
+
+/// Images must have both sides divisible by this (the feature network
+/// downsamples by 4 and the 3D U-Net by another 8 at stage 1).
+inline constexpr int kImageSizeMultiple = 32;
+
+}  // namespace tandem::mvs

@@ -1,0 +1,174 @@
+// Ray-casting: one thread per pixel, the loop of TsdfMap::Raycast.
+#include "device_common.cuh"
+
+namespace tandem::tsdf::cuda_internal {
+namespace {
+
+// Voxel lookups with a one-block cache (the CPU's VoxelReader).
+class VoxelReader {
+ public:
+  __device__ VoxelReader(const HashTableView& table, const GpuVoxel* pool) : table_(table), pool_(pool) {}
+
+  __device__ const GpuVoxel* Block(int bx, int by, int bz) {
+    if (!(has_ && bx == cx_ && by == cy_ && bz == cz_)) {
+      const int32_t slot = FindSlot(table_, PackBlock(bx, by, bz));
+      cached_ = slot < 0 ? nullptr : pool_ + size_t(slot) * kBlockVoxels;
+      cx_ = bx;
+      cy_ = by;
+      cz_ = bz;
+      has_ = true;
+    }
+    return cached_;
+  }
+  __device__ const GpuVoxel* At(int gx, int gy, int gz) {
+    const int bx = FloorDiv(gx, kBlockSide), by = FloorDiv(gy, kBlockSide), bz = FloorDiv(gz, kBlockSide);
+    const GpuVoxel* b = Block(bx, by, bz);
+    if (!b) return nullptr;
+    return b + ((gx - bx * kBlockSide) + kBlockSide * ((gy - by * kBlockSide) + kBlockSide * (gz - bz * kBlockSide)));
+  }
+  // Trilinear sdf (and colour) at grid coordinates g = p / voxel - 0.5.
+  __device__ bool Sample(float gx, float gy, float gz, float* sdf, Float3* rgb) {
+    const float fx0 = floorf(gx), fy0 = floorf(gy), fz0 = floorf(gz);
+    // Far outside any block the int conversion would be undefined.
+    if (!(fabsf(fx0) < 1e9f && fabsf(fy0) < 1e9f && fabsf(fz0) < 1e9f)) return false;
+    const int x0 = int(fx0), y0 = int(fy0), z0 = int(fz0);
+    const float ax = gx - float(x0), ay = gy - float(y0), az = gz - float(z0);
+    float s = 0;
+    Float3 c{0.0f, 0.0f, 0.0f};
+    for (int k = 0; k < 8; ++k) {
+      const int dx = k & 1, dy = (k >> 1) & 1, dz = (k >> 2) & 1;
+      const GpuVoxel* v = At(x0 + dx, y0 + dy, z0 + dz);
+      if (!v || v->weight <= 0) return false;
+      const float w = (dx ? ax : 1 - ax) * (dy ? ay : 1 - ay) * (dz ? az : 1 - az);
+      s += w * v->sdf;
+      if (rgb) c = {c.x + w * float(v->r), c.y + w * float(v->g), c.z + w * float(v->b)};
+    }
+    *sdf = s;
+    if (rgb) *rgb = c;
+    return true;
+  }
+
+ private:
+  HashTableView table_;
+  const GpuVoxel* pool_;
+  const GpuVoxel* cached_ = nullptr;
+  int cx_ = 0, cy_ = 0, cz_ = 0;
+  bool has_ = false;
+};
+
+__device__ int BlockCoord(float p, float bs) {
+  const float f = floorf(p / bs);
+  return fabsf(f) < 1e9f ? int(f) : 0;  // |p| <= max depth in practice
+}
+
+__device__ uint8_t ToByte(float v) { return uint8_t(RoundHalfAway(StdClamp(v, 0.f, 255.f))); }
+
+__global__ void __launch_bounds__(128) RaycastKernel(RaycastParams p) {
+  const int x = blockIdx.x * blockDim.x + threadIdx.x;
+  const int y = blockIdx.y * blockDim.y + threadIdx.y;
+  if (x >= p.camera.width || y >= p.camera.height) return;
+  const size_t pixel = size_t(y) * p.camera.width + x;
+  VoxelReader reader(p.table, p.pool);
+  const float vs = p.voxel_size, inv_vs = p.inv_voxel_size, bs = p.block_size, trunc = p.truncation;
+  const float* o = p.T_world_cam.t;
+  const float rcx = (float(x) - p.camera.cx) / p.camera.fx, rcy = (float(y) - p.camera.cy) / p.camera.fy;
+  const float len = sqrtf(SquaredNorm(rcx, rcy, 1.0f));
+  const Float3 dir3 = MatVec(p.T_world_cam.R, rcx, rcy, 1.0f);  // world direction per unit of z-depth
+  const float dir[3] = {dir3.x, dir3.y, dir3.z};
+
+  float t = p.min_depth;
+  float prev_t = 0, prev_sdf = 0;
+  bool has_prev = false;
+  float hit = 0;
+  int guard = 0;
+  while (t < p.max_depth && ++guard < 100000) {
+    const float px = o[0] + dir[0] * t, py = o[1] + dir[1] * t, pz = o[2] + dir[2] * t;
+    const int b[3] = {BlockCoord(px, bs), BlockCoord(py, bs), BlockCoord(pz, bs)};
+    if (!reader.Block(b[0], b[1], b[2])) {
+      // Jump to where the ray leaves this empty block.
+      float t_exit = p.max_depth;
+      for (int a = 0; a < 3; ++a) {
+        if (fabsf(dir[a]) < 1e-12f) continue;
+        const float face = float(dir[a] > 0 ? b[a] + 1 : b[a]) * bs;
+        t_exit = StdMin(t_exit, (face - o[a]) / dir[a]);
+      }
+      t = StdMax(t_exit, t) + 1e-4f / len;
+      has_prev = false;
+      continue;
+    }
+    float sdf;
+    if (!reader.Sample(px * inv_vs - 0.5f, py * inv_vs - 0.5f, pz * inv_vs - 0.5f, &sdf, nullptr)) {
+      has_prev = false;
+      t += 0.5f * vs / len;
+      continue;
+    }
+    if (has_prev && prev_sdf > 0 && sdf <= 0) {
+      hit = prev_t + (t - prev_t) * prev_sdf / (prev_sdf - sdf);
+      break;
+    }
+    prev_t = t;
+    prev_sdf = sdf;
+    has_prev = true;
+    // Step by most of the distance to the surface, at least half a voxel.
+    const float step_m = sdf > 0 ? StdMax(0.8f * StdMin(sdf, trunc), 0.5f * vs) : 0.5f * vs;
+    t += step_m / len;
+  }
+
+  uint8_t rgb_out[3] = {0, 0, 0};
+  float normal[3] = {0, 0, 0};
+  if (hit > 0) {
+    const float hx = o[0] + dir[0] * hit, hy = o[1] + dir[1] * hit, hz = o[2] + dir[2] * hit;
+    const float g[3] = {hx * inv_vs - 0.5f, hy * inv_vs - 0.5f, hz * inv_vs - 0.5f};
+    if (p.color) {
+      float s;
+      Float3 c;
+      if (reader.Sample(g[0], g[1], g[2], &s, &c)) {
+        rgb_out[0] = ToByte(c.x);
+        rgb_out[1] = ToByte(c.y);
+        rgb_out[2] = ToByte(c.z);
+      }
+    }
+    if (p.normals) {
+      float n[3] = {0, 0, 0};
+      bool ok = true;
+      for (int a = 0; a < 3 && ok; ++a) {
+        float e[3] = {0.0f, 0.0f, 0.0f};
+        e[a] = 0.5f;
+        float sp = 0, sm = 0;
+        ok = reader.Sample(g[0] + e[0], g[1] + e[1], g[2] + e[2], &sp, nullptr) &&
+             reader.Sample(g[0] - e[0], g[1] - e[1], g[2] - e[2], &sm, nullptr);
+        n[a] = sp - sm;
+      }
+      const float sq = SquaredNorm(n[0], n[1], n[2]);
+      // Eigen: norm() > 0, then n / sqrt(squaredNorm).
+      if (ok && sqrtf(sq) > 0) {
+        const float norm = sqrtf(sq);
+        normal[0] = n[0] / norm;
+        normal[1] = n[1] / norm;
+        normal[2] = n[2] / norm;
+      }
+    }
+  }
+  p.depth[pixel] = hit > 0 ? hit : 0.0f;
+  if (p.color) {
+    p.color[3 * pixel] = rgb_out[0];
+    p.color[3 * pixel + 1] = rgb_out[1];
+    p.color[3 * pixel + 2] = rgb_out[2];
+  }
+  if (p.normals) {
+    p.normals[3 * pixel] = normal[0];
+    p.normals[3 * pixel + 1] = normal[1];
+    p.normals[3 * pixel + 2] = normal[2];
+  }
+}
+
+}  // namespace
+
+cudaError_t Raycast(const RaycastParams& p, cudaStream_t stream) {
+  const dim3 threads(16, 8);
+  const dim3 grid((p.camera.width + 15) / 16, (p.camera.height + 7) / 8);
+  RaycastKernel<<<grid, threads, 0, stream>>>(p);
+  return cudaGetLastError();
+}
+
+}  // namespace tandem::tsdf::cuda_internal

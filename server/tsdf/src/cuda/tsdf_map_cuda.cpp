@@ -1,0 +1,803 @@
+// Host side of the CUDA map: validation, the block list mirror, the memory
+// budget, slot and hash-table management, mesh versions. The policy code
+// follows TsdfMap (tsdf_map.cpp) line by line; the per-voxel and per-pixel
+// work runs in the kernels (kernels.h).
+#include "tandem/tsdf/tsdf_map_cuda.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstddef>
+#include <cstring>
+#include <string>
+
+#include "kernels.h"
+#include "tandem/tsdf/marching_cubes.h"
+
+namespace tandem::tsdf {
+namespace {
+
+namespace ci = cuda_internal;
+using cuda::CheckCuda;
+using cuda::DeviceBuffer;
+using Vec3f = Eigen::Vector3f;
+
+static_assert(ci::kBlockSide == kBlockSize, "kernel block size differs from types.h");
+static_assert(sizeof(ci::GpuVoxel) == sizeof(Voxel) && offsetof(ci::GpuVoxel, sdf) == offsetof(Voxel, sdf) &&
+                  offsetof(ci::GpuVoxel, weight) == offsetof(Voxel, weight) &&
+                  offsetof(ci::GpuVoxel, r) == offsetof(Voxel, r) && offsetof(ci::GpuVoxel, b) == offsetof(Voxel, b),
+              "GpuVoxel must have Voxel's layout");
+static_assert(sizeof(Rgb8) == 3, "colour images are copied as RGB bytes");
+static_assert(sizeof(Eigen::Vector3f) == 3 * sizeof(float), "normal images are copied as float triples");
+
+constexpr uint64_t kPackOffset = uint64_t(1) << 20;
+
+// The CPU map's key packing (21 bits per axis); key order = BlockIndex order.
+uint64_t PackBlock(const BlockIndex& b) {
+  return (uint64_t(int64_t(b.x) + int64_t(kPackOffset)) << 42) | (uint64_t(int64_t(b.y) + int64_t(kPackOffset)) << 21) |
+         uint64_t(int64_t(b.z) + int64_t(kPackOffset));
+}
+BlockIndex UnpackBlock(uint64_t k) {
+  constexpr uint64_t kMask = (uint64_t(1) << 21) - 1;
+  return {int32_t(int64_t((k >> 42) & kMask) - int64_t(kPackOffset)),
+          int32_t(int64_t((k >> 21) & kMask) - int64_t(kPackOffset)), int32_t(int64_t(k & kMask) - int64_t(kPackOffset))};
+}
+
+bool FinitePose(const SE3& T) { return T.translation().allFinite() && T.quaternion().coeffs().allFinite(); }
+bool IsPowerOfTwo(int v) { return v > 0 && (v & (v - 1)) == 0; }
+
+ci::RigidF ToRigid(const Eigen::Matrix3f& R, const Vec3f& t) {
+  ci::RigidF out{};
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < 3; ++j) out.R[3 * i + j] = R(i, j);
+    out.t[i] = t[i];
+  }
+  return out;
+}
+
+ci::PinholeF ToPinhole(const PinholeCamera& c) {
+  return {float(c.fx), float(c.fy), float(c.cx), float(c.cy), c.width, c.height};
+}
+
+// Makes the config's device current for a scope, and restores the caller's.
+class DeviceScope {
+ public:
+  explicit DeviceScope(int device) {
+    if (cudaGetDevice(&previous_) != cudaSuccess) previous_ = -1;
+    status_ = CheckCuda(cudaSetDevice(device), "cudaSetDevice");
+    changed_ = status_.ok() && previous_ != device;
+  }
+  ~DeviceScope() {
+    if (changed_ && previous_ >= 0) cudaSetDevice(previous_);
+  }
+  const Status& status() const { return status_; }
+
+ private:
+  int previous_ = -1;
+  bool changed_ = false;
+  Status status_;
+};
+
+#define TANDEM_DEVICE_SCOPE(device)  \
+  DeviceScope device_scope(device);  \
+  TANDEM_RETURN_IF_ERROR(device_scope.status())
+
+Status Sync(cudaStream_t stream) { return CheckCuda(cudaStreamSynchronize(stream), "cudaStreamSynchronize"); }
+
+// Makes buf hold at least n elements; the old contents are dropped. The
+// stream is drained first: a pending kernel may still use the old memory.
+template <typename T>
+Status Reserve(DeviceBuffer<T>* buf, size_t n, cudaStream_t stream) {
+  if (buf->size() >= n) return Status::Ok();
+  const size_t count = std::max(n, buf->size() * 3 / 2);
+  TANDEM_RETURN_IF_ERROR(Sync(stream));
+  *buf = DeviceBuffer<T>();  // free first: scratch contents need not survive
+  TANDEM_ASSIGN_OR_RETURN(*buf, DeviceBuffer<T>::Allocate(count));
+  return Status::Ok();
+}
+
+template <typename T>
+Status Upload(DeviceBuffer<T>* buf, const std::vector<T>& host, cudaStream_t stream) {
+  if (host.empty()) return Status::Ok();
+  TANDEM_RETURN_IF_ERROR(Reserve(buf, host.size(), stream));
+  // From pageable memory: staged before returning, so `host` may change after.
+  return buf->CopyFromHost(host.data(), host.size(), stream);
+}
+
+template <typename T>
+Status Download(const T* device, size_t n, T* host, cudaStream_t stream) {
+  if (n == 0) return Status::Ok();
+  TANDEM_RETURN_IF_ERROR(CheckCuda(cudaMemcpyAsync(host, device, n * sizeof(T), cudaMemcpyDeviceToHost, stream),
+                                   "cudaMemcpyAsync(device to host)"));
+  return Sync(stream);
+}
+
+Status CheckDevicePointer(const void* p, int device, const char* what) {
+  cudaPointerAttributes attr{};
+  const cudaError_t err = cudaPointerGetAttributes(&attr, p);
+  if (err != cudaSuccess) {
+    cudaGetLastError();
+    return InvalidArgument(std::string(what) + " is not a CUDA pointer");
+  }
+  const bool ok = (attr.type == cudaMemoryTypeDevice && attr.device == device) || attr.type == cudaMemoryTypeManaged;
+  if (!ok) return InvalidArgument(std::string(what) + " is not device memory of CUDA device " + std::to_string(device));
+  return Status::Ok();
+}
+
+}  // namespace
+
+struct CudaTsdfMap::Buffers {
+  DeviceBuffer<Voxel> pool;  // capacity_blocks * kVoxelsPerBlock
+  int capacity_blocks = 0;
+  DeviceBuffer<uint64_t> hash_keys;
+  DeviceBuffer<int32_t> hash_values;
+  int hash_capacity = 0;
+  DeviceBuffer<uint64_t> set_keys;  // the frame's touched-block set
+  DeviceBuffer<uint64_t> set_list;
+  int set_capacity = 0;
+  // [0] touched keys, [1] set overflow, [2] hash insert failures, [3] mesh
+  // vertices, [4] mesh triangles.
+  DeviceBuffer<int> counters;
+
+  DeviceBuffer<float> depth;
+  DeviceBuffer<Rgb8> color;
+  DeviceBuffer<uint64_t> keys;
+  DeviceBuffer<int32_t> ints;  // slots, work items or block lists
+  DeviceBuffer<int32_t> slots;
+  DeviceBuffer<uint8_t> updated;
+
+  DeviceBuffer<float> ray_depth;
+  DeviceBuffer<Rgb8> ray_color;
+  DeviceBuffer<float> ray_normals;
+
+  DeviceBuffer<float> mesh_vertices;
+  DeviceBuffer<uint8_t> mesh_colors;
+  DeviceBuffer<int32_t> mesh_triangles;
+  DeviceBuffer<int32_t> mesh_records;
+
+  ci::HashTableView Table() const {
+    return {hash_keys.get(), hash_values.get(), uint32_t(hash_capacity - 1)};
+  }
+  size_t Bytes() const {
+    return pool.bytes() + hash_keys.bytes() + hash_values.bytes() + set_keys.bytes() + set_list.bytes() +
+           counters.bytes() + depth.bytes() + color.bytes() + keys.bytes() + ints.bytes() + slots.bytes() +
+           updated.bytes() + ray_depth.bytes() + ray_color.bytes() + ray_normals.bytes() + mesh_vertices.bytes() +
+           mesh_colors.bytes() + mesh_triangles.bytes() + mesh_records.bytes();
+  }
+};
+
+Status CudaTsdfConfig::Validate() const {
+  if (device < 0) return InvalidArgument("cuda tsdf device must be >= 0");
+  if (initial_block_capacity < 1) return InvalidArgument("cuda tsdf initial_block_capacity must be >= 1");
+  if (max_block_capacity < 0) return InvalidArgument("cuda tsdf max_block_capacity must be >= 0 (0 = no limit)");
+  if (max_block_capacity > 0 && initial_block_capacity > max_block_capacity) {
+    return InvalidArgument("cuda tsdf initial_block_capacity exceeds max_block_capacity");
+  }
+  if (!IsPowerOfTwo(hash_capacity) || hash_capacity < 16) {
+    return InvalidArgument("cuda tsdf hash_capacity must be a power of two >= 16");
+  }
+  if (!IsPowerOfTwo(max_hash_capacity) || max_hash_capacity < hash_capacity || max_hash_capacity > (1 << 30)) {
+    return InvalidArgument("cuda tsdf max_hash_capacity must be a power of two in [hash_capacity, 2^30]");
+  }
+  if (!IsPowerOfTwo(touched_capacity) || touched_capacity < 16 || touched_capacity > (1 << 30)) {
+    return InvalidArgument("cuda tsdf touched_capacity must be a power of two in [16, 2^30]");
+  }
+  return Status::Ok();
+}
+
+bool CudaTsdfAvailable() {
+  if (cuda::QueryDevices().empty()) return false;
+  return ci::KernelsRunnable();
+}
+
+CudaTsdfMap::CudaTsdfMap(const TsdfOptions& options, const CudaTsdfConfig& config)
+    : options_(options), config_(config), buffers_(std::make_unique<Buffers>()) {}
+
+CudaTsdfMap::~CudaTsdfMap() {
+  DeviceScope scope(config_.device);
+  if (stream_) cudaStreamSynchronize(stream_);
+  buffers_.reset();  // before the owned stream goes
+}
+
+StatusOr<std::unique_ptr<CudaTsdfMap>> CudaTsdfMap::Create(const TsdfOptions& options, const CudaTsdfConfig& config) {
+  TANDEM_RETURN_IF_ERROR(options.Validate());
+  TANDEM_RETURN_IF_ERROR(config.Validate());
+  if (config.max_block_capacity > 0 && options.max_blocks > config.max_block_capacity) {
+    return InvalidArgument("tsdf max_blocks (" + std::to_string(options.max_blocks) +
+                           ") exceeds cuda tsdf max_block_capacity (" + std::to_string(config.max_block_capacity) + ")");
+  }
+  int count = 0;
+  if (cudaGetDeviceCount(&count) != cudaSuccess) {
+    cudaGetLastError();
+    count = 0;
+  }
+  if (config.device >= count) {
+    return InvalidArgument("cuda tsdf device " + std::to_string(config.device) + " does not exist (" +
+                           std::to_string(count) + " CUDA devices)");
+  }
+  std::unique_ptr<CudaTsdfMap> map(new CudaTsdfMap(options, config));
+  TANDEM_RETURN_IF_ERROR(map->Init());
+  return map;
+}
+
+Status CudaTsdfMap::Init() {
+  TANDEM_DEVICE_SCOPE(config_.device);
+  if (config_.stream) {
+    stream_ = config_.stream;
+  } else {
+    TANDEM_ASSIGN_OR_RETURN(owned_stream_, cuda::Stream::Create());
+    stream_ = owned_stream_.get();
+  }
+  Buffers& b = *buffers_;
+  b.capacity_blocks = config_.initial_block_capacity;
+  TANDEM_ASSIGN_OR_RETURN(b.pool, DeviceBuffer<Voxel>::Allocate(size_t(b.capacity_blocks) * kVoxelsPerBlock));
+  b.hash_capacity = config_.hash_capacity;
+  TANDEM_ASSIGN_OR_RETURN(b.hash_keys, DeviceBuffer<uint64_t>::Allocate(size_t(b.hash_capacity)));
+  TANDEM_ASSIGN_OR_RETURN(b.hash_values, DeviceBuffer<int32_t>::Allocate(size_t(b.hash_capacity)));
+  TANDEM_CUDA_RETURN_IF_ERROR(ci::ClearHashKeys(b.hash_keys.get(), size_t(b.hash_capacity), stream_));
+  b.set_capacity = config_.touched_capacity;
+  TANDEM_ASSIGN_OR_RETURN(b.set_keys, DeviceBuffer<uint64_t>::Allocate(size_t(b.set_capacity)));
+  TANDEM_ASSIGN_OR_RETURN(b.set_list, DeviceBuffer<uint64_t>::Allocate(size_t(b.set_capacity)));
+  TANDEM_ASSIGN_OR_RETURN(b.counters, DeviceBuffer<int>::Allocate(8));
+  TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(b.counters.get(), 0, b.counters.bytes(), stream_));
+
+  // The marching-cubes table, flattened for constant memory.
+  const auto& cases = CubeCases();
+  std::vector<uint8_t> num_triangles(256, 0), edges(256 * 12 * 3, 0);
+  for (int m = 0; m < 256; ++m) {
+    num_triangles[m] = cases[m].num_triangles;
+    for (int t = 0; t < cases[m].num_triangles; ++t) {
+      for (int j = 0; j < 3; ++j) edges[(m * 12 + t) * 3 + j] = cases[m].edges[t][j];
+    }
+  }
+  int corners[24];
+  for (int e = 0; e < 12; ++e) {
+    corners[2 * e] = kEdgeCorners[e][0];
+    corners[2 * e + 1] = kEdgeCorners[e][1];
+  }
+  TANDEM_CUDA_RETURN_IF_ERROR(ci::UploadCubeCases(num_triangles.data(), edges.data(), corners, stream_));
+  return Sync(stream_);
+}
+
+size_t CudaTsdfMap::device_bytes() const { return buffers_->Bytes(); }
+
+std::vector<BlockIndex> CudaTsdfMap::BlockIndices() const {
+  std::vector<BlockIndex> out;
+  out.reserve(blocks_.size());
+  for (const auto& kv : blocks_) out.push_back(UnpackBlock(kv.first));
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+int CudaTsdfMap::AllocateSlot() {
+  if (!free_slots_.empty()) {
+    const int slot = free_slots_.back();
+    free_slots_.pop_back();
+    return slot;
+  }
+  return slots_used_++;
+}
+
+void CudaTsdfMap::MarkMeshDirty(const BlockIndex& b) {
+  // Cubes of block b - d read voxels of b for d in {0, 1}^3.
+  for (int dz = 0; dz < 2; ++dz) {
+    for (int dy = 0; dy < 2; ++dy) {
+      for (int dx = 0; dx < 2; ++dx) {
+        auto it = blocks_.find(PackBlock({b.x - dx, b.y - dy, b.z - dz}));
+        if (it != blocks_.end()) it->second.mesh_dirty = true;
+      }
+    }
+  }
+}
+
+void CudaTsdfMap::RemoveBlock(uint64_t key) {
+  auto it = blocks_.find(key);
+  if (it == blocks_.end()) return;
+  free_slots_.push_back(it->second.slot);
+  blocks_.erase(it);
+  const BlockIndex index = UnpackBlock(key);
+  auto m = meshes_.find(index);
+  if (m != meshes_.end()) m->second.version = UINT64_MAX;  // "removed, pending", as the CPU map
+  MarkMeshDirty(index);
+}
+
+Status CudaTsdfMap::EnsurePoolCapacity(int slots) {
+  Buffers& b = *buffers_;
+  if (slots <= b.capacity_blocks) return Status::Ok();
+  int capacity = std::max(slots, b.capacity_blocks * 2);
+  if (config_.max_block_capacity > 0) capacity = std::min(capacity, config_.max_block_capacity);
+  TANDEM_ASSIGN_OR_RETURN(DeviceBuffer<Voxel> pool, DeviceBuffer<Voxel>::Allocate(size_t(capacity) * kVoxelsPerBlock));
+  TANDEM_CUDA_RETURN_IF_ERROR(cudaMemcpyAsync(pool.get(), b.pool.get(),
+                                              size_t(slots_used_) * kVoxelsPerBlock * sizeof(Voxel),
+                                              cudaMemcpyDeviceToDevice, stream_));
+  TANDEM_RETURN_IF_ERROR(Sync(stream_));  // the old pool is freed next
+  b.pool = std::move(pool);
+  b.capacity_blocks = capacity;
+  return Status::Ok();
+}
+
+Status CudaTsdfMap::RebuildHashTable(int capacity) {
+  Buffers& b = *buffers_;
+  if (capacity != b.hash_capacity) {
+    // New arrays first, so a failed allocation leaves the old table intact.
+    TANDEM_ASSIGN_OR_RETURN(DeviceBuffer<uint64_t> keys, DeviceBuffer<uint64_t>::Allocate(size_t(capacity)));
+    TANDEM_ASSIGN_OR_RETURN(DeviceBuffer<int32_t> values, DeviceBuffer<int32_t>::Allocate(size_t(capacity)));
+    TANDEM_RETURN_IF_ERROR(Sync(stream_));  // the old table is freed next
+    b.hash_keys = std::move(keys);
+    b.hash_values = std::move(values);
+    b.hash_capacity = capacity;
+  }
+  TANDEM_CUDA_RETURN_IF_ERROR(ci::ClearHashKeys(b.hash_keys.get(), size_t(capacity), stream_));
+  hash_tombstones_ = 0;
+  std::vector<uint64_t> keys;
+  std::vector<int32_t> slots;
+  keys.reserve(blocks_.size());
+  slots.reserve(blocks_.size());
+  for (const auto& kv : blocks_) {
+    keys.push_back(kv.first);
+    slots.push_back(kv.second.slot);
+  }
+  TANDEM_RETURN_IF_ERROR(Upload(&b.keys, keys, stream_));
+  TANDEM_RETURN_IF_ERROR(Upload(&b.slots, slots, stream_));
+  TANDEM_CUDA_RETURN_IF_ERROR(ci::HashInsert(b.Table(), b.keys.get(), b.slots.get(), int(keys.size()),
+                                             b.counters.get() + 2, stream_));
+  return Status::Ok();
+}
+
+Status CudaTsdfMap::CollectTouched(const float* depth, const PinholeCamera& camera, const SE3& T_world_cam,
+                                   std::vector<uint64_t>* keys) {
+  Buffers& b = *buffers_;
+  const float trunc = options_.truncation_m;
+  const float bs = options_.block_size_m();
+  ci::CollectParams p;
+  p.depth = depth;
+  p.camera = ToPinhole(camera);
+  p.T_world_cam = ToRigid(T_world_cam.rotation().cast<float>(), T_world_cam.translation().cast<float>());
+  p.min_depth = std::max(options_.min_depth_m, 1e-6f);
+  p.max_depth = options_.max_depth_m;
+  p.truncation = trunc;
+  p.block_size = bs;
+  p.samples = int(std::ceil(2.0f * trunc / (0.5f * bs))) + 1;
+  // Distinct keys cannot exceed pixels * samples: a set twice that size never overflows.
+  const size_t bound = size_t(camera.width) * size_t(camera.height) * size_t(p.samples);
+  for (;;) {
+    p.set = {b.set_keys.get(), nullptr, uint32_t(b.set_capacity - 1)};
+    p.list = b.set_list.get();
+    p.list_capacity = b.set_capacity;
+    p.counters = b.counters.get();
+    TANDEM_CUDA_RETURN_IF_ERROR(ci::ClearHashKeys(b.set_keys.get(), size_t(b.set_capacity), stream_));
+    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(b.counters.get(), 0, 2 * sizeof(int), stream_));
+    TANDEM_CUDA_RETURN_IF_ERROR(ci::CollectBlocks(p, stream_));
+    int counters[3] = {0, 0, 0};
+    TANDEM_RETURN_IF_ERROR(Download(b.counters.get(), 3, counters, stream_));
+    if (counters[2] != 0) {
+      return Internal("CUDA TSDF hash table: " + std::to_string(counters[2]) +
+                      " block insertions found no free entry (the map is inconsistent)");
+    }
+    const bool overflow = counters[1] != 0;
+    // Keep the set at most half full so probes stay short.
+    const bool crowded = size_t(counters[0]) * 2 > size_t(b.set_capacity);
+    if (!overflow) {
+      keys->resize(size_t(counters[0]));
+      TANDEM_RETURN_IF_ERROR(Download(b.set_list.get(), keys->size(), keys->data(), stream_));
+    }
+    if (overflow || crowded) {
+      if (size_t(b.set_capacity) >= 2 * bound || b.set_capacity >= (1 << 30)) {
+        if (overflow) return Internal("CUDA TSDF: the touched-block set overflowed at its largest size");
+        return Status::Ok();
+      }
+      // An overflow hides the real count: grow 8x and collect again.
+      const size_t target = overflow ? 8 * size_t(b.set_capacity) : 4 * size_t(counters[0]);
+      int capacity = b.set_capacity;
+      while (capacity < (1 << 30) && size_t(capacity) < target) capacity *= 2;
+      TANDEM_ASSIGN_OR_RETURN(DeviceBuffer<uint64_t> set_keys, DeviceBuffer<uint64_t>::Allocate(size_t(capacity)));
+      TANDEM_ASSIGN_OR_RETURN(DeviceBuffer<uint64_t> set_list, DeviceBuffer<uint64_t>::Allocate(size_t(capacity)));
+      TANDEM_RETURN_IF_ERROR(Sync(stream_));  // the old set is freed next
+      b.set_keys = std::move(set_keys);
+      b.set_list = std::move(set_list);
+      b.set_capacity = capacity;
+    }
+    if (!overflow) return Status::Ok();
+  }
+}
+
+StatusOr<IntegrateStats> CudaTsdfMap::Integrate(const DepthMap& depth, const ImageRgb* color,
+                                                const PinholeCamera& camera, const SE3& T_world_cam) {
+  TANDEM_RETURN_IF_ERROR(camera.Validate());
+  if (depth.width() != camera.width || depth.height() != camera.height) {
+    return InvalidArgument("depth map is " + std::to_string(depth.width()) + "x" + std::to_string(depth.height()) +
+                           " but the camera is " + std::to_string(camera.width) + "x" + std::to_string(camera.height));
+  }
+  if (color && (color->width() != depth.width() || color->height() != depth.height())) {
+    return InvalidArgument("colour image size differs from the depth map's");
+  }
+  if (!FinitePose(T_world_cam)) return InvalidArgument("camera pose is not finite");
+  TANDEM_DEVICE_SCOPE(config_.device);
+  Buffers& b = *buffers_;
+  TANDEM_RETURN_IF_ERROR(Upload(&b.depth, depth.pixels(), stream_));
+  if (color) TANDEM_RETURN_IF_ERROR(Upload(&b.color, color->pixels(), stream_));
+  return IntegrateOnDevice(b.depth.get(), color ? reinterpret_cast<const uint8_t*>(b.color.get()) : nullptr, camera,
+                           T_world_cam);
+}
+
+StatusOr<IntegrateStats> CudaTsdfMap::Integrate(const float* depth_device, const Rgb8* color_device,
+                                                const PinholeCamera& camera, const SE3& T_world_cam) {
+  TANDEM_RETURN_IF_ERROR(camera.Validate());
+  if (!depth_device) return InvalidArgument("depth_device is null");
+  if (!FinitePose(T_world_cam)) return InvalidArgument("camera pose is not finite");
+  TANDEM_DEVICE_SCOPE(config_.device);
+  TANDEM_RETURN_IF_ERROR(CheckDevicePointer(depth_device, config_.device, "depth_device"));
+  if (color_device) TANDEM_RETURN_IF_ERROR(CheckDevicePointer(color_device, config_.device, "color_device"));
+  return IntegrateOnDevice(depth_device, reinterpret_cast<const uint8_t*>(color_device), camera, T_world_cam);
+}
+
+StatusOr<IntegrateStats> CudaTsdfMap::IntegrateOnDevice(const float* depth, const uint8_t* color,
+                                                        const PinholeCamera& camera, const SE3& T_world_cam) {
+  Buffers& b = *buffers_;
+  // 1. Blocks in the truncation band (deduplicated on the device), sorted
+  // so slots are assigned deterministically.
+  std::vector<uint64_t> touched;
+  TANDEM_RETURN_IF_ERROR(CollectTouched(depth, camera, T_world_cam, &touched));
+  std::sort(touched.begin(), touched.end());
+  IntegrateStats stats;
+  stats.blocks_touched = touched.size();
+  std::vector<uint64_t> fresh, existing;
+  for (uint64_t k : touched) (blocks_.count(k) ? existing : fresh).push_back(k);
+
+  // 2. The memory budget, as TsdfMap::Integrate; ties in distance go to the
+  // lower block index (the CPU map leaves them to hash order).
+  const float bs = options_.block_size_m();
+  const Vec3f cam = T_world_cam.translation().cast<float>();
+  auto dist2 = [&](uint64_t key) {
+    const BlockIndex bi = UnpackBlock(key);
+    const Vec3f c((bi.x + 0.5f) * bs, (bi.y + 0.5f) * bs, (bi.z + 0.5f) * bs);
+    return (c - cam).squaredNorm();
+  };
+  std::vector<uint64_t> evict;
+  size_t refused = 0;
+  if (options_.max_blocks > 0 && blocks_.size() + fresh.size() > size_t(options_.max_blocks)) {
+    size_t need = blocks_.size() + fresh.size() - size_t(options_.max_blocks);
+    if (options_.budget_policy == BudgetPolicy::kEvictFarthest) {
+      std::vector<std::pair<float, uint64_t>> candidates;
+      for (const auto& kv : blocks_) {
+        if (!std::binary_search(touched.begin(), touched.end(), kv.first)) candidates.emplace_back(dist2(kv.first), kv.first);
+      }
+      const size_t n = std::min(need, candidates.size());
+      std::partial_sort(candidates.begin(), candidates.begin() + n, candidates.end(), [](const auto& x, const auto& y) {
+        return x.first != y.first ? x.first > y.first : x.second < y.second;
+      });
+      for (size_t i = 0; i < n; ++i) evict.push_back(candidates[i].second);
+      need -= n;
+    }
+    if (need > 0) {
+      // Keep the blocks nearest the camera; refuse the farthest.
+      std::vector<std::pair<float, uint64_t>> order;
+      order.reserve(fresh.size());
+      for (uint64_t k : fresh) order.emplace_back(dist2(k), k);
+      std::sort(order.begin(), order.end());
+      order.resize(order.size() - need);
+      fresh.clear();
+      for (const auto& o : order) fresh.push_back(o.second);
+      std::sort(fresh.begin(), fresh.end());
+      refused = need;
+    }
+  }
+
+  // 3. Capacity checks before anything changes, so a failure leaves the map
+  // as it was.
+  const size_t live_after = blocks_.size() - evict.size() + fresh.size();
+  const size_t reusable = free_slots_.size() + evict.size();
+  const size_t slots_after = size_t(slots_used_) + (fresh.size() > reusable ? fresh.size() - reusable : 0);
+  if (config_.max_block_capacity > 0 && slots_after > size_t(config_.max_block_capacity)) {
+    return ResourceExhausted("CUDA TSDF pool full: " + std::to_string(slots_after) +
+                             " blocks needed, cuda tsdf max_block_capacity is " +
+                             std::to_string(config_.max_block_capacity) + " (set tsdf max_blocks for a budget)");
+  }
+  int hash_capacity = b.hash_capacity;
+  const size_t occupied_after = blocks_.size() + size_t(hash_tombstones_) + fresh.size();
+  const bool rebuild = occupied_after * 2 > size_t(hash_capacity);
+  if (rebuild) {
+    while (live_after * 2 > size_t(hash_capacity) && hash_capacity < config_.max_hash_capacity) hash_capacity *= 2;
+    if (live_after * 8 > size_t(hash_capacity) * 7) {
+      return ResourceExhausted("CUDA TSDF hash table full: " + std::to_string(live_after) +
+                               " blocks do not fit cuda tsdf max_hash_capacity " +
+                               std::to_string(config_.max_hash_capacity));
+    }
+  }
+  TANDEM_RETURN_IF_ERROR(EnsurePoolCapacity(int(slots_after)));
+
+  // 4. Apply: evict, allocate, update the device table.
+  for (uint64_t k : evict) RemoveBlock(k);
+  std::vector<int32_t> fresh_slots;
+  fresh_slots.reserve(fresh.size());
+  for (uint64_t k : fresh) {
+    const int slot = AllocateSlot();
+    blocks_[k] = BlockInfo{slot, false};
+    fresh_slots.push_back(slot);
+  }
+  stats.blocks_allocated = fresh.size();
+  stats.blocks_evicted = evict.size();
+  stats.blocks_refused = refused;
+  TANDEM_RETURN_IF_ERROR(Upload(&b.slots, fresh_slots, stream_));
+  TANDEM_CUDA_RETURN_IF_ERROR(ci::ResetBlocks(reinterpret_cast<ci::GpuVoxel*>(b.pool.get()), b.slots.get(),
+                                              int(fresh_slots.size()), stream_));
+  if (rebuild) {
+    TANDEM_RETURN_IF_ERROR(RebuildHashTable(hash_capacity));
+  } else {
+    if (!evict.empty()) {
+      TANDEM_RETURN_IF_ERROR(Upload(&b.keys, evict, stream_));
+      TANDEM_CUDA_RETURN_IF_ERROR(ci::HashErase(b.Table(), b.keys.get(), int(evict.size()), stream_));
+      hash_tombstones_ += int(evict.size());
+    }
+    if (!fresh.empty()) {
+      // b.slots still holds fresh_slots (uploaded above, same order as fresh).
+      TANDEM_RETURN_IF_ERROR(Upload(&b.keys, fresh, stream_));
+      TANDEM_CUDA_RETURN_IF_ERROR(
+          ci::HashInsert(b.Table(), b.keys.get(), b.slots.get(), int(fresh.size()), b.counters.get() + 2, stream_));
+    }
+  }
+
+  // 5. Update every voxel of the band's blocks.
+  std::vector<uint64_t> work_keys = existing;
+  work_keys.insert(work_keys.end(), fresh.begin(), fresh.end());
+  if (work_keys.empty()) return stats;
+  std::vector<int32_t> work;
+  work.reserve(4 * work_keys.size());
+  for (uint64_t k : work_keys) {
+    const BlockIndex bi = UnpackBlock(k);
+    work.insert(work.end(), {blocks_.at(k).slot, bi.x, bi.y, bi.z});
+  }
+  TANDEM_RETURN_IF_ERROR(Upload(&b.ints, work, stream_));
+  TANDEM_RETURN_IF_ERROR(Reserve(&b.updated, work_keys.size(), stream_));
+  const Eigen::Matrix3f R_wc = T_world_cam.rotation().cast<float>();
+  const Vec3f t_wc = T_world_cam.translation().cast<float>();
+  const Eigen::Matrix3f R_cw = R_wc.transpose();
+  const Vec3f t_cw = -(R_cw * t_wc);
+  ci::IntegrateParams p;
+  p.pool = reinterpret_cast<ci::GpuVoxel*>(b.pool.get());
+  p.updated = b.updated.get();
+  p.work = b.ints.get();
+  p.num_work = int(work_keys.size());
+  p.depth = depth;
+  p.color = color;
+  p.camera = ToPinhole(camera);
+  p.T_cam_world = ToRigid(R_cw, t_cw);
+  p.voxel_size = options_.voxel_size_m;
+  p.block_size = bs;
+  p.truncation = options_.truncation_m;
+  p.min_depth = std::max(options_.min_depth_m, 1e-6f);
+  p.max_depth = options_.max_depth_m;
+  p.max_weight = options_.max_weight;
+  TANDEM_CUDA_RETURN_IF_ERROR(ci::IntegrateBlocks(p, stream_));
+  std::vector<uint8_t> updated(work_keys.size(), 0);
+  TANDEM_RETURN_IF_ERROR(Download(b.updated.get(), updated.size(), updated.data(), stream_));
+  for (size_t i = 0; i < work_keys.size(); ++i) {
+    if (updated[i]) MarkMeshDirty(UnpackBlock(work_keys[i]));
+  }
+  return stats;
+}
+
+Status CudaTsdfMap::Raycast(const PinholeCamera& camera, const SE3& T_world_cam, const RaycastOptions& ro,
+                            const RaycastDeviceOutput& out) {
+  TANDEM_RETURN_IF_ERROR(camera.Validate());
+  if (!FinitePose(T_world_cam)) return InvalidArgument("camera pose is not finite");
+  if (!(ro.min_depth_m > 0 && ro.max_depth_m > ro.min_depth_m)) {
+    return InvalidArgument("ray-cast depth range needs 0 < min_depth_m < max_depth_m");
+  }
+  if (!out.depth) return InvalidArgument("ray-cast output depth is null");
+  TANDEM_DEVICE_SCOPE(config_.device);
+  const Buffers& b = *buffers_;
+  ci::RaycastParams p;
+  p.table = b.Table();
+  p.pool = reinterpret_cast<const ci::GpuVoxel*>(b.pool.get());
+  p.camera = ToPinhole(camera);
+  p.T_world_cam = ToRigid(T_world_cam.rotation().cast<float>(), T_world_cam.translation().cast<float>());
+  p.voxel_size = options_.voxel_size_m;
+  p.inv_voxel_size = 1.0f / options_.voxel_size_m;
+  p.block_size = options_.block_size_m();
+  p.truncation = options_.truncation_m;
+  p.min_depth = ro.min_depth_m;
+  p.max_depth = ro.max_depth_m;
+  p.depth = out.depth;
+  p.color = ro.compute_color ? reinterpret_cast<uint8_t*>(out.color) : nullptr;
+  p.normals = ro.compute_normals ? out.normals_world : nullptr;
+  return CheckCuda(ci::Raycast(p, stream_), "ray-cast kernel launch");
+}
+
+StatusOr<RaycastResult> CudaTsdfMap::Raycast(const PinholeCamera& camera, const SE3& T_world_cam,
+                                             const RaycastOptions& ro) {
+  TANDEM_RETURN_IF_ERROR(camera.Validate());
+  TANDEM_DEVICE_SCOPE(config_.device);
+  Buffers& b = *buffers_;
+  const size_t n = size_t(camera.width) * size_t(camera.height);
+  TANDEM_RETURN_IF_ERROR(Reserve(&b.ray_depth, n, stream_));
+  if (ro.compute_color) TANDEM_RETURN_IF_ERROR(Reserve(&b.ray_color, n, stream_));
+  if (ro.compute_normals) TANDEM_RETURN_IF_ERROR(Reserve(&b.ray_normals, 3 * n, stream_));
+  RaycastDeviceOutput out;
+  out.depth = b.ray_depth.get();
+  out.color = ro.compute_color ? b.ray_color.get() : nullptr;
+  out.normals_world = ro.compute_normals ? b.ray_normals.get() : nullptr;
+  TANDEM_RETURN_IF_ERROR(Raycast(camera, T_world_cam, ro, out));
+  RaycastResult result;
+  result.depth = DepthMap(camera.width, camera.height, 0.0f);
+  TANDEM_RETURN_IF_ERROR(Download(out.depth, n, result.depth.data(), stream_));
+  if (ro.compute_color) {
+    result.color = ImageRgb(camera.width, camera.height);
+    TANDEM_RETURN_IF_ERROR(Download(out.color, n, result.color.data(), stream_));
+  }
+  if (ro.compute_normals) {
+    result.normals_world = Image<Vec3f>(camera.width, camera.height, Vec3f::Zero());
+    TANDEM_RETURN_IF_ERROR(Download(out.normals_world, 3 * n, result.normals_world.data()->data(), stream_));
+  }
+  return result;
+}
+
+Status CudaTsdfMap::MeshDirtyBlocks(const std::vector<BlockIndex>& dirty, std::vector<TriangleMesh>* meshes) {
+  Buffers& b = *buffers_;
+  meshes->assign(dirty.size(), TriangleMesh());
+  if (dirty.empty()) return Status::Ok();
+  std::vector<int32_t> blocks;
+  blocks.reserve(3 * dirty.size());
+  for (const BlockIndex& d : dirty) blocks.insert(blocks.end(), {d.x, d.y, d.z});
+  TANDEM_RETURN_IF_ERROR(Upload(&b.ints, blocks, stream_));
+  TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_records, 4 * dirty.size(), stream_));
+  // A first guess; the kernel reports the real totals when they do not fit.
+  TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_vertices, 3 * std::max<size_t>(dirty.size() * 64, 1 << 14), stream_));
+  TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_colors, b.mesh_vertices.size(), stream_));
+  TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_triangles, 3 * std::max<size_t>(dirty.size() * 64, 1 << 14), stream_));
+  int totals[2] = {0, 0};
+  for (int attempt = 0; attempt < 2; ++attempt) {
+    ci::MeshParams p;
+    p.table = b.Table();
+    p.pool = reinterpret_cast<const ci::GpuVoxel*>(b.pool.get());
+    p.blocks = b.ints.get();
+    p.num_blocks = int(dirty.size());
+    p.voxel_size = options_.voxel_size_m;
+    p.vertices = b.mesh_vertices.get();
+    p.colors = b.mesh_colors.get();
+    p.triangles = b.mesh_triangles.get();
+    p.vertex_capacity = int(std::min<size_t>(b.mesh_vertices.size() / 3, b.mesh_colors.size() / 3));
+    p.triangle_capacity = int(b.mesh_triangles.size() / 3);
+    p.counters = b.counters.get() + 3;
+    p.records = b.mesh_records.get();
+    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(p.counters, 0, 2 * sizeof(int), stream_));
+    TANDEM_CUDA_RETURN_IF_ERROR(ci::MeshBlocks(p, stream_));
+    TANDEM_RETURN_IF_ERROR(Download(p.counters, 2, totals, stream_));
+    if (totals[0] <= p.vertex_capacity && totals[1] <= p.triangle_capacity) break;
+    if (attempt == 1) return Internal("CUDA TSDF meshing: output totals changed between two runs");
+    TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_vertices, 3 * size_t(totals[0]), stream_));
+    TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_colors, 3 * size_t(totals[0]), stream_));
+    TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_triangles, 3 * size_t(totals[1]), stream_));
+  }
+  std::vector<int32_t> records(4 * dirty.size());
+  std::vector<float> vertices(3 * size_t(totals[0]));
+  std::vector<uint8_t> colors(3 * size_t(totals[0]));
+  std::vector<int32_t> triangles(3 * size_t(totals[1]));
+  TANDEM_RETURN_IF_ERROR(Download(b.mesh_records.get(), records.size(), records.data(), stream_));
+  TANDEM_RETURN_IF_ERROR(Download(b.mesh_vertices.get(), vertices.size(), vertices.data(), stream_));
+  TANDEM_RETURN_IF_ERROR(Download(b.mesh_colors.get(), colors.size(), colors.data(), stream_));
+  TANDEM_RETURN_IF_ERROR(Download(b.mesh_triangles.get(), triangles.size(), triangles.data(), stream_));
+  for (size_t i = 0; i < dirty.size(); ++i) {
+    const size_t vb = size_t(records[4 * i]), nv = size_t(records[4 * i + 1]);
+    const size_t tb = size_t(records[4 * i + 2]), nt = size_t(records[4 * i + 3]);
+    TriangleMesh& m = (*meshes)[i];
+    m.vertices.resize(nv);
+    m.colors.resize(nv);
+    for (size_t v = 0; v < nv; ++v) {
+      const size_t g = vb + v;
+      m.vertices[v] = Vec3f(vertices[3 * g], vertices[3 * g + 1], vertices[3 * g + 2]);
+      m.colors[v] = Rgb8{colors[3 * g], colors[3 * g + 1], colors[3 * g + 2]};
+    }
+    m.triangles.resize(nt);
+    for (size_t t = 0; t < nt; ++t) {
+      const size_t g = tb + t;
+      m.triangles[t] = Eigen::Vector3i(triangles[3 * g], triangles[3 * g + 1], triangles[3 * g + 2]);
+    }
+  }
+  return Status::Ok();
+}
+
+StatusOr<size_t> CudaTsdfMap::TryUpdateMesh() {
+  TANDEM_DEVICE_SCOPE(config_.device);
+  std::vector<BlockIndex> dirty;
+  for (const auto& kv : blocks_) {
+    if (kv.second.mesh_dirty) dirty.push_back(UnpackBlock(kv.first));
+  }
+  std::sort(dirty.begin(), dirty.end());
+  std::vector<BlockIndex> removed;
+  for (const auto& kv : meshes_) {
+    if (kv.second.version == UINT64_MAX) removed.push_back(kv.first);
+  }
+  if (dirty.empty() && removed.empty()) return size_t(0);
+  std::vector<TriangleMesh> results;
+  TANDEM_RETURN_IF_ERROR(MeshDirtyBlocks(dirty, &results));
+  ++generation_;
+  for (const BlockIndex& bi : removed) meshes_[bi] = BlockMesh{bi, generation_, {}};
+  for (size_t i = 0; i < dirty.size(); ++i) {
+    blocks_[PackBlock(dirty[i])].mesh_dirty = false;
+    auto it = meshes_.find(dirty[i]);
+    // A block that never had a surface and still has none is not news.
+    if (results[i].empty() && (it == meshes_.end() || it->second.mesh.empty())) continue;
+    meshes_[dirty[i]] = BlockMesh{dirty[i], generation_, std::move(results[i])};
+  }
+  return dirty.size() + removed.size();
+}
+
+size_t CudaTsdfMap::UpdateMesh() {
+  StatusOr<size_t> n = TryUpdateMesh();
+  if (!n.ok()) {
+    last_error_ = n.status();
+    return 0;
+  }
+  return *n;
+}
+
+MeshDelta CudaTsdfMap::MeshChangesSince(uint64_t since) const {
+  MeshDelta d;
+  d.generation = generation_;
+  for (const auto& kv : meshes_) {
+    const BlockMesh& m = kv.second;
+    if (m.version == UINT64_MAX || m.version <= since) continue;
+    if (since == 0 && m.mesh.empty()) continue;
+    d.blocks.push_back(m);
+  }
+  std::sort(d.blocks.begin(), d.blocks.end(), [](const BlockMesh& x, const BlockMesh& y) { return x.index < y.index; });
+  return d;
+}
+
+TriangleMesh CudaTsdfMap::ExtractMesh() const {
+  std::vector<BlockIndex> order;
+  for (const auto& kv : meshes_) {
+    if (kv.second.version != UINT64_MAX && !kv.second.mesh.empty()) order.push_back(kv.first);
+  }
+  std::sort(order.begin(), order.end());
+  TriangleMesh out;
+  for (const BlockIndex& bi : order) out.Append(meshes_.at(bi).mesh);
+  return out;
+}
+
+StatusOr<std::unique_ptr<TsdfMap>> CudaTsdfMap::ToCpu() const {
+  TANDEM_DEVICE_SCOPE(config_.device);
+  std::vector<Voxel> pool(size_t(slots_used_) * kVoxelsPerBlock);
+  TANDEM_RETURN_IF_ERROR(Download(buffers_->pool.get(), pool.size(), pool.data(), stream_));
+  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<TsdfMap> map, TsdfMap::Create(options_));
+  // As TsdfMap::Load fills a map: blocks in index order, all to be meshed.
+  for (const BlockIndex& bi : BlockIndices()) {
+    Voxel* voxels = map->AddBlockForFill(bi);
+    if (!voxels) return Internal("CUDA TSDF ToCpu: block listed twice");
+    std::memcpy(voxels, pool.data() + size_t(blocks_.at(PackBlock(bi)).slot) * kVoxelsPerBlock,
+                kVoxelsPerBlock * sizeof(Voxel));
+  }
+  return map;
+}
+
+StatusOr<std::unique_ptr<CudaTsdfMap>> CudaTsdfMap::FromCpu(const TsdfMap& cpu, const CudaTsdfConfig& config) {
+  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<CudaTsdfMap> map, Create(cpu.options(), config));
+  TANDEM_DEVICE_SCOPE(config.device);
+  const std::vector<BlockIndex> indices = cpu.BlockIndices();
+  const size_t n = indices.size();
+  if (config.max_block_capacity > 0 && n > size_t(config.max_block_capacity)) {
+    return ResourceExhausted("CUDA TSDF pool full: the map has " + std::to_string(n) +
+                             " blocks, cuda tsdf max_block_capacity is " + std::to_string(config.max_block_capacity));
+  }
+  int hash_capacity = config.hash_capacity;
+  while (n * 2 > size_t(hash_capacity) && hash_capacity < config.max_hash_capacity) hash_capacity *= 2;
+  if (n * 8 > size_t(hash_capacity) * 7) {
+    return ResourceExhausted("CUDA TSDF hash table full: " + std::to_string(n) +
+                             " blocks do not fit cuda tsdf max_hash_capacity " + std::to_string(config.max_hash_capacity));
+  }
+  TANDEM_RETURN_IF_ERROR(map->EnsurePoolCapacity(int(n)));
+  std::vector<Voxel> voxels(n * kVoxelsPerBlock);
+  for (size_t i = 0; i < n; ++i) {
+    std::memcpy(voxels.data() + i * kVoxelsPerBlock, cpu.FindBlock(indices[i]), kVoxelsPerBlock * sizeof(Voxel));
+    map->blocks_[PackBlock(indices[i])] = BlockInfo{int(i), true};
+  }
+  map->slots_used_ = int(n);
+  if (n > 0) {
+    TANDEM_RETURN_IF_ERROR(map->buffers_->pool.CopyFromHost(voxels.data(), voxels.size(), map->stream_));
+  }
+  TANDEM_RETURN_IF_ERROR(map->RebuildHashTable(hash_capacity));
+  TANDEM_RETURN_IF_ERROR(Sync(map->stream_));
+  return map;
+}
+
+}  // namespace tandem::tsdf

@@ -1,0 +1,161 @@
+// The project's CVA-MVSNet with the authors' weights (imported from their
+// TorchScript export) must give the authors' module's depth, on random and on
+// rendered windows: max |depth difference| <= 1e-3 of the depth range.
+// Runs on the CPU at 160x128 (the CPU export takes ~1 min at 640x480).
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <random>
+
+#include <gtest/gtest.h>
+
+#include "tandem/mvs/cva_mvsnet.h"
+#include "tandem/mvs/torchscript_mvsnet.h"
+#include "tandem/render/renderer.h"
+#include "tandem/render/scene.h"
+#include "tandem/render/trajectory.h"
+#include "test_utils.h"
+
+namespace tandem::mvs {
+namespace {
+
+constexpr char kModel[] = "reference_cva_mvsnet/tandem_cva_mvsnet_640x480_7views_cpu.pt";
+constexpr int kWidth = 160, kHeight = 128;
+
+struct Comparison {
+  double max_depth_diff = 0, max_conf_diff = 0;
+  size_t pixels = 0;
+};
+
+Comparison Compare(const MvsOutput& a, const MvsOutput& b) {
+  Comparison c;
+  c.pixels = a.depth.size();
+  for (size_t i = 0; i < a.depth.size(); ++i) {
+    c.max_depth_diff = std::max(c.max_depth_diff, double(std::abs(a.depth.data()[i] - b.depth.data()[i])));
+    c.max_conf_diff = std::max(c.max_conf_diff, double(std::abs(a.confidence.data()[i] - b.confidence.data()[i])));
+  }
+  return c;
+}
+
+// Runs both networks on the window and checks the depth difference.
+void ExpectEqualToReference(const std::string& model, const MvsWindow& window, const MvsOptions& options,
+                            const char* what) {
+  auto weights = ImportTorchScriptWeights(model, options);
+  ASSERT_TRUE(weights.ok()) << weights.status().ToString();
+  auto net = CvaMvsNet::Create(options, *weights);
+  ASSERT_TRUE(net.ok()) << net.status().ToString();
+  auto reference = TorchScriptMvsNet::Load(model, options);
+  ASSERT_TRUE(reference.ok()) << reference.status().ToString();
+  auto ours = (*net)->Predict(window);
+  ASSERT_TRUE(ours.ok()) << ours.status().ToString();
+  auto theirs = (*reference)->Predict(window);
+  ASSERT_TRUE(theirs.ok()) << theirs.status().ToString();
+  ASSERT_EQ(ours->depth.width(), theirs->depth.width());
+  ASSERT_EQ(ours->depth.height(), theirs->depth.height());
+  const Comparison c = Compare(*ours, *theirs);
+  const double range = window.depth_max_m - window.depth_min_m;
+  std::printf("[%s] %dx%d, %zu px: max |depth difference| %.3g m = %.3g of the depth range; "
+              "max |confidence difference| %.3g\n",
+              what, window.camera.width, window.camera.height, c.pixels, c.max_depth_diff, c.max_depth_diff / range,
+              c.max_conf_diff);
+  EXPECT_LE(c.max_depth_diff, 1e-3 * range) << what;
+  // The depth is not trivially constant (a test that cannot fail is a defect).
+  const auto [lo, hi] = std::minmax_element(theirs->depth.pixels().begin(), theirs->depth.pixels().end());
+  EXPECT_GT(*hi - *lo, 0.05 * range) << what;
+}
+
+MvsWindow RandomWindow(uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::uniform_int_distribution<int> byte(0, 255);
+  std::uniform_real_distribution<double> u(-1.0, 1.0);
+  MvsWindow w;
+  w.camera = PinholeCamera{140.0, 140.0, 79.5, 63.5, kWidth, kHeight};
+  w.depth_min_m = 0.5;
+  w.depth_max_m = 6.0;
+  for (int v = 0; v < 7; ++v) {
+    ImageRgb img(kWidth, kHeight);
+    for (Rgb8& p : img.pixels()) p = Rgb8{uint8_t(byte(rng)), uint8_t(byte(rng)), uint8_t(byte(rng))};
+    w.images.push_back(std::move(img));
+    Vec6 xi;
+    xi << 0.3 * u(rng), 0.2 * u(rng), 0.2 * u(rng), 0.1 * u(rng), 0.1 * u(rng), 0.1 * u(rng);
+    w.T_world_cam.push_back(SE3::Exp(xi));
+  }
+  return w;
+}
+
+MvsWindow RenderedWindow(uint64_t seed) {
+  MvsWindow w;
+  auto scene = render::GenerateScene({}, seed);
+  EXPECT_TRUE(scene.ok()) << scene.status().ToString();
+  render::TrajectoryOptions topt;
+  topt.num_frames = 61;
+  auto poses = render::GenerateTrajectory(*scene, topt, seed);
+  EXPECT_TRUE(poses.ok()) << poses.status().ToString();
+  w.camera = render::DefaultCamera().Resized(kWidth, kHeight);
+  render::Renderer renderer(*scene, w.camera);
+  for (int v = 0; v < 7; ++v) {
+    const SE3& T = (*poses)[size_t(10 * v)];
+    w.images.push_back(renderer.Render(T).rgb);
+    w.T_world_cam.push_back(T);
+  }
+  w.depth_min_m = 0.2;
+  w.depth_max_m = 8.0;
+  return w;
+}
+
+TEST(MvsReferenceTest, ImporterMapsEveryConstant) {
+  TANDEM_REQUIRE_SHARED(model, kModel);
+  auto weights = ImportTorchScriptWeights(model);
+  ASSERT_TRUE(weights.ok()) << weights.status().ToString();
+  // 13 feature layers and per stage 2 aggregation + 11 regularisation
+  // layers: 52, each a weight and a (folded) bias except the 3 feature
+  // output layers and the 3 probability layers, which have no bias.
+  EXPECT_EQ(weights->num_tensors(), 2u * 52 - 6);
+  auto net = CvaMvsNet::Create({}, *weights);
+  ASSERT_TRUE(net.ok()) << net.status().ToString();
+  EXPECT_EQ((*net)->weights().num_values(), weights->num_values());
+  std::printf("imported %zu tensors, %zu values\n", weights->num_tensors(), weights->num_values());
+}
+
+TEST(MvsReferenceTest, ImporterErrorsNameTheMismatch) {
+  TANDEM_REQUIRE_SHARED(model, kModel);
+  MvsOptions o;
+  o.planes_per_stage = {48, 8, 4};  // stage 2 was trained with 4 planes
+  auto w = ImportTorchScriptWeights(model, o);
+  ASSERT_FALSE(w.ok());
+  EXPECT_EQ(w.status().code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(w.status().message().find("stage2.regularization"), std::string::npos) << w.status().message();
+  o = {};
+  o.view_aggregation = false;
+  w = ImportTorchScriptWeights(model, o);
+  ASSERT_FALSE(w.ok());
+  EXPECT_NE(w.status().message().find("view aggregation off"), std::string::npos) << w.status().message();
+
+  EXPECT_EQ(ImportTorchScriptWeights("/nonexistent/model.pt").status().code(), StatusCode::kNotFound);
+  const std::string junk = testing::MakeTempDir("mvs-import") + "/junk.pt";
+  std::ofstream(junk) << "not a zip archive";
+  EXPECT_EQ(ImportTorchScriptWeights(junk).status().code(), StatusCode::kDataLoss);
+}
+
+TEST(MvsReferenceTest, MatchesTheAuthorsModuleOnRandomInputs) {
+  TANDEM_REQUIRE_SHARED(model, kModel);
+  ExpectEqualToReference(model, RandomWindow(7), MvsOptions{}, "random");
+}
+
+TEST(MvsReferenceTest, MatchesTheAuthorsModuleOnARenderedWindow) {
+  TANDEM_REQUIRE_SHARED(model, kModel);
+  ExpectEqualToReference(model, RenderedWindow(3), MvsOptions{}, "rendered");
+}
+
+TEST(MvsReferenceTest, ReferenceModuleRejectsBadWindows) {
+  TANDEM_REQUIRE_SHARED(model, kModel);
+  auto reference = TorchScriptMvsNet::Load(model);
+  ASSERT_TRUE(reference.ok()) << reference.status().ToString();
+  MvsWindow w = RandomWindow(1);
+  w.T_world_cam[0].translation().y() = std::nan("");
+  EXPECT_EQ((*reference)->Predict(w).status().code(), StatusCode::kInvalidArgument);
+}
+
+}  // namespace
+}  // namespace tandem::mvs
