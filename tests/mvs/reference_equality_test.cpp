@@ -148,6 +148,52 @@ TEST(MvsReferenceTest, MatchesTheAuthorsModuleOnARenderedWindow) {
   ExpectEqualToReference(model, RenderedWindow(3), MvsOptions{}, "rendered");
 }
 
+TEST(MvsReferenceTest, EdgeFilterMatchesTheAuthorsModule) {
+  TANDEM_REQUIRE_SHARED(model, kModel);
+  MvsOptions options;
+  options.discard_percentage = 10.0;
+  auto weights = ImportTorchScriptWeights(model, options);
+  ASSERT_TRUE(weights.ok()) << weights.status().ToString();
+  auto net = CvaMvsNet::Create(options, *weights);
+  auto reference = TorchScriptMvsNet::Load(model, options);
+  ASSERT_TRUE(net.ok() && reference.ok());
+  const MvsWindow window = RenderedWindow(3);
+  auto ours = (*net)->Predict(window);
+  auto theirs = (*reference)->Predict(window);
+  ASSERT_TRUE(ours.ok() && theirs.ok());
+  // A pixel at the threshold may fall on either side; everything else agrees.
+  size_t discarded = 0, disagree = 0;
+  double max_diff = 0;
+  for (size_t i = 0; i < ours->depth.size(); ++i) {
+    const float a = ours->depth.data()[i], b = theirs->depth.data()[i];
+    discarded += b == 0.0f;
+    if ((a == 0.0f) != (b == 0.0f)) {
+      ++disagree;
+    } else {
+      max_diff = std::max(max_diff, double(std::abs(a - b)));
+    }
+  }
+  std::printf("[edge filter 10 %%] discarded %zu of %zu px, %zu disagree, max |depth difference| %.3g m\n", discarded,
+              ours->depth.size(), disagree, max_diff);
+  EXPECT_NEAR(double(discarded) / double(ours->depth.size()), 0.10, 0.01);
+  EXPECT_LE(disagree, ours->depth.size() / 1000);
+  EXPECT_LE(max_diff, 1e-3 * (window.depth_max_m - window.depth_min_m));
+}
+
+TEST(MvsReferenceTest, ImportsTheCudaExportToo) {
+  TANDEM_REQUIRE_SHARED(cpu_model, kModel);
+  TANDEM_REQUIRE_SHARED(cuda_model, "reference_cva_mvsnet/tandem_cva_mvsnet_640x480_7views.pt");
+  auto a = ImportTorchScriptWeights(cpu_model);
+  auto b = ImportTorchScriptWeights(cuda_model);
+  ASSERT_TRUE(a.ok()) << a.status().ToString();
+  if (!b.ok() && b.status().code() == StatusCode::kDataLoss) {
+    GTEST_SKIP() << "this LibTorch cannot load the CUDA export: " << b.status().message();
+  }
+  ASSERT_TRUE(b.ok()) << b.status().ToString();
+  EXPECT_EQ(a->names(), b->names());
+  EXPECT_EQ(a->num_values(), b->num_values());
+}
+
 TEST(MvsReferenceTest, ReferenceModuleRejectsBadWindows) {
   TANDEM_REQUIRE_SHARED(model, kModel);
   auto reference = TorchScriptMvsNet::Load(model);
