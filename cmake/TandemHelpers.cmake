@@ -42,3 +42,17 @@ function(tandem_test name)
     DISCOVERY_TIMEOUT 60
     PROPERTIES TIMEOUT ${ARG_TIMEOUT} LABELS "${ARG_LABELS}")
 endfunction()
+
+# tandem_add_parts(dir ...): add_subdirectory for each part that is present.
+# Parts land one at a time; a part whose folder is not in this checkout is
+# reported (and its tests are then missing from ctest's count), not an error.
+function(tandem_add_parts)
+  foreach(dir ${ARGN})
+    if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${dir}/CMakeLists.txt)
+      add_subdirectory(${dir})
+    else()
+      file(RELATIVE_PATH where ${PROJECT_SOURCE_DIR} ${CMAKE_CURRENT_SOURCE_DIR}/${dir})
+      message(STATUS "TANDEM: ${where} is not in this checkout; skipped")
+    endif()
+  endforeach()
+endfunction()

@@ -1,4 +1,3 @@
 # server/: the mapping server. The GPU-heavy libraries (tsdf/, later mvs/)
 # need only Eigen, CUDA and LibTorch, so they build on a bare GPU host.
-add_subdirectory(tsdf)
-add_subdirectory(mvs)
+tandem_add_parts(tsdf mvs mesh service apps)

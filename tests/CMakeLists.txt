@@ -9,12 +9,4 @@ target_compile_definitions(tandem_test_utils PUBLIC
   TANDEM_SHARED_DATA_DIR="${TANDEM_SHARED_DATA_DIR}")
 tandem_set_warnings(tandem_test_utils)
 
-add_subdirectory(common)
-add_subdirectory(dataset)
-add_subdirectory(render)
-add_subdirectory(eval)
-add_subdirectory(cuda)
-add_subdirectory(tsdf)
-add_subdirectory(client)
-add_subdirectory(mvs)
-add_subdirectory(service)
+tandem_add_parts(common dataset render eval cuda tsdf client mvs service)
