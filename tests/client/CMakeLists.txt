@@ -3,6 +3,8 @@ tandem_test(tandem_vo_test
   SOURCES
     vo_test_scene.cpp
     coarse_tracker_test.cpp
+    points_test.cpp
+    visual_odometry_test.cpp
   DEPS tandem_vo tandem_render tandem_dataset tandem_eval
   LABELS client
   TIMEOUT 300)

@@ -71,6 +71,21 @@ DepthBuffer MakeDepthBuffer(int width, int height, const std::vector<SparseDepth
   return buf;
 }
 
+DepthMap ScaleDepthToSparse(const DepthMap& depth, const std::vector<SparseDepthPoint>& sparse, int min_matches) {
+  std::vector<double> ratios;
+  for (const SparseDepthPoint& p : sparse) {
+    const int x = int(std::lround(p.u)), y = int(std::lround(p.v));
+    if (!depth.inside(x, y) || !IsValidDepth(depth(x, y)) || !IsValidDepth(p.depth)) continue;
+    ratios.push_back(p.depth / depth(x, y));
+  }
+  if (int(ratios.size()) < min_matches) return {};
+  std::nth_element(ratios.begin(), ratios.begin() + ratios.size() / 2, ratios.end());
+  const float s = float(ratios[ratios.size() / 2]);
+  DepthMap out = depth;
+  for (float& v : out.pixels()) v = IsValidDepth(v) ? v * s : 0.0f;
+  return out;
+}
+
 Status TrackerOptions::Validate() const {
   if (pyramid_levels < 1 || pyramid_levels > 8) return InvalidArgument("tracker.pyramid_levels must lie in [1, 8]");
   if (max_points_per_level < 50) return InvalidArgument("tracker.max_points_per_level must be >= 50");

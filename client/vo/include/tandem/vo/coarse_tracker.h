@@ -46,6 +46,11 @@ struct SparseDepthPoint {
 DepthBuffer MakeDepthBuffer(int width, int height, const std::vector<SparseDepthPoint>& sparse,
                             const DepthMap& dense, DepthMode mode);
 
+/// `depth` (any scale, e.g. metric ground truth) rescaled to VO scale by the
+/// median ratio to `sparse` (VO-scale depths at the same pixels); empty when
+/// fewer than `min_matches` pixels overlap.
+DepthMap ScaleDepthToSparse(const DepthMap& depth, const std::vector<SparseDepthPoint>& sparse, int min_matches = 20);
+
 struct TrackerOptions {
   static constexpr int kDefaultLevels = 5;
   int pyramid_levels = kDefaultLevels;  ///< pyramid levels used (640x480 -> 40x30 at 5)

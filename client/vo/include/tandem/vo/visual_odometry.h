@@ -1,0 +1,132 @@
+// The client's visual odometry: a tracking thread (every frame against the
+// newest keyframe) and a mapping thread (point tracing, keyframes, windowed
+// bundle adjustment, marginalization), connected by bounded queues. The
+// tracker never waits for the mapper in real-time mode (frames are dropped
+// when it falls behind the input); offline mode processes every frame and
+// waits for the mapper after each, which makes runs reproducible.
+//
+// Outputs: the pose of every tracked frame and of every keyframe (TUM
+// trajectories, VO scale), and a KeyframeMessage each time the window
+// changes (what the mapping server needs), via a callback.
+//
+// Dense depth from outside (the server's TSDF ray-cast for a keyframe, in
+// its frame and VO scale) enters through SetDenseDepth() or a provider
+// callback; the DepthMode says how the tracker combines it with sparse VO
+// depth.
+#pragma once
+
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "tandem/common/camera.h"
+#include "tandem/common/geometry.h"
+#include "tandem/common/image.h"
+#include "tandem/common/io.h"
+#include "tandem/common/status.h"
+#include "tandem/vo/coarse_tracker.h"
+#include "tandem/vo/initializer.h"
+#include "tandem/vo/photometric.h"
+#include "tandem/vo/points.h"
+#include "tandem/vo/window.h"
+
+namespace tandem::vo {
+
+struct VoOptions {
+  TrackerOptions tracker;
+  PointSelectorOptions points;
+  TracerOptions tracer;
+  WindowOptions window;
+  InitializerOptions initializer;
+  DepthMode depth_mode = DepthMode::kSparse;
+  bool real_time = false;        ///< never block the tracker; drop frames when behind
+  int input_queue_capacity = 2;  ///< frames waiting for the tracker
+  bool smooth_input = true;      ///< 3x3 binomial pre-filter (see SmoothBinomial3)
+  /// Keyframe criteria (DSO), in px at 640x480 (scaled with w + h): a new
+  /// keyframe when translation_flow / kf_translation_flow_px + flow /
+  /// kf_flow_px + |log alpha| / kf_log_brightness >= 1, or the residual
+  /// exceeds kf_rmse_factor times the first one against this keyframe.
+  double kf_translation_flow_px = 25.0;
+  double kf_flow_px = 50.0;
+  double kf_log_brightness = 0.5;
+  double kf_rmse_factor = 2.0;
+  /// Tracking loss: no hypothesis converged, or rmse above this factor
+  /// times the first rmse against the keyframe and above lost_min_rmse.
+  double lost_rmse_factor = 4.0;
+  double lost_min_rmse = 25.0;
+  bool verbose = true;  ///< log initialisation, keyframes and resets to stderr
+
+  Status Validate() const;
+};
+
+/// One member of the window, as sent to the server.
+struct WindowMember {
+  int keyframe_id = 0;
+  SE3 T_world_cam;
+  AffineLight light;
+};
+
+/// Emitted after each window change (new keyframe optimized, old ones gone).
+struct KeyframeMessage {
+  int keyframe_id = 0;       ///< the newest keyframe
+  size_t frame_index = 0;
+  double timestamp = 0.0;
+  ImageF image;              ///< its input grey image
+  PinholeCamera camera;
+  SE3 T_world_cam;
+  AffineLight light;
+  double exposure = 0.0;
+  std::vector<WindowMember> window;      ///< all keyframes in the window, oldest first
+  std::vector<int> marginalized_ids;     ///< keyframes that left with this change
+  std::vector<SparseDepthPoint> sparse_depth;  ///< active points seen from the newest keyframe
+};
+
+struct VoStats {
+  size_t frames_in = 0, frames_tracked = 0, frames_dropped = 0;
+  size_t keyframes = 0, resets = 0, init_failures = 0;
+  double tracking_ms_total = 0;  ///< coarse tracking (all hypotheses)
+  double frame_ms_total = 0;     ///< tracker thread per frame (preprocess + track + decide)
+  double ba_ms_total = 0;        ///< Ceres optimize per keyframe
+  double mapping_kf_ms_total = 0;  ///< whole keyframe job (trace, activate, BA, marginalize, reference)
+  double trace_ms_total = 0;
+  size_t trace_jobs = 0;
+};
+
+class VisualOdometry {
+ public:
+  using KeyframeCallback = std::function<void(const KeyframeMessage&)>;
+  /// Called on the mapping thread for a new keyframe; returns a dense depth
+  /// map in its frame and VO scale (or an empty map).
+  using DenseDepthProvider = std::function<DepthMap(const KeyframeMessage&)>;
+
+  static StatusOr<std::unique_ptr<VisualOdometry>> Create(const PinholeCamera& camera, const VoOptions& options,
+                                                          PhotometricCalibration calibration = {});
+  ~VisualOdometry();
+
+  void SetKeyframeCallback(KeyframeCallback cb);
+  void SetDenseDepthProvider(DenseDepthProvider provider);
+  /// Dense depth for a keyframe (e.g. from the server); used when that
+  /// keyframe is or becomes the tracking reference. Thread-safe.
+  void SetDenseDepth(int keyframe_id, DepthMap depth);
+
+  /// Feeds a frame (grey, [0, 255], undistorted, the camera's size).
+  /// `exposure` 0 = unknown. Offline: blocks while the input queue is full.
+  void AddFrame(const ImageF& gray, double timestamp, double exposure = 0.0, size_t index = SIZE_MAX);
+  /// Processes everything queued and stops the threads.
+  void Finish();
+
+  /// Tracked frames with the latest keyframe estimates (valid after Finish;
+  /// a snapshot before).
+  Trajectory FrameTrajectory() const;
+  Trajectory KeyframeTrajectory() const;
+  VoStats stats() const;
+  bool initialized() const;
+
+ private:
+  VisualOdometry();
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace tandem::vo

@@ -1,0 +1,121 @@
+// The sliding window of keyframes and its windowed photometric bundle
+// adjustment (DSO sec. 2.2-2.3), solved with Ceres: keyframe poses
+// (T_world_cam), affine brightness (a, b) and the inverse depths of active
+// points, on Huber-robust residuals of the 8-pixel pattern. Old keyframes
+// leave by marginalization: their residuals (and the points they host) are
+// linearized and Schur-complemented into a Gaussian prior on the remaining
+// keyframes (H, b), applied as one Ceres cost (as in DSO and VINS-Mono).
+#pragma once
+
+#include <array>
+#include <memory>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "tandem/common/geometry.h"
+#include "tandem/common/image.h"
+#include "tandem/common/status.h"
+#include "tandem/vo/frame_pyramid.h"
+#include "tandem/vo/photometric.h"
+#include "tandem/vo/points.h"
+
+namespace tandem::vo {
+
+/// A point whose inverse depth the bundle adjustment estimates.
+struct ActivePoint {
+  float u = 0, v = 0;  ///< host pixel (level 0)
+  std::array<float, kPatternSize> color{};
+  std::array<float, kPatternSize> weight{};
+  double idepth = 1.0;  ///< inverse z-depth in the host (VO scale); Ceres parameter
+  int num_good_residuals = 0;  ///< after the last optimization
+};
+
+struct Keyframe {
+  int id = 0;                ///< keyframe counter (0, 1, ...)
+  size_t frame_index = 0;    ///< index of the frame in the input
+  double timestamp = 0.0;
+  double exposure = 0.0;     ///< 0 = unknown
+  FramePyramid pyramid;      ///< photometrically corrected image pyramid
+  ImageF image;              ///< input grey image (what the server gets)
+  /// Ceres parameter blocks: T_world_cam as (tx, ty, tz, qx, qy, qz, qw) and (a, b).
+  std::array<double, 7> pose{0, 0, 0, 0, 0, 0, 1};
+  std::array<double, 2> light{0, 0};
+  std::vector<ImmaturePoint> immature;
+  std::vector<ActivePoint> points;
+
+  SE3 T_world_cam() const;
+  void SetPose(const SE3& T_world_cam);
+  AffineLight affine() const { return {light[0], light[1]}; }
+};
+
+struct WindowOptions {
+  int max_keyframes = 7;              ///< window size (DSO: 7)
+  int target_active_points = 2000;    ///< active points over the window
+  int max_iterations = 6;             ///< Ceres LM iterations per keyframe
+  double max_solver_time_s = 0.25;    ///< Ceres time limit per optimization
+  double huber_threshold = 9.0;       ///< per pattern pixel (intensity units)
+  double outlier_energy = 12.0 * 12.0 * kPatternSize;  ///< residual block energy above this is dropped
+  double min_points_fraction = 0.05;  ///< keyframes with fewer of their points visible leave
+  double max_brightness_ratio = 0.7;  ///< keyframes whose exp(a) ratio to the newest is below this leave
+  int num_threads = 1;                ///< Ceres threads
+  Status Validate() const;
+};
+
+/// The linear prior of marginalized keyframes on the remaining ones:
+/// E(x) = 0.5 dx^T H dx + b^T dx, dx = [Log(T0^-1 T), a - a0, b - b0] per
+/// keyframe (8 dims each, in `keyframe_ids` order).
+struct MarginalizationPrior {
+  std::vector<int> keyframe_ids;
+  std::vector<SE3> T0;
+  std::vector<AffineLight> light0;
+  Eigen::MatrixXd H;
+  Eigen::VectorXd b;
+  bool empty() const { return keyframe_ids.empty(); }
+};
+
+struct OptimizationStats {
+  int num_points = 0;
+  int num_residuals = 0;
+  int num_outliers_removed = 0;
+  double initial_cost = 0, final_cost = 0;
+  double solve_ms = 0;
+};
+
+/// Owns the keyframes of the window and optimizes them.
+class Window {
+ public:
+  explicit Window(const WindowOptions& options) : options_(options) {}
+  const WindowOptions& options() const { return options_; }
+
+  std::vector<std::unique_ptr<Keyframe>>& keyframes() { return keyframes_; }
+  const std::vector<std::unique_ptr<Keyframe>>& keyframes() const { return keyframes_; }
+  const MarginalizationPrior& prior() const { return prior_; }
+  Keyframe* newest() { return keyframes_.empty() ? nullptr : keyframes_.back().get(); }
+  int num_active_points() const;
+
+  /// Appends a keyframe. The first one also anchors the gauge (a stiff prior
+  /// on its pose and brightness).
+  void Add(std::unique_ptr<Keyframe> keyframe);
+  /// Activates traced immature points of all keyframes (best first, spread
+  /// out in the newest keyframe) until the window holds the target count.
+  int ActivatePoints(const TracerOptions& tracer);
+  /// Runs the bundle adjustment, then drops outlier residuals and points.
+  OptimizationStats Optimize();
+  /// Keyframes to marginalize by DSO's rules (never the newest two): few
+  /// points visible in the newest, large brightness change, else (window
+  /// full) the one with the largest distance score. Indices into keyframes().
+  std::vector<int> SelectForMarginalization() const;
+  /// Marginalizes keyframe `index` with its points into the prior and
+  /// removes it; the removed keyframe is returned.
+  std::unique_ptr<Keyframe> Marginalize(int index);
+  /// Sparse depths of all active points, seen from the newest keyframe.
+  std::vector<struct SparseDepthPoint> DepthsInNewest() const;
+
+ private:
+  WindowOptions options_;
+  std::vector<std::unique_ptr<Keyframe>> keyframes_;
+  MarginalizationPrior prior_;
+};
+
+}  // namespace tandem::vo

@@ -1,0 +1,568 @@
+#include "tandem/vo/visual_odometry.h"
+
+#include <atomic>
+#include <cstdarg>
+#include <chrono>
+#include <condition_variable>
+#include <cstdio>
+#include <map>
+#include <mutex>
+#include <thread>
+
+#include "tandem/vo/bounded_queue.h"
+
+namespace tandem::vo {
+
+Status VoOptions::Validate() const {
+  TANDEM_RETURN_IF_ERROR(tracker.Validate());
+  TANDEM_RETURN_IF_ERROR(points.Validate());
+  TANDEM_RETURN_IF_ERROR(tracer.Validate());
+  TANDEM_RETURN_IF_ERROR(window.Validate());
+  TANDEM_RETURN_IF_ERROR(initializer.Validate());
+  if (input_queue_capacity < 1) return InvalidArgument("input_queue_capacity must be >= 1");
+  if (!(kf_translation_flow_px > 0 && kf_flow_px > 0 && kf_log_brightness > 0))
+    return InvalidArgument("keyframe.* thresholds must be > 0");
+  if (!(kf_rmse_factor > 1)) return InvalidArgument("keyframe.rmse_factor must be > 1");
+  if (!(lost_rmse_factor > 1)) return InvalidArgument("lost_rmse_factor must be > 1");
+  return Status::Ok();
+}
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double MsSince(Clock::time_point t) { return std::chrono::duration<double, std::milli>(Clock::now() - t).count(); }
+
+struct InputFrame {
+  ImageF gray;
+  double timestamp = 0, exposure = 0;
+  size_t index = 0;
+};
+
+/// What the tracker tracks against; built by the mapper.
+struct Reference {
+  int keyframe_id = -1;
+  SE3 T_world_kf;
+  AffineLight light;
+  double exposure = 0;
+  TrackingReference tracking;
+  std::map<int, SE3> keyframe_poses;  // snapshot, to re-express the last frame's pose
+};
+
+struct FrameRecord {
+  size_t index;
+  double timestamp;
+  int ref_id;
+  SE3 T_ref_frame;
+};
+
+enum class JobType { kTrace, kKeyframe, kInit, kReset };
+
+struct MapperJob {
+  JobType type = JobType::kTrace;
+  FramePyramid pyramid;
+  ImageF image;
+  size_t index = 0;
+  double timestamp = 0, exposure = 0;
+  int ref_id = -1;
+  SE3 T_ref_frame;
+  AffineTransfer transfer;  // I_frame ~ alpha I_ref + beta
+  // Initialisation: first frame and result.
+  FramePyramid first_pyramid;
+  ImageF first_image;
+  size_t first_index = 0;
+  double first_timestamp = 0, first_exposure = 0;
+  InitializerResult init;
+};
+
+}  // namespace
+
+struct VisualOdometry::Impl {
+  PinholeCamera camera;
+  VoOptions opt;
+  PhotometricCalibration calib;
+  CoarseTracker tracker{TrackerOptions{}};
+  Window window{WindowOptions{}};
+  std::unique_ptr<Initializer> initializer;
+
+  std::unique_ptr<BoundedQueue<InputFrame>> input;
+  BoundedQueue<MapperJob> jobs{3};
+  std::thread tracker_thread, mapper_thread;
+  std::atomic<int> mapper_pending{0};
+  std::mutex idle_mutex;
+  std::condition_variable idle_cv;
+
+  // Shared state.
+  mutable std::mutex state_mutex;
+  std::shared_ptr<const Reference> reference;
+  std::map<int, SE3> keyframe_poses;
+  std::map<int, double> keyframe_stamps;
+  std::vector<FrameRecord> records;
+  std::map<int, DepthMap> dense_depth;
+  KeyframeCallback keyframe_cb;
+  DenseDepthProvider dense_provider;
+  VoStats stats;
+  bool initialized = false;
+  int next_keyframe_id = 0;
+
+  // Tracker-thread state.
+  bool init_started = false;
+  FramePyramid init_first_pyramid;
+  ImageF init_first_image;
+  size_t init_first_index = 0;
+  double init_first_timestamp = 0, init_first_exposure = 0;
+  std::shared_ptr<const Reference> tracked_ref;
+  SE3 T_last_ref, T_last_prev;
+  AffineTransfer last_transfer;
+  double last_rmse = -1, first_rmse = -1;
+  bool have_last = false;
+
+  void Log(const char* fmt, ...) __attribute__((format(printf, 2, 3))) {
+    if (!opt.verbose) return;
+    va_list args;
+    va_start(args, fmt);
+    std::fprintf(stderr, "[vo] ");
+    std::vfprintf(stderr, fmt, args);
+    std::fprintf(stderr, "\n");
+    va_end(args);
+  }
+
+  void PushJob(MapperJob job, bool must) {
+    ++mapper_pending;
+    bool pushed = true;
+    if (must || !opt.real_time) {
+      jobs.Push(std::move(job));
+    } else {
+      pushed = jobs.TryPush(std::move(job));
+    }
+    if (!pushed) --mapper_pending;
+    if (!opt.real_time) WaitMapperIdle();
+  }
+  void WaitMapperIdle() {
+    std::unique_lock<std::mutex> lock(idle_mutex);
+    idle_cv.wait(lock, [&] { return mapper_pending.load() == 0; });
+  }
+
+  // ---------------- tracking thread ----------------
+  void TrackerLoop() {
+    while (auto f = input->Pop()) ProcessFrame(std::move(*f));
+    jobs.Close();
+  }
+
+  void StartInit(const InputFrame& f, FramePyramid pyr) {
+    initializer->Reset(f.gray);
+    init_first_pyramid = std::move(pyr);
+    init_first_image = f.gray;
+    init_first_index = f.index;
+    init_first_timestamp = f.timestamp;
+    init_first_exposure = f.exposure;
+    init_started = true;
+  }
+
+  void ProcessFrame(InputFrame f) {
+    const auto t0 = Clock::now();
+    ImageF img = calib.Apply(f.gray);
+    if (opt.smooth_input) img = SmoothBinomial3(img);
+    FramePyramid pyr = FramePyramid::Build(img, camera, opt.tracker.pyramid_levels);
+    {
+      std::lock_guard<std::mutex> lock(state_mutex);
+      ++stats.frames_in;
+    }
+    if (!tracked_ref) {
+      std::shared_ptr<const Reference> ref;
+      {
+        std::lock_guard<std::mutex> lock(state_mutex);
+        ref = reference;
+      }
+      if (!ref) {
+        Initialise(f, std::move(pyr));
+        return;
+      }
+      tracked_ref = ref;
+    }
+    // A newer reference from the mapper: re-express the last pose against it.
+    {
+      std::shared_ptr<const Reference> ref;
+      {
+        std::lock_guard<std::mutex> lock(state_mutex);
+        ref = reference;
+      }
+      if (ref && ref != tracked_ref) {
+        auto it = ref->keyframe_poses.find(tracked_ref->keyframe_id);
+        const SE3 T_w_old = it != ref->keyframe_poses.end() ? it->second : tracked_ref->T_world_kf;
+        T_last_ref = ref->T_world_kf.inverse() * T_w_old * T_last_ref;
+        const AffineTransfer to_new = TransferFromTo(tracked_ref->light, tracked_ref->exposure, ref->light, ref->exposure);
+        // frame ~ a_l (old) + b_l, old = (new - b)/a  ->  frame ~ a_l/a new + b_l - a_l b / a
+        last_transfer = {last_transfer.alpha / to_new.alpha,
+                         last_transfer.beta - last_transfer.alpha * to_new.beta / to_new.alpha};
+        tracked_ref = ref;
+        first_rmse = -1;
+        last_rmse = -1;
+      }
+    }
+    const Reference& ref = *tracked_ref;
+    const auto tt = Clock::now();
+    AffineTransfer guess = last_transfer;
+    const TrackResult r = tracker.TrackWithHypotheses(ref.tracking, pyr, MotionHypotheses(T_last_ref, T_last_prev),
+                                                      guess, last_rmse);
+    const double track_ms = MsSince(tt);
+    const bool lost = !r.ok || (first_rmse > 0 && r.rmse > opt.lost_rmse_factor * first_rmse && r.rmse > opt.lost_min_rmse);
+    if (lost) {
+      Log("TRACKING LOST at frame %zu (rmse %.1f, inliers %.0f%%, first rmse %.1f); resetting and re-initialising",
+          f.index, r.rmse, 100 * r.inlier_ratio, first_rmse);
+      if (!opt.real_time) WaitMapperIdle();
+      MapperJob reset;
+      reset.type = JobType::kReset;
+      PushJob(std::move(reset), true);
+      WaitMapperIdle();
+      {
+        std::lock_guard<std::mutex> lock(state_mutex);
+        reference.reset();
+        initialized = false;
+        ++stats.resets;
+      }
+      tracked_ref.reset();
+      have_last = false;
+      init_started = false;
+      StartInit(f, std::move(pyr));
+      return;
+    }
+    if (first_rmse < 0) first_rmse = r.rmse;
+    T_last_prev = r.T_frame_ref * T_last_ref.inverse();
+    T_last_ref = r.T_frame_ref;
+    last_transfer = r.transfer;
+    last_rmse = r.rmse;
+    {
+      std::lock_guard<std::mutex> lock(state_mutex);
+      records.push_back({f.index, f.timestamp, ref.keyframe_id, r.T_frame_ref.inverse()});
+      ++stats.frames_tracked;
+      stats.tracking_ms_total += track_ms;
+    }
+    // Keyframe decision (DSO): optical flow, translation-only flow, brightness change.
+    const double norm = (camera.width + camera.height) / 1120.0;
+    const double score = r.flow_translation_px / (opt.kf_translation_flow_px * norm) +
+                         r.flow_px / (opt.kf_flow_px * norm) + std::abs(std::log(r.transfer.alpha)) / opt.kf_log_brightness;
+    const bool make_kf = score >= 1.0 || r.rmse > opt.kf_rmse_factor * first_rmse;
+    MapperJob job;
+    job.type = make_kf ? JobType::kKeyframe : JobType::kTrace;
+    job.pyramid = std::move(pyr);
+    if (make_kf) job.image = f.gray;
+    job.index = f.index;
+    job.timestamp = f.timestamp;
+    job.exposure = f.exposure;
+    job.ref_id = ref.keyframe_id;
+    job.T_ref_frame = r.T_frame_ref.inverse();
+    job.transfer = r.transfer;
+    {
+      std::lock_guard<std::mutex> lock(state_mutex);
+      stats.frame_ms_total += MsSince(t0);
+    }
+    if (make_kf) {
+      // Real time: a keyframe waits only if the mapper has a free slot.
+      if (opt.real_time && jobs.size() >= 2) return;
+      PushJob(std::move(job), false);
+    } else if (!opt.real_time || jobs.size() == 0) {
+      PushJob(std::move(job), false);
+    }
+  }
+
+  void Initialise(const InputFrame& f, FramePyramid pyr) {
+    if (!init_started) {
+      StartInit(f, std::move(pyr));
+      return;
+    }
+    InitializerResult res;
+    std::string msg;
+    const Initializer::State s = initializer->AddFrame(f.gray, &res, &msg);
+    if (s == Initializer::State::kCollecting) return;
+    if (s == Initializer::State::kFailed) {
+      Log("initialisation failed from frame %zu: %s; retrying from frame %zu", init_first_index, msg.c_str(), f.index);
+      {
+        std::lock_guard<std::mutex> lock(state_mutex);
+        ++stats.init_failures;
+      }
+      StartInit(f, std::move(pyr));
+      return;
+    }
+    Log("initialised from frames %zu and %zu (%zu points)", init_first_index, f.index, res.points.size());
+    MapperJob job;
+    job.type = JobType::kInit;
+    job.pyramid = std::move(pyr);
+    job.image = f.gray;
+    job.index = f.index;
+    job.timestamp = f.timestamp;
+    job.exposure = f.exposure;
+    job.first_pyramid = std::move(init_first_pyramid);
+    job.first_image = std::move(init_first_image);
+    job.first_index = init_first_index;
+    job.first_timestamp = init_first_timestamp;
+    job.first_exposure = init_first_exposure;
+    job.init = std::move(res);
+    init_started = false;
+    PushJob(std::move(job), true);
+    WaitMapperIdle();  // the first reference is needed before tracking
+    std::lock_guard<std::mutex> lock(state_mutex);
+    tracked_ref = reference;
+    T_last_ref = SE3();
+    T_last_prev = SE3();
+    last_transfer = {};
+    first_rmse = last_rmse = -1;
+    if (tracked_ref) {
+      records.push_back({init_first_index, init_first_timestamp, tracked_ref->keyframe_id - 1, SE3()});
+      records.push_back({f.index, f.timestamp, tracked_ref->keyframe_id, SE3()});
+      stats.frames_tracked += 2;
+    }
+  }
+
+  // ---------------- mapping thread ----------------
+  void MapperLoop() {
+    while (auto job = jobs.Pop()) {
+      switch (job->type) {
+        case JobType::kTrace: TraceJob(*job); break;
+        case JobType::kKeyframe: KeyframeJob(*job); break;
+        case JobType::kInit: InitJob(*job); break;
+        case JobType::kReset: window = Window(opt.window); break;
+      }
+      {
+        std::lock_guard<std::mutex> lock(idle_mutex);
+        --mapper_pending;
+      }
+      idle_cv.notify_all();
+    }
+  }
+
+  SE3 WorldPoseOf(const MapperJob& job) {
+    for (auto& kf : window.keyframes())
+      if (kf->id == job.ref_id) return kf->T_world_cam() * job.T_ref_frame;
+    std::lock_guard<std::mutex> lock(state_mutex);
+    auto it = keyframe_poses.find(job.ref_id);
+    return (it != keyframe_poses.end() ? it->second : SE3()) * job.T_ref_frame;
+  }
+  AffineLight LightOf(const MapperJob& job) {
+    AffineLight ref;
+    double ref_exp = 0;
+    for (auto& kf : window.keyframes())
+      if (kf->id == job.ref_id) {
+        ref = kf->affine();
+        ref_exp = kf->exposure;
+      }
+    const double ratio = (ref_exp > 0 && job.exposure > 0) ? job.exposure / ref_exp : 1.0;
+    return {ref.a + std::log(job.transfer.alpha / ratio), job.transfer.beta + job.transfer.alpha * ref.b};
+  }
+
+  void TraceAll(const FramePyramid& pyr, const SE3& T_world_frame, const AffineLight& light, double exposure) {
+    const SE3 T_fw = T_world_frame.inverse();
+    for (auto& kf : window.keyframes()) {
+      const SE3 T_fh = T_fw * kf->T_world_cam();
+      const AffineTransfer tr = TransferFromTo(kf->affine(), kf->exposure, light, exposure);
+      for (ImmaturePoint& p : kf->immature) TracePoint(&p, camera, pyr, T_fh, tr, opt.tracer);
+    }
+  }
+
+  void TraceJob(const MapperJob& job) {
+    if (window.keyframes().empty()) return;
+    const auto t0 = Clock::now();
+    TraceAll(job.pyramid, WorldPoseOf(job), LightOf(job), job.exposure);
+    std::lock_guard<std::mutex> lock(state_mutex);
+    stats.trace_ms_total += MsSince(t0);
+    ++stats.trace_jobs;
+  }
+
+  std::unique_ptr<Keyframe> MakeKeyframe(const FramePyramid& pyr, const ImageF& image, size_t index, double stamp,
+                                         double exposure, const SE3& T_world_cam, const AffineLight& light) {
+    auto kf = std::make_unique<Keyframe>();
+    {
+      std::lock_guard<std::mutex> lock(state_mutex);
+      kf->id = next_keyframe_id++;
+    }
+    kf->frame_index = index;
+    kf->timestamp = stamp;
+    kf->exposure = exposure;
+    kf->pyramid = pyr;
+    kf->image = image;
+    kf->SetPose(T_world_cam);
+    kf->light = {light.a, light.b};
+    for (const Eigen::Vector2f& p : SelectPoints(kf->pyramid, opt.points)) {
+      ImmaturePoint ip;
+      if (ip.Init(kf->pyramid, p.x(), p.y())) kf->immature.push_back(ip);
+    }
+    return kf;
+  }
+
+  void InitJob(const MapperJob& job) {
+    window = Window(opt.window);
+    auto kf0 = MakeKeyframe(job.first_pyramid, job.first_image, job.first_index, job.first_timestamp,
+                            job.first_exposure, SE3(), {});
+    auto kf1 = MakeKeyframe(job.pyramid, job.image, job.index, job.timestamp, job.exposure, job.init.T_cur_first.inverse(), {});
+    // The triangulated corners become traced points with a tight interval.
+    for (const auto& p : job.init.points) {
+      ImmaturePoint ip;
+      if (!ip.Init(kf0->pyramid, std::round(p.u), std::round(p.v))) continue;
+      ip.idepth_min = 0.95f / p.depth;
+      ip.idepth_max = 1.05f / p.depth;
+      ip.status = TraceStatus::kGood;
+      ip.quality = 10;
+      ip.interval_px = 1;
+      ip.num_good_traces = 1;
+      kf0->immature.push_back(ip);
+    }
+    const SE3 T_10 = job.init.T_cur_first;
+    for (ImmaturePoint& p : kf0->immature)
+      if (p.status == TraceStatus::kUninitialized) TracePoint(&p, camera, kf1->pyramid, T_10, {}, opt.tracer);
+    window.Add(std::move(kf0));
+    window.Add(std::move(kf1));
+    FinishKeyframe(Clock::now(), {});
+  }
+
+  void KeyframeJob(const MapperJob& job) {
+    if (window.keyframes().empty()) return;
+    const auto t0 = Clock::now();
+    const SE3 T_wf = WorldPoseOf(job);
+    const AffineLight light = LightOf(job);
+    TraceAll(job.pyramid, T_wf, light, job.exposure);
+    window.Add(MakeKeyframe(job.pyramid, job.image, job.index, job.timestamp, job.exposure, T_wf, light));
+    FinishKeyframe(t0, {});
+  }
+
+  void FinishKeyframe(Clock::time_point t0, std::vector<int> marginalized) {
+    window.ActivatePoints(opt.tracer);
+    const OptimizationStats os = window.Optimize();
+    for (int idx : [&] { auto v = window.SelectForMarginalization(); std::reverse(v.begin(), v.end()); return v; }()) {
+      const int id = window.keyframes()[idx]->id;
+      window.Marginalize(idx);
+      marginalized.push_back(id);
+    }
+    Keyframe& newest = *window.newest();
+    KeyframeMessage msg;
+    msg.keyframe_id = newest.id;
+    msg.frame_index = newest.frame_index;
+    msg.timestamp = newest.timestamp;
+    msg.image = newest.image;
+    msg.camera = camera;
+    msg.T_world_cam = newest.T_world_cam();
+    msg.light = newest.affine();
+    msg.exposure = newest.exposure;
+    for (auto& kf : window.keyframes()) msg.window.push_back({kf->id, kf->T_world_cam(), kf->affine()});
+    msg.marginalized_ids = marginalized;
+    msg.sparse_depth = window.DepthsInNewest();
+    // The new tracking reference: sparse depth first, dense elsewhere.
+    DepthMap dense;
+    DenseDepthProvider provider;
+    {
+      std::lock_guard<std::mutex> lock(state_mutex);
+      provider = dense_provider;
+      auto it = dense_depth.find(newest.id);
+      if (it != dense_depth.end()) dense = it->second;
+    }
+    if (opt.depth_mode != DepthMode::kSparse && dense.empty() && provider) dense = provider(msg);
+    auto ref = std::make_shared<Reference>();
+    ref->keyframe_id = newest.id;
+    ref->T_world_kf = newest.T_world_cam();
+    ref->light = newest.affine();
+    ref->exposure = newest.exposure;
+    ref->tracking = TrackingReference::Build(
+        newest.pyramid, MakeDepthBuffer(camera.width, camera.height, msg.sparse_depth, dense, opt.depth_mode), opt.tracker);
+    KeyframeCallback cb;
+    {
+      std::lock_guard<std::mutex> lock(state_mutex);
+      for (auto& kf : window.keyframes()) {
+        keyframe_poses[kf->id] = kf->T_world_cam();
+        keyframe_stamps[kf->id] = kf->timestamp;
+      }
+      ref->keyframe_poses = keyframe_poses;
+      reference = ref;
+      initialized = true;
+      ++stats.keyframes;
+      stats.ba_ms_total += os.solve_ms;
+      stats.mapping_kf_ms_total += MsSince(t0);
+      cb = keyframe_cb;
+    }
+    if (opt.verbose)
+      Log("keyframe %d (frame %zu): %d points, %d residuals, %d outliers, cost %.3g -> %.3g, BA %.0f ms, window %zu",
+          newest.id, newest.frame_index, os.num_points, os.num_residuals, os.num_outliers_removed, os.initial_cost,
+          os.final_cost, os.solve_ms, window.keyframes().size());
+    if (cb) cb(msg);
+  }
+};
+
+VisualOdometry::VisualOdometry() : impl_(new Impl) {}
+
+VisualOdometry::~VisualOdometry() { Finish(); }
+
+StatusOr<std::unique_ptr<VisualOdometry>> VisualOdometry::Create(const PinholeCamera& camera, const VoOptions& options,
+                                                                 PhotometricCalibration calibration) {
+  TANDEM_RETURN_IF_ERROR(camera.Validate());
+  TANDEM_RETURN_IF_ERROR(options.Validate());
+  std::unique_ptr<VisualOdometry> vo(new VisualOdometry());
+  Impl& s = *vo->impl_;
+  s.camera = camera;
+  s.opt = options;
+  s.calib = std::move(calibration);
+  s.tracker = CoarseTracker(options.tracker);
+  s.window = Window(options.window);
+  s.initializer = std::make_unique<Initializer>(camera, options.initializer);
+  s.input = std::make_unique<BoundedQueue<InputFrame>>(size_t(options.input_queue_capacity));
+  s.tracker_thread = std::thread([&s] { s.TrackerLoop(); });
+  s.mapper_thread = std::thread([&s] { s.MapperLoop(); });
+  return vo;
+}
+
+void VisualOdometry::SetKeyframeCallback(KeyframeCallback cb) {
+  std::lock_guard<std::mutex> lock(impl_->state_mutex);
+  impl_->keyframe_cb = std::move(cb);
+}
+void VisualOdometry::SetDenseDepthProvider(DenseDepthProvider provider) {
+  std::lock_guard<std::mutex> lock(impl_->state_mutex);
+  impl_->dense_provider = std::move(provider);
+}
+void VisualOdometry::SetDenseDepth(int keyframe_id, DepthMap depth) {
+  std::lock_guard<std::mutex> lock(impl_->state_mutex);
+  impl_->dense_depth[keyframe_id] = std::move(depth);
+}
+
+void VisualOdometry::AddFrame(const ImageF& gray, double timestamp, double exposure, size_t index) {
+  InputFrame f{gray, timestamp, exposure, index == SIZE_MAX ? impl_->stats.frames_in : index};
+  if (impl_->opt.real_time) {
+    const int dropped = impl_->input->PushDropOldest(std::move(f));
+    std::lock_guard<std::mutex> lock(impl_->state_mutex);
+    impl_->stats.frames_dropped += size_t(dropped);
+  } else {
+    impl_->input->Push(std::move(f));
+  }
+}
+
+void VisualOdometry::Finish() {
+  if (!impl_->tracker_thread.joinable()) return;
+  impl_->input->Close();
+  impl_->tracker_thread.join();
+  impl_->mapper_thread.join();
+}
+
+Trajectory VisualOdometry::FrameTrajectory() const {
+  std::lock_guard<std::mutex> lock(impl_->state_mutex);
+  Trajectory t;
+  for (const FrameRecord& r : impl_->records) {
+    auto it = impl_->keyframe_poses.find(r.ref_id);
+    if (it == impl_->keyframe_poses.end()) continue;
+    t.push_back({r.timestamp, it->second * r.T_ref_frame});
+  }
+  return t;
+}
+
+Trajectory VisualOdometry::KeyframeTrajectory() const {
+  std::lock_guard<std::mutex> lock(impl_->state_mutex);
+  Trajectory t;
+  for (const auto& [id, T] : impl_->keyframe_poses) t.push_back({impl_->keyframe_stamps.at(id), T});
+  return t;
+}
+
+VoStats VisualOdometry::stats() const {
+  std::lock_guard<std::mutex> lock(impl_->state_mutex);
+  return impl_->stats;
+}
+
+bool VisualOdometry::initialized() const {
+  std::lock_guard<std::mutex> lock(impl_->state_mutex);
+  return impl_->initialized;
+}
+
+}  // namespace tandem::vo

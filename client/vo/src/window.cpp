@@ -1,0 +1,566 @@
+#include "tandem/vo/window.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <map>
+
+#include <ceres/ceres.h>
+#include <Eigen/Eigenvalues>
+
+#include "tandem/vo/coarse_tracker.h"
+
+namespace tandem::vo {
+
+SE3 Keyframe::T_world_cam() const {
+  return SE3(Eigen::Quaterniond(pose[6], pose[3], pose[4], pose[5]), Vec3(pose[0], pose[1], pose[2]));
+}
+
+void Keyframe::SetPose(const SE3& T) {
+  const Eigen::Quaterniond& q = T.quaternion();
+  pose = {T.translation().x(), T.translation().y(), T.translation().z(), q.x(), q.y(), q.z(), q.w()};
+}
+
+Status WindowOptions::Validate() const {
+  if (max_keyframes < 3 || max_keyframes > 12) return InvalidArgument("window.max_keyframes must lie in [3, 12]");
+  if (target_active_points < 50) return InvalidArgument("window.target_active_points must be >= 50");
+  if (max_iterations < 1) return InvalidArgument("window.max_iterations must be >= 1");
+  if (!(max_solver_time_s > 0)) return InvalidArgument("window.max_solver_time_s must be > 0");
+  if (!(huber_threshold > 0)) return InvalidArgument("window.huber_threshold must be > 0");
+  if (!(outlier_energy > 0)) return InvalidArgument("window.outlier_energy must be > 0");
+  if (!(min_points_fraction >= 0 && min_points_fraction < 1)) return InvalidArgument("window.min_points_fraction must lie in [0, 1)");
+  if (!(max_brightness_ratio > 0 && max_brightness_ratio <= 1)) return InvalidArgument("window.max_brightness_ratio must lie in (0, 1]");
+  if (num_threads < 1) return InvalidArgument("window.num_threads must be >= 1");
+  return Status::Ok();
+}
+
+namespace {
+
+constexpr double kAnchorWeight = 1e8;
+
+SE3 PoseFromParams(const double* p) {
+  return SE3(Eigen::Quaterniond(p[6], p[3], p[4], p[5]), Vec3(p[0], p[1], p[2]));
+}
+void PoseToParams(const SE3& T, double* p) {
+  const Eigen::Quaterniond& q = T.quaternion();
+  p[0] = T.translation().x(); p[1] = T.translation().y(); p[2] = T.translation().z();
+  p[3] = q.x(); p[4] = q.y(); p[5] = q.z(); p[6] = q.w();
+}
+
+/// T_world_cam in 7 ambient numbers, perturbed on the right: T Exp(delta).
+/// Cost functions write the tangent Jacobian into the first six ambient
+/// columns, so the Plus Jacobian is [I; 0] (the VINS-Mono convention).
+class SE3Manifold : public ceres::Manifold {
+ public:
+  int AmbientSize() const override { return 7; }
+  int TangentSize() const override { return 6; }
+  bool Plus(const double* x, const double* delta, double* x_plus_delta) const override {
+    PoseToParams(PoseFromParams(x) * SE3::Exp(Eigen::Map<const Vec6>(delta)), x_plus_delta);
+    return true;
+  }
+  bool PlusJacobian(const double*, double* jacobian) const override {
+    Eigen::Map<Eigen::Matrix<double, 7, 6, Eigen::RowMajor>> J(jacobian);
+    J.setZero();
+    J.topRows<6>().setIdentity();
+    return true;
+  }
+  bool Minus(const double* y, const double* x, double* y_minus_x) const override {
+    Eigen::Map<Vec6> out(y_minus_x);
+    out = (PoseFromParams(x).inverse() * PoseFromParams(y)).Log();
+    return true;
+  }
+  bool MinusJacobian(const double*, double* jacobian) const override {
+    Eigen::Map<Eigen::Matrix<double, 6, 7, Eigen::RowMajor>> J(jacobian);
+    J.setZero();
+    J.leftCols<6>().setIdentity();
+    return true;
+  }
+};
+
+/// Photometric residuals of one point's pattern in one target keyframe.
+/// Parameters: host pose (7), target pose (7), host light (2), target
+/// light (2), inverse depth (1).
+class PhotometricCost : public ceres::SizedCostFunction<kPatternSize, 7, 7, 2, 2, 1> {
+ public:
+  PhotometricCost(const ActivePoint& p, const Keyframe& host, const Keyframe& target, double oob_residual)
+      : point_(p), target_(target), oob_(oob_residual) {
+    const PinholeCamera& c = host.pyramid.camera[0];
+    ray_ = Vec3((p.u - c.cx) / c.fx, (p.v - c.cy) / c.fy, 1.0);
+    exposure_ratio_ = (host.exposure > 0 && target.exposure > 0) ? target.exposure / host.exposure : 1.0;
+    for (int i = 0; i < kPatternSize; ++i) sqrt_weight_[i] = std::sqrt(p.weight[i]);
+  }
+
+  bool Evaluate(double const* const* params, double* residuals, double** jacobians) const override {
+    const SE3 T_wh = PoseFromParams(params[0]), T_wt = PoseFromParams(params[1]);
+    const double ah = params[2][0], bh = params[2][1], at = params[3][0], bt = params[3][1];
+    const double rho = params[4][0];
+    const SE3 T_th = T_wt.inverse() * T_wh;
+    const Mat3 R = T_th.rotation();
+    const Vec3 p_h = ray_ / rho;
+    const Vec3 p_t = R * p_h + T_th.translation();
+    const PinholeCamera& c = target_.pyramid.camera[0];
+    const double Z = p_t.z();
+    const double u = c.fx * p_t.x() / Z + c.cx, v = c.fy * p_t.y() / Z + c.cy;
+    const int W = c.width, H = c.height;
+    const bool inside = rho > 0 && Z > 1e-3 && u > 4 && v > 4 && u < W - 5 && v < H - 5;
+    if (!inside) {
+      for (int i = 0; i < kPatternSize; ++i) residuals[i] = oob_;
+      if (jacobians)
+        for (int k = 0; k < 5; ++k)
+          if (jacobians[k]) std::fill(jacobians[k], jacobians[k] + kPatternSize * parameter_block_sizes()[k], 0.0);
+      return true;
+    }
+    const double alpha = std::exp(at - ah) * exposure_ratio_;
+    Eigen::Matrix<double, 2, 3> du_dp;
+    du_dp << c.fx / Z, 0, -c.fx * p_t.x() / (Z * Z), 0, c.fy / Z, -c.fy * p_t.y() / (Z * Z);
+    Eigen::Matrix<double, 3, 6> dp_dt, dp_dh;
+    dp_dt << -Mat3::Identity(), Hat(p_t);
+    dp_dh << R, -R * Hat(p_h);
+    const Vec3 dp_drho = R * (-ray_ / (rho * rho));
+    for (int i = 0; i < kPatternSize; ++i) {
+      const Sample3 s = SampleWithGradient(target_.pyramid, 0, float(u + kPattern[i][0]), float(v + kPattern[i][1]));
+      const double hc = point_.color[i] - bh;
+      const double sw = sqrt_weight_[i];
+      residuals[i] = sw * (s.value - alpha * hc - bt);
+      if (!jacobians) continue;
+      const Eigen::RowVector3d dr_dp = Eigen::RowVector2d(s.gx, s.gy) * du_dp;
+      if (jacobians[0]) {
+        Eigen::Map<Eigen::Matrix<double, 1, 7>> J(jacobians[0] + 7 * i);
+        J.head<6>() = sw * dr_dp * dp_dh;
+        J[6] = 0;
+      }
+      if (jacobians[1]) {
+        Eigen::Map<Eigen::Matrix<double, 1, 7>> J(jacobians[1] + 7 * i);
+        J.head<6>() = sw * dr_dp * dp_dt;
+        J[6] = 0;
+      }
+      if (jacobians[2]) {
+        jacobians[2][2 * i] = sw * alpha * hc;
+        jacobians[2][2 * i + 1] = sw * alpha;
+      }
+      if (jacobians[3]) {
+        jacobians[3][2 * i] = -sw * alpha * hc;
+        jacobians[3][2 * i + 1] = -sw;
+      }
+      if (jacobians[4]) jacobians[4][i] = sw * dr_dp.dot(dp_drho);
+    }
+    return true;
+  }
+
+ private:
+  const ActivePoint& point_;
+  const Keyframe& target_;
+  double oob_;
+  Vec3 ray_;
+  double exposure_ratio_ = 1.0;
+  std::array<double, kPatternSize> sqrt_weight_{};
+};
+
+/// The marginalization prior as a cost: r = S^1/2 V^T dx + S^-1/2 V^T b.
+class PriorCost : public ceres::CostFunction {
+ public:
+  explicit PriorCost(const MarginalizationPrior& prior) : prior_(prior) {
+    const int n = int(prior.b.size());
+    Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(0.5 * (prior.H + prior.H.transpose()));
+    const Eigen::VectorXd s = es.eigenvalues();
+    const double eps = std::max(1e-8, 1e-12 * s.maxCoeff());
+    std::vector<int> keep;
+    for (int i = 0; i < n; ++i)
+      if (s[i] > eps) keep.push_back(i);
+    J_.resize(int(keep.size()), n);
+    r0_.resize(int(keep.size()));
+    for (size_t k = 0; k < keep.size(); ++k) {
+      const int i = keep[k];
+      J_.row(int(k)) = std::sqrt(s[i]) * es.eigenvectors().col(i).transpose();
+      r0_[int(k)] = es.eigenvectors().col(i).dot(prior.b) / std::sqrt(s[i]);
+    }
+    set_num_residuals(int(keep.size()));
+    for (size_t k = 0; k < prior.keyframe_ids.size(); ++k) {
+      mutable_parameter_block_sizes()->push_back(7);
+      mutable_parameter_block_sizes()->push_back(2);
+    }
+  }
+  bool Evaluate(double const* const* params, double* residuals, double** jacobians) const override {
+    const int nk = int(prior_.keyframe_ids.size());
+    Eigen::VectorXd dx(8 * nk);
+    for (int k = 0; k < nk; ++k) {
+      dx.segment<6>(8 * k) = (prior_.T0[k].inverse() * PoseFromParams(params[2 * k])).Log();
+      dx[8 * k + 6] = params[2 * k + 1][0] - prior_.light0[k].a;
+      dx[8 * k + 7] = params[2 * k + 1][1] - prior_.light0[k].b;
+    }
+    Eigen::Map<Eigen::VectorXd>(residuals, num_residuals()) = J_ * dx + r0_;
+    if (!jacobians) return true;
+    const int m = num_residuals();
+    for (int k = 0; k < nk; ++k) {
+      if (jacobians[2 * k]) {
+        Eigen::Map<Eigen::Matrix<double, Eigen::Dynamic, 7, Eigen::RowMajor>> J(jacobians[2 * k], m, 7);
+        J.leftCols<6>() = J_.middleCols<6>(8 * k);
+        J.col(6).setZero();
+      }
+      if (jacobians[2 * k + 1]) {
+        Eigen::Map<Eigen::Matrix<double, Eigen::Dynamic, 2, Eigen::RowMajor>> J(jacobians[2 * k + 1], m, 2);
+        J = J_.middleCols<2>(8 * k + 6);
+      }
+    }
+    return true;
+  }
+
+ private:
+  const MarginalizationPrior& prior_;
+  Eigen::MatrixXd J_;
+  Eigen::VectorXd r0_;
+};
+
+bool ProjectsInto(const ActivePoint& p, const Keyframe& host, const Keyframe& target, const SE3& T_th,
+                  Eigen::Vector2d* uv, double* depth) {
+  const PinholeCamera& c = host.pyramid.camera[0];
+  const Vec3 ph((p.u - c.cx) / c.fx / p.idepth, (p.v - c.cy) / c.fy / p.idepth, 1.0 / p.idepth);
+  const Vec3 pt = T_th * ph;
+  if (pt.z() <= 1e-3) return false;
+  *uv = c.Project(pt);
+  *depth = pt.z();
+  return uv->x() > 4 && uv->y() > 4 && uv->x() < c.width - 5 && uv->y() < c.height - 5;
+}
+
+}  // namespace
+
+int Window::num_active_points() const {
+  int n = 0;
+  for (const auto& kf : keyframes_) n += int(kf->points.size());
+  return n;
+}
+
+void Window::Add(std::unique_ptr<Keyframe> kf) {
+  if (keyframes_.empty() && prior_.empty()) {
+    // Gauge anchor: the first keyframe's pose and brightness, kept by a stiff prior
+    // that marginalization carries over to the remaining keyframes.
+    prior_.keyframe_ids = {kf->id};
+    prior_.T0 = {kf->T_world_cam()};
+    prior_.light0 = {kf->affine()};
+    prior_.H = Eigen::MatrixXd::Identity(8, 8) * kAnchorWeight;
+    prior_.b = Eigen::VectorXd::Zero(8);
+  }
+  keyframes_.push_back(std::move(kf));
+}
+
+int Window::ActivatePoints(const TracerOptions& tracer) {
+  if (keyframes_.empty()) return 0;
+  const int want = options_.target_active_points - num_active_points();
+  if (want <= 0) return 0;
+  const Keyframe& newest = *keyframes_.back();
+  const PinholeCamera& c = newest.pyramid.camera[0];
+  // Occupancy of the newest keyframe in cells, so that new points fill gaps.
+  const int cell = std::max(4, int(std::sqrt(double(c.width) * c.height / options_.target_active_points)));
+  const int cw = c.width / cell + 1, ch = c.height / cell + 1;
+  std::vector<uint8_t> occupied(size_t(cw) * ch, 0);
+  for (const SparseDepthPoint& p : DepthsInNewest()) occupied[size_t(int(p.v) / cell) * cw + int(p.u) / cell] = 1;
+  struct Candidate {
+    Keyframe* kf;
+    size_t index;
+    float score;
+    int cell;
+  };
+  std::vector<Candidate> cands;
+  for (auto& kf : keyframes_) {
+    const SE3 T_nh = newest.T_world_cam().inverse() * kf->T_world_cam();
+    for (size_t i = 0; i < kf->immature.size(); ++i) {
+      const ImmaturePoint& ip = kf->immature[i];
+      if (!ip.CanActivate(tracer)) continue;
+      ActivePoint tmp;
+      tmp.u = ip.u;
+      tmp.v = ip.v;
+      tmp.idepth = ip.idepth();
+      Eigen::Vector2d uv;
+      double d;
+      if (kf.get() != &newest && !ProjectsInto(tmp, *kf, newest, T_nh, &uv, &d)) continue;
+      if (kf.get() == &newest) uv = {ip.u, ip.v};
+      cands.push_back({kf.get(), i, ip.interval_px, int(uv.y()) / cell * cw + int(uv.x()) / cell});
+    }
+  }
+  std::sort(cands.begin(), cands.end(), [](const Candidate& a, const Candidate& b) { return a.score < b.score; });
+  int added = 0;
+  std::vector<std::vector<size_t>> taken(keyframes_.size());
+  for (const Candidate& cd : cands) {
+    if (added >= want) break;
+    if (cd.cell < 0 || cd.cell >= int(occupied.size()) || occupied[cd.cell]) continue;
+    occupied[cd.cell] = 1;
+    const ImmaturePoint& ip = cd.kf->immature[cd.index];
+    ActivePoint ap;
+    ap.u = ip.u;
+    ap.v = ip.v;
+    ap.color = ip.color;
+    ap.weight = ip.weight;
+    ap.idepth = std::max(1e-3f, ip.idepth());
+    cd.kf->points.push_back(ap);
+    cd.kf->immature[cd.index].status = TraceStatus::kOutlier;  // consumed
+    ++added;
+  }
+  for (auto& kf : keyframes_) {
+    auto& im = kf->immature;
+    im.erase(std::remove_if(im.begin(), im.end(),
+                            [](const ImmaturePoint& p) {
+                              return p.status == TraceStatus::kOutlier || p.status == TraceStatus::kOutOfBounds;
+                            }),
+             im.end());
+  }
+  return added;
+}
+
+OptimizationStats Window::Optimize() {
+  OptimizationStats st;
+  if (keyframes_.size() < 2) return st;
+  const auto t0 = std::chrono::steady_clock::now();
+  ceres::Problem::Options po;
+  po.cost_function_ownership = ceres::TAKE_OWNERSHIP;
+  po.loss_function_ownership = ceres::TAKE_OWNERSHIP;
+  po.manifold_ownership = ceres::TAKE_OWNERSHIP;
+  ceres::Problem problem(po);
+  for (auto& kf : keyframes_) {
+    problem.AddParameterBlock(kf->pose.data(), 7, new SE3Manifold);
+    problem.AddParameterBlock(kf->light.data(), 2);
+  }
+  const double huber_block = options_.huber_threshold * std::sqrt(double(kPatternSize));
+  struct Res {
+    ceres::ResidualBlockId id;
+    ActivePoint* point;
+  };
+  std::vector<Res> residuals;
+  for (auto& host : keyframes_) {
+    for (ActivePoint& p : host->points) {
+      bool any = false;
+      for (auto& target : keyframes_) {
+        if (target == host) continue;
+        const SE3 T_th = target->T_world_cam().inverse() * host->T_world_cam();
+        Eigen::Vector2d uv;
+        double d;
+        if (!ProjectsInto(p, *host, *target, T_th, &uv, &d)) continue;
+        auto* cost = new PhotometricCost(p, *host, *target, options_.huber_threshold * 3);
+        residuals.push_back({problem.AddResidualBlock(cost, new ceres::HuberLoss(huber_block), host->pose.data(),
+                                                      target->pose.data(), host->light.data(), target->light.data(),
+                                                      &p.idepth),
+                             &p});
+        any = true;
+      }
+      if (any) {
+        problem.SetParameterLowerBound(&p.idepth, 0, 1e-4);
+        ++st.num_points;
+      }
+    }
+  }
+  st.num_residuals = int(residuals.size());
+  std::vector<double*> prior_blocks;
+  std::map<int, Keyframe*> by_id;
+  for (auto& kf : keyframes_) by_id[kf->id] = kf.get();
+  if (!prior_.empty()) {
+    for (int id : prior_.keyframe_ids) {
+      prior_blocks.push_back(by_id.at(id)->pose.data());
+      prior_blocks.push_back(by_id.at(id)->light.data());
+    }
+    problem.AddResidualBlock(new PriorCost(prior_), nullptr, prior_blocks);
+  }
+  ceres::Solver::Options so;
+  so.linear_solver_type = ceres::DENSE_SCHUR;
+  so.max_num_iterations = options_.max_iterations;
+  so.max_solver_time_in_seconds = options_.max_solver_time_s;
+  so.num_threads = options_.num_threads;
+  so.minimizer_progress_to_stdout = false;
+  so.logging_type = ceres::SILENT;
+  ceres::Solver::Summary summary;
+  ceres::Solve(so, &problem, &summary);
+  st.initial_cost = summary.initial_cost;
+  st.final_cost = summary.final_cost;
+  // Outlier rejection: residual blocks above the energy threshold, then points without residuals.
+  for (auto& kf : keyframes_)
+    for (ActivePoint& p : kf->points) p.num_good_residuals = 0;
+  for (const Res& r : residuals) {
+    double cost = 0;
+    problem.EvaluateResidualBlock(r.id, /*apply_loss_function=*/false, &cost, nullptr, nullptr);
+    if (2 * cost > options_.outlier_energy) {
+      ++st.num_outliers_removed;
+    } else {
+      r.point->num_good_residuals++;
+    }
+  }
+  for (auto& kf : keyframes_) {
+    auto& pts = kf->points;
+    pts.erase(std::remove_if(pts.begin(), pts.end(),
+                             [&](const ActivePoint& p) {
+                               // Points new to the window (no target yet) stay.
+                               return p.idepth <= 1e-4 || (p.num_good_residuals == 0 && kf.get() != keyframes_.back().get());
+                             }),
+              pts.end());
+  }
+  st.solve_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  return st;
+}
+
+std::vector<int> Window::SelectForMarginalization() const {
+  std::vector<int> out;
+  const int n = int(keyframes_.size());
+  if (n < 3) return out;
+  const Keyframe& newest = *keyframes_.back();
+  const SE3 T_nw = newest.T_world_cam().inverse();
+  for (int i = 0; i + 2 < n; ++i) {
+    const Keyframe& kf = *keyframes_[i];
+    const SE3 T_nh = T_nw * kf.T_world_cam();
+    int visible = 0;
+    for (const ActivePoint& p : kf.points) {
+      Eigen::Vector2d uv;
+      double d;
+      if (ProjectsInto(p, kf, newest, T_nh, &uv, &d)) ++visible;
+    }
+    const double frac = kf.points.empty() ? 0.0 : double(visible) / kf.points.size();
+    const double ratio = std::exp(-std::abs(newest.light[0] - kf.light[0]));
+    if (frac < options_.min_points_fraction || ratio < options_.max_brightness_ratio) out.push_back(i);
+  }
+  if (n - int(out.size()) > options_.max_keyframes - 1) {
+    // DSO's distance score: far from the newest, close to the others.
+    double best = -1;
+    int best_i = -1;
+    for (int i = 0; i + 2 < n; ++i) {
+      if (std::find(out.begin(), out.end(), i) != out.end()) continue;
+      const Vec3 ci = keyframes_[i]->T_world_cam().translation();
+      double s = 0;
+      for (int j = 0; j + 1 < n; ++j) {
+        if (j == i) continue;
+        s += 1.0 / ((ci - keyframes_[j]->T_world_cam().translation()).norm() + 1e-5);
+      }
+      s *= std::sqrt((ci - newest.T_world_cam().translation()).norm());
+      if (s > best) {
+        best = s;
+        best_i = i;
+      }
+    }
+    if (best_i >= 0) out.push_back(best_i);
+  }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+std::unique_ptr<Keyframe> Window::Marginalize(int index) {
+  Keyframe* m = keyframes_[index].get();
+  // Variable layout: 8 per keyframe (pose tangent, a, b), the marginalized one included.
+  std::map<int, int> slot;
+  for (size_t i = 0; i < keyframes_.size(); ++i) slot[keyframes_[i]->id] = int(i);
+  const int nf = int(keyframes_.size());
+  Eigen::MatrixXd H = Eigen::MatrixXd::Zero(8 * nf, 8 * nf);
+  Eigen::VectorXd b = Eigen::VectorXd::Zero(8 * nf);
+  // Existing prior, its gradient moved to the current estimate.
+  if (!prior_.empty()) {
+    const int np = int(prior_.keyframe_ids.size());
+    Eigen::VectorXd dx(8 * np);
+    for (int k = 0; k < np; ++k) {
+      const Keyframe* kf = keyframes_[slot.at(prior_.keyframe_ids[k])].get();
+      dx.segment<6>(8 * k) = (prior_.T0[k].inverse() * kf->T_world_cam()).Log();
+      dx[8 * k + 6] = kf->light[0] - prior_.light0[k].a;
+      dx[8 * k + 7] = kf->light[1] - prior_.light0[k].b;
+    }
+    const Eigen::VectorXd g = prior_.b + prior_.H * dx;
+    for (int k = 0; k < np; ++k) {
+      const int sk = slot.at(prior_.keyframe_ids[k]);
+      b.segment<8>(8 * sk) += g.segment<8>(8 * k);
+      for (int l = 0; l < np; ++l)
+        H.block<8, 8>(8 * sk, 8 * slot.at(prior_.keyframe_ids[l])) += prior_.H.block<8, 8>(8 * k, 8 * l);
+    }
+  }
+  // Residuals of the points hosted by m; each point is Schur-complemented out at once.
+  const double huber_block = options_.huber_threshold * std::sqrt(double(kPatternSize));
+  ceres::HuberLoss loss(huber_block);
+  for (ActivePoint& p : m->points) {
+    Eigen::VectorXd Hfp = Eigen::VectorXd::Zero(8 * nf);
+    double Hpp = 0, bp = 0;
+    Eigen::MatrixXd Hff = Eigen::MatrixXd::Zero(8 * nf, 8 * nf);
+    Eigen::VectorXd bf = Eigen::VectorXd::Zero(8 * nf);
+    int count = 0;
+    for (auto& target : keyframes_) {
+      if (target.get() == m) continue;
+      const SE3 T_th = target->T_world_cam().inverse() * m->T_world_cam();
+      Eigen::Vector2d uv;
+      double d;
+      if (!ProjectsInto(p, *m, *target, T_th, &uv, &d)) continue;
+      PhotometricCost cost(p, *m, *target, 0.0);
+      const double* params[5] = {m->pose.data(), target->pose.data(), m->light.data(), target->light.data(), &p.idepth};
+      Eigen::Matrix<double, kPatternSize, 1> r;
+      Eigen::Matrix<double, kPatternSize, 7, Eigen::RowMajor> Jh, Jt;
+      Eigen::Matrix<double, kPatternSize, 2, Eigen::RowMajor> Lh, Lt;
+      Eigen::Matrix<double, kPatternSize, 1> Jr;
+      double* jac[5] = {Jh.data(), Jt.data(), Lh.data(), Lt.data(), Jr.data()};
+      cost.Evaluate(params, r.data(), jac);
+      const double s = r.squaredNorm();
+      if (s > options_.outlier_energy) continue;
+      double rho[3];
+      loss.Evaluate(s, rho);
+      const double w = rho[1];
+      Eigen::Matrix<double, kPatternSize, Eigen::Dynamic> J = Eigen::MatrixXd::Zero(kPatternSize, 8 * nf);
+      const int sh = slot.at(m->id), stt = slot.at(target->id);
+      J.middleCols<6>(8 * sh) = Jh.leftCols<6>();
+      J.middleCols<2>(8 * sh + 6) = Lh;
+      J.middleCols<6>(8 * stt) = Jt.leftCols<6>();
+      J.middleCols<2>(8 * stt + 6) = Lt;
+      Hff += w * J.transpose() * J;
+      bf += w * J.transpose() * r;
+      Hfp += w * J.transpose() * Jr;
+      Hpp += w * Jr.squaredNorm();
+      bp += w * Jr.dot(r);
+      ++count;
+    }
+    if (count == 0 || Hpp < 1e-10) continue;
+    H += Hff - Hfp * Hfp.transpose() / Hpp;
+    b += bf - Hfp * (bp / Hpp);
+  }
+  // Schur complement of the keyframe's own 8 dimensions.
+  const int sm = slot.at(m->id);
+  std::vector<int> keep;
+  for (int i = 0; i < 8 * nf; ++i)
+    if (i / 8 != sm) keep.push_back(i);
+  const int nk = int(keep.size());
+  Eigen::MatrixXd Hrr(nk, nk), Hrm(nk, 8);
+  Eigen::VectorXd br(nk);
+  for (int i = 0; i < nk; ++i) {
+    br[i] = b[keep[i]];
+    for (int j = 0; j < nk; ++j) Hrr(i, j) = H(keep[i], keep[j]);
+    for (int j = 0; j < 8; ++j) Hrm(i, j) = H(keep[i], 8 * sm + j);
+  }
+  const Eigen::Matrix<double, 8, 8> Hmm = H.block<8, 8>(8 * sm, 8 * sm);
+  const Eigen::Matrix<double, 8, 1> bm = b.segment<8>(8 * sm);
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 8, 8>> es(0.5 * (Hmm + Hmm.transpose()));
+  Eigen::Matrix<double, 8, 1> inv = Eigen::Matrix<double, 8, 1>::Zero();
+  for (int i = 0; i < 8; ++i)
+    if (es.eigenvalues()[i] > 1e-8 * std::max(1.0, es.eigenvalues().maxCoeff())) inv[i] = 1.0 / es.eigenvalues()[i];
+  const Eigen::Matrix<double, 8, 8> Hmm_inv = es.eigenvectors() * inv.asDiagonal() * es.eigenvectors().transpose();
+  MarginalizationPrior next;
+  next.H = Hrr - Hrm * Hmm_inv * Hrm.transpose();
+  next.b = br - Hrm * Hmm_inv * bm;
+  for (const auto& kf : keyframes_) {
+    if (kf.get() == m) continue;
+    next.keyframe_ids.push_back(kf->id);
+    next.T0.push_back(kf->T_world_cam());
+    next.light0.push_back(kf->affine());
+  }
+  prior_ = std::move(next);
+  std::unique_ptr<Keyframe> out = std::move(keyframes_[index]);
+  keyframes_.erase(keyframes_.begin() + index);
+  return out;
+}
+
+std::vector<SparseDepthPoint> Window::DepthsInNewest() const {
+  std::vector<SparseDepthPoint> out;
+  if (keyframes_.empty()) return out;
+  const Keyframe& newest = *keyframes_.back();
+  const SE3 T_nw = newest.T_world_cam().inverse();
+  for (const auto& kf : keyframes_) {
+    const SE3 T_nh = T_nw * kf->T_world_cam();
+    for (const ActivePoint& p : kf->points) {
+      Eigen::Vector2d uv;
+      double d;
+      if (kf.get() == &newest) {
+        out.push_back({p.u, p.v, float(1.0 / p.idepth)});
+      } else if (ProjectsInto(p, *kf, newest, T_nh, &uv, &d)) {
+        out.push_back({float(uv.x()), float(uv.y()), float(d)});
+      }
+    }
+  }
+  return out;
+}
+
+}  // namespace tandem::vo
