@@ -13,6 +13,7 @@ TEST(voCoarseTracker, RecoversMotionWithGroundTruthDepth) {
   const auto seq = RenderTestSequence(/*seed=*/11, /*num_frames=*/9);
   ASSERT_EQ(seq.frames.size(), 9u);
   TrackerOptions opt;
+  opt.max_points_per_level = 6000;  // the accuracy of dense tracking, not the real-time cap
   ASSERT_TRUE(opt.Validate().ok());
   const FramePyramid kf = FramePyramid::Build(SmoothBinomial3(seq.frames[0].gray), seq.camera, opt.pyramid_levels);
   const DepthBuffer buf = MakeDepthBuffer(seq.camera.width, seq.camera.height, {}, seq.frames[0].depth, DepthMode::kDense);

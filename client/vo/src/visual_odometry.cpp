@@ -241,7 +241,9 @@ struct VisualOdometry::Impl {
     const double norm = (camera.width + camera.height) / 1120.0;
     const double score = r.flow_translation_px / (opt.kf_translation_flow_px * norm) +
                          r.flow_px / (opt.kf_flow_px * norm) + std::abs(std::log(r.transfer.alpha)) / opt.kf_log_brightness;
-    const bool make_kf = score >= 1.0 || r.rmse > opt.kf_rmse_factor * first_rmse;
+    // The rmse criterion has a floor: right after a keyframe the residual of
+    // near-noise-free images is tiny and would trigger it at once.
+    const bool make_kf = score >= 1.0 || r.rmse > opt.kf_rmse_factor * std::max(first_rmse, 4.0);
     MapperJob job;
     job.type = make_kf ? JobType::kKeyframe : JobType::kTrace;
     job.pyramid = std::move(pyr);
@@ -406,8 +408,11 @@ struct VisualOdometry::Impl {
       kf0->immature.push_back(ip);
     }
     const SE3 T_10 = job.init.T_cur_first;
+    // The first search spans the whole initialisation parallax.
+    TracerOptions first_trace = opt.tracer;
+    first_trace.max_search_px = std::max(opt.tracer.max_search_px, 4.0 * opt.initializer.min_parallax_px);
     for (ImmaturePoint& p : kf0->immature)
-      if (p.status == TraceStatus::kUninitialized) TracePoint(&p, camera, kf1->pyramid, T_10, {}, opt.tracer);
+      if (p.status == TraceStatus::kUninitialized) TracePoint(&p, camera, kf1->pyramid, T_10, {}, first_trace);
     window.Add(std::move(kf0));
     window.Add(std::move(kf1));
     FinishKeyframe(Clock::now(), {});

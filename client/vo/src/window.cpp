@@ -400,7 +400,9 @@ std::vector<int> Window::SelectForMarginalization() const {
   if (n < 3) return out;
   const Keyframe& newest = *keyframes_.back();
   const SE3 T_nw = newest.T_world_cam().inverse();
-  for (int i = 0; i + 2 < n; ++i) {
+  // The point and brightness rules only once the window has some depth to
+  // spare (DSO's windows are always full of points; ours start small).
+  for (int i = 0; i + 2 < n && n > 4; ++i) {
     const Keyframe& kf = *keyframes_[i];
     const SE3 T_nh = T_nw * kf.T_world_cam();
     int visible = 0;
@@ -411,7 +413,9 @@ std::vector<int> Window::SelectForMarginalization() const {
     }
     const double frac = kf.points.empty() ? 0.0 : double(visible) / kf.points.size();
     const double ratio = std::exp(-std::abs(newest.light[0] - kf.light[0]));
-    if (frac < options_.min_points_fraction || ratio < options_.max_brightness_ratio) out.push_back(i);
+    // Never shrink the window below four keyframes by these rules.
+    if ((frac < options_.min_points_fraction || ratio < options_.max_brightness_ratio) && n - int(out.size()) > 4)
+      out.push_back(i);
   }
   if (n - int(out.size()) > options_.max_keyframes - 1) {
     // DSO's distance score: far from the newest, close to the others.

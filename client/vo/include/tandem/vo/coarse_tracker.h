@@ -54,7 +54,7 @@ DepthMap ScaleDepthToSparse(const DepthMap& depth, const std::vector<SparseDepth
 struct TrackerOptions {
   static constexpr int kDefaultLevels = 5;
   int pyramid_levels = kDefaultLevels;  ///< pyramid levels used (640x480 -> 40x30 at 5)
-  int max_points_per_level = 6000;      ///< cap of reference pixels per level (dense ones are thinned first)
+  int max_points_per_level = 3000;      ///< cap of reference pixels per level (dense ones are thinned first)
   double min_dense_gradient = 3.0;      ///< dense-depth pixels need |grad| >= this (intensity/px)
   double huber_threshold = 9.0;         ///< Huber kernel width (intensity units)
   double outlier_threshold = 30.0;      ///< |r| above this is an outlier (no gradient, capped energy)
