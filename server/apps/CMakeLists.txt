@@ -1,0 +1,6 @@
+# Thin executables of the server.
+if(TARGET tandem_server)
+  tandem_executable(tandem_server_cli SOURCES tandem_server.cpp DEPS tandem_server tandem_config)
+  # The command is called tandem_server; the library owns the target name.
+  set_target_properties(tandem_server_cli PROPERTIES OUTPUT_NAME tandem_server)
+endif()

@@ -1,0 +1,26 @@
+# server/service: the gRPC mapping service (sessions, scheduler, streams).
+# Image coding (libjpeg-turbo, libpng) has no gRPC dependency and is its own
+# library, so an in-process client can share it.
+find_package(JPEG REQUIRED)
+tandem_library(tandem_image_codec
+  SOURCES src/image_codec.cpp
+  INCLUDES ${CMAKE_CURRENT_SOURCE_DIR}/include
+  DEPS tandem_common
+  PRIVATE_DEPS JPEG::JPEG PNG::PNG)
+
+if(NOT TANDEM_BUILD_SERVICE OR NOT TARGET tandem_mesh_codec OR NOT TARGET tandem_proto)
+  return()
+endif()
+find_package(gRPC CONFIG REQUIRED)
+tandem_library(tandem_server
+  SOURCES
+    src/depth_source.cpp
+    src/mapping_server.cpp
+    src/mesh_cache.cpp
+    src/mesh_files.cpp
+    src/scheduler.cpp
+    src/session.cpp
+    src/wire.cpp
+  INCLUDES ${CMAKE_CURRENT_SOURCE_DIR}/include
+  DEPS tandem_proto tandem_tsdf tandem_mesh_codec tandem_image_codec gRPC::grpc++
+  PRIVATE_DEPS gRPC::grpc++_reflection)

@@ -1,0 +1,66 @@
+// The TANDEM mapping server: the tandem.v1.Mapping gRPC service (callback
+// API), its sessions and the scheduler that runs their map work.
+//
+// Threads: gRPC's callback threads only validate, look up and queue (they
+// never decode, fuse, save or wait); every session's work runs as jobs of its
+// scheduler lane on the scheduler's workers; one housekeeping thread expires
+// idle sessions. Each stream has one outgoing queue with one write in flight.
+//
+// Typical use (the tandem_server command):
+//   MappingServer server(options);
+//   TANDEM_RETURN_IF_ERROR(server.Start("127.0.0.1:50051"));
+//   ... wait for SIGTERM ...
+//   server.Shutdown();   // saves every session
+#pragma once
+
+#include <memory>
+#include <string>
+
+#include "tandem/common/status.h"
+#include "tandem/service/scheduler.h"
+#include "tandem/service/session.h"
+
+namespace tandem::service {
+
+struct ServerOptions {
+  std::string store_dir;            ///< saved sessions live in store_dir/<session id>/ (required)
+  int max_sessions = 16;            ///< open (in-memory) sessions
+  double idle_timeout_s = 600;      ///< a session with no stream and no call for this long is saved and closed
+  int max_receive_message_bytes = 16 << 20;  ///< larger messages are refused (RESOURCE_EXHAUSTED)
+  size_t mesh_batch_bytes = 64 << 10;        ///< Draco bytes per MeshUpdate (about)
+  int max_keyframes_in_flight = 4;  ///< per Track stream; reading pauses beyond (flow control)
+  SchedulerOptions scheduler;
+  SessionLimits session;
+  MapDefaults map;
+  /// Logs one line per session event to stderr.
+  bool log_events = true;
+  Status Validate() const;
+};
+
+class MappingServer {
+ public:
+  explicit MappingServer(ServerOptions options);
+  ~MappingServer();  ///< Shutdown() if still running
+  MappingServer(const MappingServer&) = delete;
+  MappingServer& operator=(const MappingServer&) = delete;
+
+  /// Listens on `address` ("host:port"; port 0 picks a free one).
+  Status Start(const std::string& address);
+  /// The port actually bound (after Start).
+  int port() const;
+  /// Stops accepting calls, ends open streams, lets queued map work finish,
+  /// saves every open session and stops the workers. Idempotent.
+  void Shutdown();
+  /// Blocks until Shutdown() has completed (from another thread).
+  void Wait();
+
+  size_t num_open_sessions() const;
+  Scheduler::Stats scheduler_stats() const;
+
+  class Impl;
+
+ private:
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace tandem::service

@@ -1,0 +1,1055 @@
+#include "tandem/service/mapping_server.h"
+
+#include <chrono>
+#include <condition_variable>
+#include <cstdio>
+#include <deque>
+#include <filesystem>
+#include <map>
+#include <mutex>
+#include <optional>
+#include <set>
+#include <thread>
+
+#include <grpcpp/ext/proto_server_reflection_plugin.h>
+#include <grpcpp/grpcpp.h>
+#include <grpcpp/health_check_service_interface.h>
+
+#include "mesh_files.h"
+#include "tandem/common/io.h"
+#include "tandem/service/wire.h"
+#include "tandem/v1/mapping.grpc.pb.h"
+
+namespace tandem::service {
+namespace fs = std::filesystem;
+
+namespace {
+
+constexpr char kTokenKey[] = "tandem-session-token";
+constexpr uint32_t kProtocolVersion = 1;
+
+grpc::Status Err(grpc::StatusCode code, std::string message) { return grpc::Status(code, std::move(message)); }
+
+bool ConstantTimeEquals(const std::string& a, const std::string& b) {
+  if (a.size() != b.size()) return false;
+  unsigned char diff = 0;
+  for (size_t i = 0; i < a.size(); ++i) diff |= static_cast<unsigned char>(a[i] ^ b[i]);
+  return diff == 0;
+}
+
+bool ValidSessionId(const std::string& id) {
+  if (id.empty() || id.size() > 64) return false;
+  for (char c : id) {
+    if (!((c >= '0' && c <= '9') || (c >= 'a' && c <= 'f'))) return false;
+  }
+  return true;
+}
+
+v1::ServerMessage StatusMessage(uint64_t id, v1::KeyframeStatus::Code code, const grpc::Status& error = grpc::Status::OK,
+                                const std::string& message = "") {
+  v1::ServerMessage m;
+  v1::KeyframeStatus* s = m.mutable_status();
+  s->set_keyframe_id(id);
+  s->set_code(code);
+  if (!error.ok()) {
+    s->set_error_code(int(error.error_code()));
+    s->set_message(error.error_message());
+  } else {
+    s->set_message(message);
+  }
+  return m;
+}
+
+}  // namespace
+
+Status ServerOptions::Validate() const {
+  if (store_dir.empty()) return InvalidArgument("store_dir is required");
+  if (max_sessions < 1) return InvalidArgument("max_sessions must be >= 1");
+  if (!(idle_timeout_s > 0)) return InvalidArgument("idle_timeout_s must be > 0");
+  if (max_receive_message_bytes < 1024) return InvalidArgument("max_receive_message_bytes must be >= 1024");
+  if (mesh_batch_bytes < 1024) return InvalidArgument("mesh_batch_bytes must be >= 1024");
+  if (max_keyframes_in_flight < 1) return InvalidArgument("max_keyframes_in_flight must be >= 1");
+  TANDEM_RETURN_IF_ERROR(scheduler.Validate());
+  TANDEM_RETURN_IF_ERROR(session.Validate());
+  return map.Validate();
+}
+
+// =================================================================== Impl ===
+
+class MappingServer::Impl final : public v1::Mapping::CallbackService {
+ public:
+  enum class Access { kReadWrite, kViewer };
+
+  explicit Impl(ServerOptions options) : opt_(std::move(options)) {}
+
+  template <typename... Args>
+  void Log(const char* fmt, Args... args) {
+    if (!opt_.log_events) return;
+    char buf[512];
+    std::snprintf(buf, sizeof buf, fmt, args...);
+    std::fprintf(stderr, "tandem_server: %s\n", buf);
+  }
+
+  Status Start(const std::string& address);
+  void Shutdown();
+  void Wait() {
+    std::unique_lock<std::mutex> lock(mutex_);
+    shutdown_cv_.wait(lock, [&] { return shut_down_; });
+  }
+
+  // ---- unary RPCs ----
+  grpc::ServerUnaryReactor* OpenSession(grpc::CallbackServerContext* ctx, const v1::OpenSessionRequest* req,
+                                        v1::OpenSessionResponse* resp) override;
+  grpc::ServerUnaryReactor* ListSessions(grpc::CallbackServerContext* ctx, const v1::ListSessionsRequest* req,
+                                         v1::ListSessionsResponse* resp) override;
+  grpc::ServerUnaryReactor* DescribeSession(grpc::CallbackServerContext* ctx, const v1::SessionRef* req,
+                                            v1::SessionInfo* resp) override;
+  grpc::ServerUnaryReactor* CloseSession(grpc::CallbackServerContext* ctx, const v1::CloseSessionRequest* req,
+                                         v1::CloseSessionResponse* resp) override;
+  grpc::ServerUnaryReactor* SaveSession(grpc::CallbackServerContext* ctx, const v1::SessionRef* req,
+                                        v1::SaveSessionResponse* resp) override;
+  grpc::ServerUnaryReactor* LoadSession(grpc::CallbackServerContext* ctx, const v1::LoadSessionRequest* req,
+                                        v1::OpenSessionResponse* resp) override;
+  grpc::ServerUnaryReactor* DownloadMesh(grpc::CallbackServerContext* ctx, const v1::DownloadMeshRequest* req,
+                                         v1::MeshFile* resp) override;
+  // ---- streams ----
+  grpc::ServerBidiReactor<v1::ClientMessage, v1::ServerMessage>* Track(grpc::CallbackServerContext* ctx) override;
+  grpc::ServerWriteReactor<v1::MeshUpdate>* SubscribeMesh(grpc::CallbackServerContext* ctx,
+                                                          const v1::SubscribeMeshRequest* req) override;
+
+  grpc::Status Authorize(grpc::CallbackServerContext* ctx, const std::string& id, Access need,
+                         std::shared_ptr<Session>* out);
+  std::string SessionDir(const std::string& id) const { return (fs::path(opt_.store_dir) / id).string(); }
+
+  // Runs `work` as an ordered job of the session's lane and finishes the
+  // unary call with its status.
+  grpc::ServerUnaryReactor* OnLane(grpc::CallbackServerContext* ctx, const std::shared_ptr<Session>& s,
+                                   std::function<grpc::Status()> work);
+  // Saves (unless discard) and forgets a session that was already taken out
+  // of sessions_; runs on its lane. Returns the saved path or "".
+  StatusOr<std::string> SaveAndRetire(const std::shared_ptr<Session>& s, bool save, const char* why);
+  StatusOr<uint64_t> SaveNow(const std::shared_ptr<Session>& s);
+  void HousekeepingLoop();
+  void ScanStore();
+  size_t num_open() const {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return sessions_.size();
+  }
+
+  ServerOptions opt_;
+  std::unique_ptr<Scheduler> scheduler_;
+  std::unique_ptr<grpc::Server> server_;
+  int port_ = 0;
+  Scheduler::LaneId server_lane_ = 0;  // LoadSession work
+
+  mutable std::mutex mutex_;
+  std::map<std::string, std::shared_ptr<Session>> sessions_;
+  std::set<std::string> busy_;                  // being loaded or retired
+  std::map<std::string, v1::SessionInfo> saved_;  // on disk
+  std::thread housekeeping_;
+  std::condition_variable housekeeping_cv_, shutdown_cv_;
+  bool stopping_ = false, shut_down_ = false, started_ = false;
+
+  friend class TrackReactor;
+  friend class MeshReactor;
+};
+
+// ============================================================ Track stream ===
+
+class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1::ServerMessage> {
+ public:
+  // What jobs hold: they reach the reactor only through this, under its lock.
+  struct Link {
+    std::mutex mutex;
+    TrackReactor* reactor = nullptr;
+  };
+
+  TrackReactor(MappingServer::Impl* impl, grpc::CallbackServerContext* ctx)
+      : impl_(impl), ctx_(ctx), link_(std::make_shared<Link>()) {
+    link_->reactor = this;
+    std::lock_guard<std::mutex> lock(link_->mutex);
+    StartRead(&in_);
+  }
+
+  static void Send(const std::shared_ptr<Link>& link, v1::ServerMessage msg) {
+    std::lock_guard<std::mutex> lock(link->mutex);
+    TrackReactor* r = link->reactor;
+    if (r == nullptr || r->finished_ || r->cancelled_) return;
+    r->out_.push_back(std::move(msg));
+    r->PumpLocked();
+  }
+  // An ingest job ended: resume reading if paused, maybe finish.
+  static void IngestDone(const std::shared_ptr<Link>& link) {
+    std::lock_guard<std::mutex> lock(link->mutex);
+    TrackReactor* r = link->reactor;
+    if (r == nullptr) return;
+    --r->ingest_in_flight_;
+    if (r->read_paused_ && !r->finished_ && !r->half_closed_) {
+      r->read_paused_ = false;
+      r->StartRead(&r->in_);
+    }
+    r->MaybeFinishLocked();
+  }
+  static bool AddMapWork(const std::shared_ptr<Link>& link) {
+    std::lock_guard<std::mutex> lock(link->mutex);
+    if (link->reactor == nullptr) return false;
+    ++link->reactor->map_in_flight_;
+    return true;
+  }
+  static void MapDone(const std::shared_ptr<Link>& link) {
+    std::lock_guard<std::mutex> lock(link->mutex);
+    TrackReactor* r = link->reactor;
+    if (r == nullptr) return;
+    --r->map_in_flight_;
+    r->MaybeFinishLocked();
+  }
+
+  void OnReadDone(bool ok) override {
+    std::lock_guard<std::mutex> lock(link_->mutex);
+    if (finished_) return;
+    if (!ok) {
+      half_closed_ = true;
+      MaybeFinishLocked();
+      return;
+    }
+    if (!session_) {
+      AttachLocked();
+      return;
+    }
+    if (!in_.session_id().empty() && in_.session_id() != session_->id()) {
+      FinishLocked(Err(grpc::StatusCode::INVALID_ARGUMENT, "all messages of a Track stream must be for session " +
+                                                               session_->id()));
+      return;
+    }
+    session_->Touch();
+    auto msg = std::make_shared<v1::ClientMessage>(std::move(in_));
+    in_.Clear();
+    const size_t bytes = msg->ByteSizeLong();
+    MappingServer::Impl* impl = impl_;
+    std::shared_ptr<Session> session = session_;
+    std::shared_ptr<Link> link = link_;
+    ++ingest_in_flight_;
+    Status posted = impl_->scheduler_->PostOrdered(
+        session_->lane, Job{[impl, session, link, msg, bytes] {
+                              HandleMessage(impl, session, link, *msg, bytes);
+                              IngestDone(link);
+                            },
+                            [link] { IngestDone(link); }});
+    if (!posted.ok()) {
+      --ingest_in_flight_;
+      if (posted.code() == StatusCode::kNotFound) {
+        FinishLocked(Err(grpc::StatusCode::NOT_FOUND, "session " + session_->id() + " was closed"));
+        return;
+      }
+      const uint64_t id = msg->has_keyframe() ? msg->keyframe().id() : 0;
+      out_.push_back(StatusMessage(id, v1::KeyframeStatus::CODE_ERROR,
+                                   Err(grpc::StatusCode::RESOURCE_EXHAUSTED, posted.message())));
+      PumpLocked();
+    }
+    if (ingest_in_flight_ < impl_->opt_.max_keyframes_in_flight) {
+      StartRead(&in_);
+    } else {
+      read_paused_ = true;
+    }
+  }
+
+  void OnWriteDone(bool ok) override {
+    std::lock_guard<std::mutex> lock(link_->mutex);
+    writing_ = false;
+    if (!out_.empty()) out_.pop_front();
+    if (!ok) {
+      cancelled_ = true;
+      out_.clear();
+    }
+    if (pending_finish_) {
+      grpc::Status s = *pending_finish_;
+      pending_finish_.reset();
+      FinishLocked(s);
+      return;
+    }
+    PumpLocked();
+    MaybeFinishLocked();
+  }
+
+  void OnCancel() override {
+    std::lock_guard<std::mutex> lock(link_->mutex);
+    cancelled_ = true;
+    MaybeFinishLocked();
+  }
+
+  void OnDone() override {
+    {
+      std::lock_guard<std::mutex> lock(link_->mutex);
+      link_->reactor = nullptr;
+    }
+    if (session_) {
+      session_->track_streams.fetch_sub(1);
+      session_->Touch();
+      impl_->Log("session %s: tracking client disconnected", session_->id().c_str());
+    }
+    delete this;
+  }
+
+ private:
+  static void HandleMessage(MappingServer::Impl* impl, const std::shared_ptr<Session>& s,
+                            const std::shared_ptr<Link>& link, const v1::ClientMessage& msg, size_t bytes) {
+    switch (msg.payload_case()) {
+      case v1::ClientMessage::kKeyframe: {
+        grpc::Status st = s->AddKeyframe(msg.keyframe(), bytes);
+        Send(link, st.ok() ? StatusMessage(msg.keyframe().id(), v1::KeyframeStatus::CODE_RECEIVED)
+                           : StatusMessage(msg.keyframe().id(), v1::KeyframeStatus::CODE_ERROR, st));
+        return;
+      }
+      case v1::ClientMessage::kWindow: {
+        KeyframeWindow window;
+        uint64_t bad = 0;
+        grpc::Status st = s->ApplyWindow(msg.window(), &window, &bad);
+        if (!st.ok()) {
+          Send(link, StatusMessage(bad, v1::KeyframeStatus::CODE_ERROR, st));
+          return;
+        }
+        const uint64_t ref = window.reference().id;
+        if (!AddMapWork(link)) return;  // the stream is gone; nobody to answer
+        auto w = std::make_shared<KeyframeWindow>(std::move(window));
+        Status posted = impl->scheduler_->PostLatest(
+            s->lane, Job{[s, link, w] {
+                           MapResult r = s->RunMapJob(*w);
+                           v1::ServerMessage status;
+                           *status.mutable_status() = std::move(r.status);
+                           Send(link, std::move(status));
+                           if (r.has_depth) {
+                             v1::ServerMessage depth;
+                             *depth.mutable_rendered_depth() = std::move(r.rendered);
+                             Send(link, std::move(depth));
+                           }
+                           MapDone(link);
+                         },
+                         [link, ref] {
+                           Send(link, StatusMessage(ref, v1::KeyframeStatus::CODE_SKIPPED, grpc::Status::OK,
+                                                    "a newer window replaced its map work"));
+                           MapDone(link);
+                         }});
+        if (!posted.ok()) {
+          Send(link, StatusMessage(ref, v1::KeyframeStatus::CODE_ERROR, Err(grpc::StatusCode::UNAVAILABLE, posted.message())));
+          MapDone(link);
+        }
+        return;
+      }
+      case v1::ClientMessage::kMarginalized: {
+        uint64_t bad = 0;
+        grpc::Status st = s->ApplyMarginalized(msg.marginalized(), &bad);
+        if (!st.ok()) Send(link, StatusMessage(bad, v1::KeyframeStatus::CODE_ERROR, st));
+        return;
+      }
+      case v1::ClientMessage::PAYLOAD_NOT_SET:
+        Send(link, StatusMessage(0, v1::KeyframeStatus::CODE_ERROR,
+                                 Err(grpc::StatusCode::INVALID_ARGUMENT, "message carries no payload")));
+        return;
+    }
+  }
+
+  void AttachLocked() {
+    if (in_.session_id().empty()) {
+      FinishLocked(Err(grpc::StatusCode::FAILED_PRECONDITION, "the first Track message must name the session"));
+      return;
+    }
+    if (in_.payload_case() != v1::ClientMessage::PAYLOAD_NOT_SET) {
+      FinishLocked(Err(grpc::StatusCode::FAILED_PRECONDITION,
+                       "the first Track message names the session and carries no payload"));
+      return;
+    }
+    std::shared_ptr<Session> s;
+    grpc::Status st = impl_->Authorize(ctx_, in_.session_id(), MappingServer::Impl::Access::kReadWrite, &s);
+    if (!st.ok()) {
+      FinishLocked(st);
+      return;
+    }
+    if (s->track_streams.fetch_add(1) > 0) {
+      s->track_streams.fetch_sub(1);
+      FinishLocked(Err(grpc::StatusCode::FAILED_PRECONDITION,
+                       "session " + s->id() + " already has an open Track stream"));
+      return;
+    }
+    session_ = std::move(s);
+    session_->Touch();
+    impl_->Log("session %s: tracking client connected", session_->id().c_str());
+    in_.Clear();
+    StartRead(&in_);
+  }
+
+  void PumpLocked() {
+    if (writing_ || finished_ || out_.empty()) return;
+    writing_ = true;
+    StartWrite(&out_.front());
+  }
+
+  void MaybeFinishLocked() {
+    if (finished_) return;
+    if (cancelled_) {
+      FinishLocked(Err(grpc::StatusCode::CANCELLED, "cancelled"));
+      return;
+    }
+    if (half_closed_ && ingest_in_flight_ == 0 && map_in_flight_ == 0 && out_.empty() && !writing_) {
+      FinishLocked(grpc::Status::OK);
+    }
+  }
+
+  void FinishLocked(const grpc::Status& status) {
+    if (finished_) return;
+    if (writing_) {  // one operation at a time: finish after the write
+      pending_finish_ = status;
+      return;
+    }
+    finished_ = true;
+    out_.clear();
+    Finish(status);
+  }
+
+  MappingServer::Impl* impl_;
+  grpc::CallbackServerContext* ctx_;
+  std::shared_ptr<Link> link_;
+  std::shared_ptr<Session> session_;
+  v1::ClientMessage in_;
+  std::deque<v1::ServerMessage> out_;
+  std::optional<grpc::Status> pending_finish_;
+  bool writing_ = false, half_closed_ = false, finished_ = false, cancelled_ = false, read_paused_ = false;
+  int ingest_in_flight_ = 0, map_in_flight_ = 0;
+};
+
+// ============================================================= Mesh stream ===
+
+class MeshReactor final : public grpc::ServerWriteReactor<v1::MeshUpdate> {
+ public:
+  struct Link {
+    std::mutex mutex;
+    MeshReactor* reactor = nullptr;
+  };
+
+  MeshReactor(MappingServer::Impl* impl, std::shared_ptr<Session> session, uint64_t since)
+      : impl_(impl), session_(std::move(session)), link_(std::make_shared<Link>()) {
+    link_->reactor = this;
+    session_->viewer_streams.fetch_add(1);
+    snapshot_ = since == 0;
+    if (snapshot_) {
+      until_ = session_->mesh_cache().generation();
+    } else {
+      cursor_.version = since;
+      cursor_.index = {INT32_MAX, INT32_MAX, INT32_MAX};
+    }
+    std::shared_ptr<Link> link = link_;
+    listener_ = session_->mesh_cache().AddListener([link] {
+      std::lock_guard<std::mutex> lock(link->mutex);
+      if (link->reactor) link->reactor->PumpLocked();
+    });
+    std::lock_guard<std::mutex> lock(link_->mutex);
+    PumpLocked();
+  }
+
+  void OnWriteDone(bool ok) override {
+    std::lock_guard<std::mutex> lock(link_->mutex);
+    writing_ = false;
+    if (pending_finish_) {
+      grpc::Status s = *pending_finish_;
+      pending_finish_.reset();
+      FinishLocked(s);
+      return;
+    }
+    if (!ok) {
+      FinishLocked(Err(grpc::StatusCode::CANCELLED, "write failed"));
+      return;
+    }
+    PumpLocked();
+  }
+  void OnCancel() override {
+    std::lock_guard<std::mutex> lock(link_->mutex);
+    FinishLocked(Err(grpc::StatusCode::CANCELLED, "cancelled"));
+  }
+  void OnDone() override {
+    session_->mesh_cache().RemoveListener(listener_);
+    {
+      std::lock_guard<std::mutex> lock(link_->mutex);
+      link_->reactor = nullptr;
+    }
+    session_->viewer_streams.fetch_sub(1);
+    session_->Touch();
+    delete this;
+  }
+
+ private:
+  void PumpLocked() {
+    if (writing_ || finished_) return;
+    if (session_->closed.load()) {
+      FinishLocked(grpc::Status::OK);
+      return;
+    }
+    const size_t budget = impl_->opt_.mesh_batch_bytes;
+    MeshPage page = session_->mesh_cache().Page(cursor_, snapshot_ ? until_ : 0, budget, snapshot_);
+    if (!snapshot_ && page.blocks.empty()) {
+      cursor_ = page.next;
+      return;
+    }
+    msg_.Clear();
+    msg_.set_generation(page.generation);
+    if (snapshot_) {
+      msg_.set_snapshot(true);
+      msg_.set_last_of_snapshot(page.done);
+      if (page.done) snapshot_ = false;
+    }
+    for (const EncodedBlock& b : page.blocks) {
+      v1::MeshBlock* mb = msg_.add_blocks();
+      mb->mutable_index()->set_x(b.index.x);
+      mb->mutable_index()->set_y(b.index.y);
+      mb->mutable_index()->set_z(b.index.z);
+      mb->set_version(b.version);
+      mb->set_draco(*b.draco);
+    }
+    cursor_ = page.next;
+    writing_ = true;
+    StartWrite(&msg_);
+  }
+  void FinishLocked(const grpc::Status& s) {
+    if (finished_) return;
+    if (writing_) {
+      pending_finish_ = s;
+      return;
+    }
+    finished_ = true;
+    Finish(s);
+  }
+
+  MappingServer::Impl* impl_;
+  std::shared_ptr<Session> session_;
+  std::shared_ptr<Link> link_;
+  uint64_t listener_ = 0;
+  MeshCursor cursor_;
+  uint64_t until_ = 0;
+  bool snapshot_ = false, writing_ = false, finished_ = false;
+  std::optional<grpc::Status> pending_finish_;
+  v1::MeshUpdate msg_;
+};
+
+// ======================================================= Impl: the calls ===
+
+grpc::Status MappingServer::Impl::Authorize(grpc::CallbackServerContext* ctx, const std::string& id, Access need,
+                                            std::shared_ptr<Session>* out) {
+  const auto& md = ctx->client_metadata();
+  auto it = md.find(kTokenKey);
+  if (it == md.end()) {
+    return Err(grpc::StatusCode::UNAUTHENTICATED, std::string("missing metadata \"") + kTokenKey + "\"");
+  }
+  const std::string token(it->second.data(), it->second.size());
+  if (id.empty()) return Err(grpc::StatusCode::INVALID_ARGUMENT, "session_id is empty");
+  std::shared_ptr<Session> s;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto found = sessions_.find(id);
+    if (found == sessions_.end()) {
+      if (saved_.count(id)) {
+        return Err(grpc::StatusCode::FAILED_PRECONDITION,
+                   "session " + id + " is saved but not open: call LoadSession first");
+      }
+      return Err(grpc::StatusCode::NOT_FOUND, "no session " + id.substr(0, 64));
+    }
+    s = found->second;
+  }
+  const Session::Identity& ident = s->identity();
+  if (ConstantTimeEquals(token, ident.token)) {
+    *out = std::move(s);
+    return grpc::Status::OK;
+  }
+  if (ConstantTimeEquals(token, ident.viewer_token)) {
+    if (need == Access::kViewer) {
+      *out = std::move(s);
+      return grpc::Status::OK;
+    }
+    return Err(grpc::StatusCode::PERMISSION_DENIED, "the viewer token of session " + id + " is read-only");
+  }
+  return Err(grpc::StatusCode::PERMISSION_DENIED, "wrong token for session " + id);
+}
+
+grpc::ServerUnaryReactor* MappingServer::Impl::OnLane(grpc::CallbackServerContext* ctx,
+                                                      const std::shared_ptr<Session>& s,
+                                                      std::function<grpc::Status()> work) {
+  grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
+  Status posted = scheduler_->PostOrdered(
+      s->lane, Job{[reactor, work] { reactor->Finish(work()); },
+                   [reactor] { reactor->Finish(Err(grpc::StatusCode::UNAVAILABLE, "the session closed before the call ran")); }});
+  if (!posted.ok()) {
+    reactor->Finish(posted.code() == StatusCode::kNotFound ? Err(grpc::StatusCode::NOT_FOUND, posted.message())
+                                                           : ToGrpc(posted));
+  }
+  return reactor;
+}
+
+grpc::ServerUnaryReactor* MappingServer::Impl::OpenSession(grpc::CallbackServerContext* ctx,
+                                                           const v1::OpenSessionRequest* req,
+                                                           v1::OpenSessionResponse* resp) {
+  grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
+  if (req->protocol_version() > kProtocolVersion) {
+    reactor->Finish(Err(grpc::StatusCode::FAILED_PRECONDITION,
+                        "protocol version " + std::to_string(req->protocol_version()) + " is newer than the server's " +
+                            std::to_string(kProtocolVersion)));
+    return reactor;
+  }
+  PinholeCamera K;
+  if (Status st = CameraFromProto(req->camera(), &K); !st.ok()) {
+    reactor->Finish(ToGrpc(st));
+    return reactor;
+  }
+  Session::Identity ident;
+  ident.id = RandomHex128().substr(0, 16);
+  ident.client_name = req->client_name().substr(0, 256);
+  ident.token = RandomHex128();
+  ident.viewer_token = RandomHex128();
+  ident.created_unix_s = NowUnixSeconds();
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (int(sessions_.size() + busy_.size()) >= opt_.max_sessions) {
+      reactor->Finish(Err(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                          "the server holds its limit of " + std::to_string(opt_.max_sessions) + " sessions"));
+      return reactor;
+    }
+  }
+  auto created = Session::Create(ident, K, req->map(), opt_.map, opt_.session);
+  if (!created.ok()) {
+    reactor->Finish(ToGrpc(created.status()));
+    return reactor;
+  }
+  std::shared_ptr<Session> s = std::move(*created);
+  s->lane = scheduler_->AddLane();
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (int(sessions_.size() + busy_.size()) >= opt_.max_sessions) {
+      scheduler_->RemoveLane(s->lane);
+      reactor->Finish(Err(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                          "the server holds its limit of " + std::to_string(opt_.max_sessions) + " sessions"));
+      return reactor;
+    }
+    sessions_[ident.id] = s;
+  }
+  resp->set_session_id(ident.id);
+  resp->set_token(ident.token);
+  resp->set_viewer_token(ident.viewer_token);
+  resp->set_protocol_version(kProtocolVersion);
+  Log("session %s: opened by \"%s\" (camera %dx%d, voxel %.4g)", ident.id.c_str(), ident.client_name.c_str(), K.width,
+      K.height, double(s->map_parameters().voxel_size()));
+  reactor->Finish(grpc::Status::OK);
+  return reactor;
+}
+
+grpc::ServerUnaryReactor* MappingServer::Impl::ListSessions(grpc::CallbackServerContext* ctx,
+                                                            const v1::ListSessionsRequest*,
+                                                            v1::ListSessionsResponse* resp) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  for (const auto& [id, s] : sessions_) s->FillInfo(resp->add_sessions());
+  for (const auto& [id, info] : saved_) {
+    if (!sessions_.count(id)) *resp->add_sessions() = info;
+  }
+  grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
+  reactor->Finish(grpc::Status::OK);
+  return reactor;
+}
+
+grpc::ServerUnaryReactor* MappingServer::Impl::DescribeSession(grpc::CallbackServerContext* ctx,
+                                                               const v1::SessionRef* req, v1::SessionInfo* resp) {
+  grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
+  std::shared_ptr<Session> s;
+  grpc::Status st = Authorize(ctx, req->session_id(), Access::kViewer, &s);
+  if (st.ok()) {
+    s->FillInfo(resp);
+  }
+  reactor->Finish(st);
+  return reactor;
+}
+
+StatusOr<uint64_t> MappingServer::Impl::SaveNow(const std::shared_ptr<Session>& s) {
+  auto bytes = s->Save(SessionDir(s->id()));
+  if (!bytes.ok()) {
+    Log("session %s: save FAILED: %s", s->id().c_str(), bytes.status().message().c_str());
+    return bytes;
+  }
+  v1::SessionInfo info;
+  s->FillInfo(&info);
+  info.set_state(v1::SessionInfo::STATE_SAVED);
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    saved_[s->id()] = info;
+  }
+  Log("session %s: saved to %s (%llu bytes)", s->id().c_str(), SessionDir(s->id()).c_str(),
+      static_cast<unsigned long long>(*bytes));
+  return bytes;
+}
+
+StatusOr<std::string> MappingServer::Impl::SaveAndRetire(const std::shared_ptr<Session>& s, bool save,
+                                                         const char* why) {
+  std::string path;
+  Status result;
+  if (save) {
+    auto saved = SaveNow(s);
+    if (saved.ok()) {
+      path = SessionDir(s->id());
+    } else {
+      result = saved.status();
+    }
+  } else {
+    std::error_code ec;
+    fs::remove_all(SessionDir(s->id()), ec);
+    std::lock_guard<std::mutex> lock(mutex_);
+    saved_.erase(s->id());
+  }
+  s->closed.store(true);
+  s->mesh_cache().Publish(s->mesh_cache().generation(), {});  // wakes viewers so their streams end
+  scheduler_->RemoveLane(s->lane);
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    busy_.erase(s->id());
+  }
+  Log("session %s: %s", s->id().c_str(), why);
+  if (!result.ok()) return result;
+  return path;
+}
+
+grpc::ServerUnaryReactor* MappingServer::Impl::CloseSession(grpc::CallbackServerContext* ctx,
+                                                            const v1::CloseSessionRequest* req,
+                                                            v1::CloseSessionResponse* resp) {
+  std::shared_ptr<Session> s;
+  grpc::Status st = Authorize(ctx, req->session_id(), Access::kReadWrite, &s);
+  if (!st.ok()) {
+    grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
+    reactor->Finish(st);
+    return reactor;
+  }
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (sessions_.erase(s->id()) == 0) {  // a concurrent close won
+      grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
+      reactor->Finish(Err(grpc::StatusCode::NOT_FOUND, "session " + s->id() + " is closing"));
+      return reactor;
+    }
+    busy_.insert(s->id());
+  }
+  const bool discard = req->discard();
+  return OnLane(ctx, s, [this, s, discard, resp] {
+    auto path = SaveAndRetire(s, !discard, discard ? "closed (discarded)" : "closed");
+    if (!path.ok()) return ToGrpc(path.status());
+    resp->set_saved_path(*path);
+    return grpc::Status::OK;
+  });
+}
+
+grpc::ServerUnaryReactor* MappingServer::Impl::SaveSession(grpc::CallbackServerContext* ctx, const v1::SessionRef* req,
+                                                           v1::SaveSessionResponse* resp) {
+  std::shared_ptr<Session> s;
+  grpc::Status st = Authorize(ctx, req->session_id(), Access::kReadWrite, &s);
+  if (!st.ok()) {
+    grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
+    reactor->Finish(st);
+    return reactor;
+  }
+  return OnLane(ctx, s, [this, s, resp] {
+    auto bytes = SaveNow(s);
+    if (!bytes.ok()) return ToGrpc(bytes.status());
+    resp->set_saved_path(SessionDir(s->id()));
+    resp->set_bytes(*bytes);
+    return grpc::Status::OK;
+  });
+}
+
+grpc::ServerUnaryReactor* MappingServer::Impl::LoadSession(grpc::CallbackServerContext* ctx,
+                                                           const v1::LoadSessionRequest* req,
+                                                           v1::OpenSessionResponse* resp) {
+  grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
+  const std::string id = req->session_id();
+  if (!ValidSessionId(id)) {
+    reactor->Finish(Err(grpc::StatusCode::INVALID_ARGUMENT, "session_id must be lower-case hex"));
+    return reactor;
+  }
+  const auto& md = ctx->client_metadata();
+  auto it = md.find(kTokenKey);
+  if (it == md.end()) {
+    reactor->Finish(Err(grpc::StatusCode::UNAUTHENTICATED, std::string("missing metadata \"") + kTokenKey + "\""));
+    return reactor;
+  }
+  const std::string token(it->second.data(), it->second.size());
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto open = sessions_.find(id);
+    if (open != sessions_.end()) {
+      // Already open: the holder of its read-write token gets its state back.
+      std::shared_ptr<Session> s = open->second;
+      if (!ConstantTimeEquals(token, s->identity().token)) {
+        reactor->Finish(Err(grpc::StatusCode::PERMISSION_DENIED, "wrong token for session " + id));
+        return reactor;
+      }
+      return OnLane(ctx, s, [s, resp] {
+        resp->set_session_id(s->id());
+        resp->set_token(s->identity().token);
+        resp->set_viewer_token(s->identity().viewer_token);
+        resp->set_protocol_version(kProtocolVersion);
+        for (uint64_t k : s->KeyframeIds()) resp->add_acknowledged_keyframes(k);
+        return grpc::Status::OK;
+      });
+    }
+    if (busy_.count(id)) {
+      reactor->Finish(Err(grpc::StatusCode::UNAVAILABLE, "session " + id + " is being saved or loaded; retry"));
+      return reactor;
+    }
+    if (int(sessions_.size() + busy_.size()) >= opt_.max_sessions) {
+      reactor->Finish(Err(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                          "the server holds its limit of " + std::to_string(opt_.max_sessions) + " sessions"));
+      return reactor;
+    }
+    busy_.insert(id);
+  }
+  auto unbusy = [this, id] {
+    std::lock_guard<std::mutex> lock(mutex_);
+    busy_.erase(id);
+  };
+  Status posted = scheduler_->PostOrdered(
+      server_lane_,
+      Job{[this, reactor, resp, id, token, unbusy] {
+            const std::string dir = SessionDir(id);
+            if (!fs::exists(dir + "/session.txt")) {
+              unbusy();
+              reactor->Finish(Err(grpc::StatusCode::NOT_FOUND, "no saved session " + id));
+              return;
+            }
+            auto loaded = Session::Load(dir, opt_.map, opt_.session);
+            if (!loaded.ok()) {
+              unbusy();
+              Log("session %s: load FAILED: %s", id.c_str(), loaded.status().message().c_str());
+              reactor->Finish(Err(grpc::StatusCode::DATA_LOSS, loaded.status().message()));
+              return;
+            }
+            std::shared_ptr<Session> s = std::move(*loaded);
+            if (!ConstantTimeEquals(token, s->identity().token)) {
+              unbusy();
+              reactor->Finish(Err(grpc::StatusCode::PERMISSION_DENIED, "wrong token for saved session " + id));
+              return;
+            }
+            s->ReplaceTokens(RandomHex128(), RandomHex128());
+            s->lane = scheduler_->AddLane();
+            resp->set_session_id(id);
+            resp->set_token(s->identity().token);
+            resp->set_viewer_token(s->identity().viewer_token);
+            resp->set_protocol_version(kProtocolVersion);
+            for (uint64_t k : s->KeyframeIds()) resp->add_acknowledged_keyframes(k);
+            {
+              std::lock_guard<std::mutex> lock(mutex_);
+              busy_.erase(id);
+              sessions_[id] = s;
+            }
+            Log("session %s: loaded from %s (%zu keyframes, %zu mesh blocks)", id.c_str(), dir.c_str(),
+                s->KeyframeIds().size(), s->mesh_cache().num_blocks());
+            reactor->Finish(grpc::Status::OK);
+          },
+          [reactor, unbusy] {
+            unbusy();
+            reactor->Finish(Err(grpc::StatusCode::UNAVAILABLE, "the server is shutting down"));
+          }});
+  if (!posted.ok()) {
+    unbusy();
+    reactor->Finish(Err(grpc::StatusCode::UNAVAILABLE, posted.message()));
+  }
+  return reactor;
+}
+
+grpc::ServerUnaryReactor* MappingServer::Impl::DownloadMesh(grpc::CallbackServerContext* ctx,
+                                                            const v1::DownloadMeshRequest* req, v1::MeshFile* resp) {
+  std::shared_ptr<Session> s;
+  grpc::Status st = Authorize(ctx, req->session_id(), Access::kViewer, &s);
+  if (st.ok() && req->format() != v1::DownloadMeshRequest::FORMAT_PLY &&
+      req->format() != v1::DownloadMeshRequest::FORMAT_OBJ && req->format() != v1::DownloadMeshRequest::FORMAT_DRACO) {
+    st = Err(grpc::StatusCode::INVALID_ARGUMENT, "format must be PLY, OBJ or DRACO");
+  }
+  if (!st.ok()) {
+    grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
+    reactor->Finish(st);
+    return reactor;
+  }
+  const auto format = req->format();
+  return OnLane(ctx, s, [s, resp, format] {
+    const TriangleMesh mesh = s->ExtractMesh();
+    resp->set_format(format);
+    resp->set_generation(s->mesh_cache().generation());
+    resp->set_triangles(mesh.triangles.size());
+    if (format == v1::DownloadMeshRequest::FORMAT_PLY) {
+      resp->set_data(PlyBytes(mesh));
+    } else if (format == v1::DownloadMeshRequest::FORMAT_OBJ) {
+      resp->set_data(ObjBytes(mesh));
+    } else {
+      auto bytes = mesh::EncodeMesh(mesh, s->codec());
+      if (!bytes.ok()) return ToGrpc(bytes.status());
+      resp->set_data(std::move(*bytes));
+    }
+    return grpc::Status::OK;
+  });
+}
+
+grpc::ServerBidiReactor<v1::ClientMessage, v1::ServerMessage>* MappingServer::Impl::Track(
+    grpc::CallbackServerContext* ctx) {
+  return new TrackReactor(this, ctx);
+}
+
+grpc::ServerWriteReactor<v1::MeshUpdate>* MappingServer::Impl::SubscribeMesh(grpc::CallbackServerContext* ctx,
+                                                                             const v1::SubscribeMeshRequest* req) {
+  std::shared_ptr<Session> s;
+  grpc::Status st = Authorize(ctx, req->session_id(), Access::kViewer, &s);
+  if (st.ok() && req->since_generation() > s->mesh_cache().generation()) {
+    st = Err(grpc::StatusCode::OUT_OF_RANGE, "since_generation " + std::to_string(req->since_generation()) +
+                                                 " is newer than the map's " +
+                                                 std::to_string(s->mesh_cache().generation()));
+  }
+  if (!st.ok()) {
+    // A reactor that only reports the error.
+    class Refuse final : public grpc::ServerWriteReactor<v1::MeshUpdate> {
+     public:
+      explicit Refuse(const grpc::Status& s) { Finish(s); }
+      void OnDone() override { delete this; }
+    };
+    return new Refuse(st);
+  }
+  s->Touch();
+  Log("session %s: viewer subscribed (since generation %llu)", s->id().c_str(),
+      static_cast<unsigned long long>(req->since_generation()));
+  return new MeshReactor(this, s, req->since_generation());
+}
+
+// ================================================== Impl: the lifecycle ===
+
+void MappingServer::Impl::ScanStore() {
+  std::error_code ec;
+  for (const auto& entry : fs::directory_iterator(opt_.store_dir, ec)) {
+    const std::string id = entry.path().filename().string();
+    if (!entry.is_directory() || !ValidSessionId(id) || !fs::exists(entry.path() / "session.txt")) continue;
+    v1::SessionInfo info;
+    info.set_session_id(id);
+    info.set_state(v1::SessionInfo::STATE_SAVED);
+    auto meta = ReadFile((entry.path() / "session.txt").string());
+    if (meta.ok()) {
+      const size_t p = meta->find("\nclient_name ");
+      if (p != std::string::npos) {
+        const size_t e = meta->find('\n', p + 1);
+        info.set_client_name(meta->substr(p + 13, e == std::string::npos ? std::string::npos : e - p - 13));
+      }
+    }
+    saved_[id] = info;
+  }
+}
+
+Status MappingServer::Impl::Start(const std::string& address) {
+  TANDEM_RETURN_IF_ERROR(opt_.Validate());
+  std::error_code ec;
+  fs::create_directories(opt_.store_dir, ec);
+  if (ec || !fs::is_directory(opt_.store_dir)) {
+    return InvalidArgument("cannot create the store directory " + opt_.store_dir + ": " + ec.message());
+  }
+  ScanStore();
+  scheduler_ = std::make_unique<Scheduler>(opt_.scheduler);
+  server_lane_ = scheduler_->AddLane();
+
+  grpc::EnableDefaultHealthCheckService(true);
+  grpc::reflection::InitProtoReflectionServerBuilderPlugin();
+  grpc::ServerBuilder builder;
+  builder.AddListeningPort(address, grpc::InsecureServerCredentials(), &port_);
+  builder.SetMaxReceiveMessageSize(opt_.max_receive_message_bytes);
+  builder.RegisterService(this);
+  server_ = builder.BuildAndStart();
+  if (!server_ || port_ == 0) {
+    scheduler_->Stop();
+    return InvalidArgument("cannot listen on " + address);
+  }
+  if (auto* health = server_->GetHealthCheckService()) health->SetServingStatus("tandem.v1.Mapping", true);
+  started_ = true;
+  housekeeping_ = std::thread([this] { HousekeepingLoop(); });
+  Log("listening on %s (port %d), store %s, %d workers", address.c_str(), port_, opt_.store_dir.c_str(),
+      opt_.scheduler.num_workers);
+  return Status::Ok();
+}
+
+void MappingServer::Impl::HousekeepingLoop() {
+  const auto period = std::chrono::duration<double>(std::min(1.0, std::max(0.02, opt_.idle_timeout_s / 4)));
+  std::unique_lock<std::mutex> lock(mutex_);
+  while (!stopping_) {
+    housekeeping_cv_.wait_for(lock, period);
+    if (stopping_) break;
+    const double now = NowUnixSeconds();
+    std::vector<std::shared_ptr<Session>> expired;
+    for (auto it = sessions_.begin(); it != sessions_.end();) {
+      const std::shared_ptr<Session>& s = it->second;
+      if (s->track_streams.load() == 0 && s->viewer_streams.load() == 0 &&
+          now - s->last_activity_unix_s() > opt_.idle_timeout_s) {
+        expired.push_back(s);
+        busy_.insert(s->id());
+        it = sessions_.erase(it);
+      } else {
+        ++it;
+      }
+    }
+    lock.unlock();
+    for (const auto& s : expired) {
+      Status posted = scheduler_->PostOrdered(
+          s->lane, Job{[this, s] { (void)SaveAndRetire(s, true, "expired (idle)"); },
+                       [this, s] {
+                         std::lock_guard<std::mutex> l(mutex_);
+                         busy_.erase(s->id());
+                       }});
+      if (!posted.ok()) {
+        std::lock_guard<std::mutex> l(mutex_);
+        busy_.erase(s->id());
+      }
+    }
+    lock.lock();
+  }
+}
+
+void MappingServer::Impl::Shutdown() {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (!started_ || stopping_) return;
+    stopping_ = true;
+  }
+  housekeeping_cv_.notify_all();
+  if (housekeeping_.joinable()) housekeeping_.join();
+  Log("shutting down: ending calls, then saving %zu sessions", num_open());
+  // Streams are cancelled after a short grace period; queued work goes on.
+  server_->Shutdown(std::chrono::system_clock::now() + std::chrono::milliseconds(500));
+  std::vector<std::shared_ptr<Session>> open;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    for (auto& [id, s] : sessions_) open.push_back(s);
+  }
+  for (const auto& s : open) {
+    scheduler_->WaitIdle(s->lane);
+    (void)SaveNow(s);
+    s->closed.store(true);
+  }
+  scheduler_->WaitIdle(server_lane_);
+  scheduler_->Stop();
+  server_->Wait();
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    sessions_.clear();
+    shut_down_ = true;
+  }
+  shutdown_cv_.notify_all();
+  Log("stopped");
+}
+
+// ============================================================ MappingServer ===
+
+MappingServer::MappingServer(ServerOptions options) : impl_(std::make_unique<Impl>(std::move(options))) {}
+MappingServer::~MappingServer() { Shutdown(); }
+Status MappingServer::Start(const std::string& address) { return impl_->Start(address); }
+int MappingServer::port() const { return impl_->port_; }
+void MappingServer::Shutdown() { impl_->Shutdown(); }
+void MappingServer::Wait() { impl_->Wait(); }
+size_t MappingServer::num_open_sessions() const {
+  std::lock_guard<std::mutex> lock(impl_->mutex_);
+  return impl_->sessions_.size();
+}
+Scheduler::Stats MappingServer::scheduler_stats() const {
+  return impl_->scheduler_ ? impl_->scheduler_->stats() : Scheduler::Stats{};
+}
+
+}  // namespace tandem::service

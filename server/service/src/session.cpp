@@ -1,0 +1,534 @@
+#include "tandem/service/session.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <iomanip>
+#include <random>
+#include <sstream>
+
+#include "tandem/common/io.h"
+#include "tandem/service/image_codec.h"
+#include "tandem/service/wire.h"
+
+namespace tandem::service {
+namespace fs = std::filesystem;
+
+namespace {
+constexpr int kFileFormatVersion = 1;
+
+grpc::Status Error(grpc::StatusCode code, std::string message) { return grpc::Status(code, std::move(message)); }
+
+std::string KfName(uint64_t id) { return "kf " + std::to_string(id); }
+
+// Depth scale for rendered depth: TUM's 5000 when max_depth fits, else the
+// largest integer scale that does.
+double RenderScale(float max_depth) { return std::min(5000.0, std::floor(65535.0 / std::max(1e-3f, max_depth))); }
+
+std::string Sanitize(const std::string& s) {
+  std::string out = s.substr(0, 256);
+  for (char& c : out) {
+    if (static_cast<unsigned char>(c) < 0x20) c = ' ';
+  }
+  return out;
+}
+}  // namespace
+
+double NowUnixSeconds() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+std::string RandomHex128() {
+  std::random_device rd;  // the OS's CSPRNG (getrandom) on Linux
+  std::ostringstream os;
+  for (int i = 0; i < 4; ++i) os << std::hex << std::setw(8) << std::setfill('0') << uint32_t(rd());
+  return os.str();
+}
+
+Status SessionLimits::Validate() const {
+  if (max_keyframes < 1) return InvalidArgument("session.max_keyframes must be >= 1");
+  if (max_blocks < 0) return InvalidArgument("session.max_blocks must be >= 0");
+  if (!(max_bytes_per_s >= 0)) return InvalidArgument("session.max_bytes_per_s must be >= 0");
+  if (!(burst_s > 0)) return InvalidArgument("session.burst_s must be > 0");
+  if (max_window < 1) return InvalidArgument("session.max_window must be >= 1");
+  return Status::Ok();
+}
+
+Status MapDefaults::Validate() const {
+  Status s = tsdf.Validate();
+  if (!s.ok()) return InvalidArgument("map: " + s.message());
+  if (map_threads < 1) return InvalidArgument("map.map_threads must be >= 1");
+  if (mesh_steps_per_voxel < 1 || mesh_steps_per_voxel > 4096) {
+    return InvalidArgument("map.mesh_steps_per_voxel must be in [1, 4096]");
+  }
+  if (!(min_confidence >= 0 && min_confidence <= 1)) return InvalidArgument("map.min_confidence must be in [0, 1]");
+  return Status::Ok();
+}
+
+Session::Session(Identity identity, const PinholeCamera& camera, const MapDefaults& defaults,
+                 const SessionLimits& limits)
+    : identity_(std::move(identity)), camera_(camera), defaults_(defaults), limits_(limits) {
+  depth_source_ = std::make_unique<SensorDepthSource>();
+  bucket_bytes_ = limits_.max_bytes_per_s * limits_.burst_s;
+  bucket_time_s_ = NowUnixSeconds();
+  Touch();
+}
+
+StatusOr<std::unique_ptr<Session>> Session::Create(Identity identity, const PinholeCamera& camera,
+                                                   const v1::MapParameters& req, const MapDefaults& defaults,
+                                                   const SessionLimits& limits) {
+  tsdf::TsdfOptions o = defaults.tsdf;
+  auto take = [](float requested, float* field, const char* name) -> Status {
+    if (requested == 0) return Status::Ok();
+    if (!std::isfinite(requested) || requested < 0) {
+      return InvalidArgument(std::string("map.") + name + " must be finite and > 0 (or 0 for the default)");
+    }
+    *field = requested;
+    return Status::Ok();
+  };
+  TANDEM_RETURN_IF_ERROR(take(req.voxel_size(), &o.voxel_size_m, "voxel_size"));
+  TANDEM_RETURN_IF_ERROR(take(req.truncation(), &o.truncation_m, "truncation"));
+  TANDEM_RETURN_IF_ERROR(take(req.max_weight(), &o.max_weight, "max_weight"));
+  TANDEM_RETURN_IF_ERROR(take(req.max_depth(), &o.max_depth_m, "max_depth"));
+  if (req.voxel_size() != 0 && req.truncation() == 0) o.truncation_m = 4 * o.voxel_size_m;
+  if (req.max_blocks() != 0) o.max_blocks = int(std::min<uint32_t>(req.max_blocks(), INT32_MAX));
+  if (limits.max_blocks > 0 && (o.max_blocks == 0 || o.max_blocks > limits.max_blocks)) o.max_blocks = limits.max_blocks;
+  o.num_threads = defaults.map_threads;
+  if (Status s = o.Validate(); !s.ok()) return InvalidArgument("map parameters: " + s.message());
+  if (o.voxel_size_m < 1e-4f || o.voxel_size_m > 1.0f) return InvalidArgument("map.voxel_size must be in [1e-4, 1]");
+  auto map = tsdf::TsdfMap::Create(o);
+  if (!map.ok()) return InvalidArgument("map parameters: " + map.status().message());
+  std::unique_ptr<Session> s(new Session(std::move(identity), camera, defaults, limits));
+  s->map_ = std::move(*map);
+  s->max_depth_ = o.max_depth_m;
+  s->codec_ = mesh::CodecOptionsForVoxel(o.voxel_size_m, defaults.mesh_steps_per_voxel);
+  return s;
+}
+
+v1::MapParameters Session::map_parameters() const {
+  v1::MapParameters p;
+  const tsdf::TsdfOptions& o = map_->options();
+  p.set_voxel_size(o.voxel_size_m);
+  p.set_truncation(o.truncation_m);
+  p.set_max_weight(o.max_weight);
+  p.set_max_depth(o.max_depth_m);
+  p.set_max_blocks(uint32_t(o.max_blocks));
+  return p;
+}
+
+void Session::ReplaceTokens(std::string token, std::string viewer_token) {
+  std::lock_guard<std::mutex> lock(identity_mutex_);
+  identity_.token = std::move(token);
+  identity_.viewer_token = std::move(viewer_token);
+}
+
+void Session::Touch() { last_activity_.store(NowUnixSeconds()); }
+
+void Session::FillInfo(v1::SessionInfo* info) const {
+  info->set_session_id(identity_.id);
+  info->set_client_name(identity_.client_name);
+  info->set_state(track_streams.load() > 0 ? v1::SessionInfo::STATE_ACTIVE : v1::SessionInfo::STATE_IDLE);
+  CameraToProto(camera_, info->mutable_camera());
+  *info->mutable_map() = map_parameters();
+  info->set_keyframes(num_keyframes_.load());
+  info->set_keyframes_fused(num_fused_.load());
+  info->set_blocks(num_map_blocks_.load());
+  info->set_mesh_generation(mesh_cache_.generation());
+  info->set_created_unix_s(identity_.created_unix_s);
+  info->set_last_activity_unix_s(last_activity_.load());
+}
+
+grpc::Status Session::DecodeRecord(KeyframeRecord* r) const {
+  if (!r->image) {
+    bool gray = false;
+    auto img = DecodeImage(r->image_bytes, r->codec == v1::EncodedImage::CODEC_JPEG ? ImageCodec::kJpeg : ImageCodec::kPng,
+                           &gray);
+    if (!img.ok()) return Error(grpc::StatusCode::INVALID_ARGUMENT, KfName(r->id) + ": " + img.status().message());
+    if (img->width() != camera_.width || img->height() != camera_.height) {
+      return Error(grpc::StatusCode::INVALID_ARGUMENT,
+                   KfName(r->id) + ": image is " + std::to_string(img->width()) + "x" + std::to_string(img->height()) +
+                       ", the session's camera is " + std::to_string(camera_.width) + "x" +
+                       std::to_string(camera_.height));
+    }
+    r->image = std::make_shared<const ImageRgb>(std::move(*img));
+  }
+  if (!r->depth_png.empty() && !r->sensor_depth) {
+    auto raw = DecodePng16(r->depth_png);
+    if (!raw.ok()) return Error(grpc::StatusCode::INVALID_ARGUMENT, KfName(r->id) + ": sensor " + raw.status().message());
+    if (raw->width() != camera_.width || raw->height() != camera_.height) {
+      return Error(grpc::StatusCode::INVALID_ARGUMENT,
+                   KfName(r->id) + ": sensor depth is " + std::to_string(raw->width()) + "x" +
+                       std::to_string(raw->height()) + ", the session's camera is " + std::to_string(camera_.width) +
+                       "x" + std::to_string(camera_.height));
+    }
+    r->sensor_depth = std::make_shared<const DepthMap>(U16ToDepth(*raw, r->depth_scale));
+  }
+  return grpc::Status::OK;
+}
+
+grpc::Status Session::AddKeyframe(const v1::Keyframe& kf, size_t message_bytes) {
+  Touch();
+  const uint64_t id = kf.id();
+  if (keyframes_.count(id)) {
+    return Error(grpc::StatusCode::ALREADY_EXISTS, KfName(id) + " is already stored (acknowledged; need not be resent)");
+  }
+  if (!keyframes_.empty() && id < keyframes_.rbegin()->first) {
+    return Error(grpc::StatusCode::FAILED_PRECONDITION,
+                 KfName(id) + " is out of order: ids must increase (newest stored is " +
+                     std::to_string(keyframes_.rbegin()->first) + ")");
+  }
+  if (int(keyframes_.size()) >= limits_.max_keyframes) {
+    return Error(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                 KfName(id) + ": the session holds its limit of " + std::to_string(limits_.max_keyframes) + " keyframes");
+  }
+  if (limits_.max_bytes_per_s > 0) {
+    const double now = NowUnixSeconds();
+    const double cap = limits_.max_bytes_per_s * limits_.burst_s;
+    bucket_bytes_ = std::min(cap, bucket_bytes_ + (now - bucket_time_s_) * limits_.max_bytes_per_s);
+    bucket_time_s_ = now;
+    if (double(message_bytes) > bucket_bytes_) {
+      return Error(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                   KfName(id) + ": over the session's rate limit of " + std::to_string(limits_.max_bytes_per_s) +
+                       " bytes/s; resend later");
+    }
+    bucket_bytes_ -= double(message_bytes);
+  }
+  const v1::EncodedImage& img = kf.image();
+  if (img.codec() != v1::EncodedImage::CODEC_JPEG && img.codec() != v1::EncodedImage::CODEC_PNG) {
+    return Error(grpc::StatusCode::INVALID_ARGUMENT, KfName(id) + ": image.codec must be JPEG or PNG");
+  }
+  if (img.width() != uint32_t(camera_.width) || img.height() != uint32_t(camera_.height)) {
+    return Error(grpc::StatusCode::INVALID_ARGUMENT,
+                 KfName(id) + ": image is declared " + std::to_string(img.width()) + "x" + std::to_string(img.height()) +
+                     ", the session's camera is " + std::to_string(camera_.width) + "x" + std::to_string(camera_.height));
+  }
+  KeyframeRecord r;
+  r.id = id;
+  r.timestamp = kf.timestamp();
+  if (!std::isfinite(r.timestamp)) return Error(grpc::StatusCode::INVALID_ARGUMENT, KfName(id) + ": timestamp is not finite");
+  if (Status s = PoseFromProto(kf.pose(), KfName(id), &r.T_world_cam); !s.ok()) {
+    return Error(grpc::StatusCode::INVALID_ARGUMENT, s.message());
+  }
+  r.affine_a = kf.brightness().a();
+  r.affine_b = kf.brightness().b();
+  if (!std::isfinite(r.affine_a) || !std::isfinite(r.affine_b)) {
+    return Error(grpc::StatusCode::INVALID_ARGUMENT, KfName(id) + ": brightness is not finite");
+  }
+  r.codec = img.codec();
+  r.image_bytes = img.data();
+  if (kf.has_sensor_depth()) {
+    const v1::DepthImage& d = kf.sensor_depth();
+    if (!std::isfinite(d.scale()) || d.scale() <= 0) {
+      return Error(grpc::StatusCode::INVALID_ARGUMENT, KfName(id) + ": sensor_depth.scale must be > 0");
+    }
+    if (d.width() != uint32_t(camera_.width) || d.height() != uint32_t(camera_.height)) {
+      return Error(grpc::StatusCode::INVALID_ARGUMENT, KfName(id) + ": sensor_depth is declared " +
+                                                           std::to_string(d.width()) + "x" + std::to_string(d.height()) +
+                                                           ", the session's camera is " + std::to_string(camera_.width) +
+                                                           "x" + std::to_string(camera_.height));
+    }
+    r.depth_png = d.png16();
+    r.depth_scale = d.scale();
+  }
+  grpc::Status decoded = DecodeRecord(&r);
+  if (!decoded.ok()) return decoded;
+  keyframes_.emplace(id, std::move(r));
+  num_keyframes_.store(keyframes_.size());
+  return grpc::Status::OK;
+}
+
+grpc::Status Session::ApplyWindow(const v1::WindowUpdate& w, KeyframeWindow* out, uint64_t* first_bad_id) {
+  Touch();
+  *first_bad_id = w.members_size() > 0 ? w.members(0).keyframe_id() : 0;
+  if (w.members_size() == 0) return Error(grpc::StatusCode::INVALID_ARGUMENT, "window update has no members");
+  if (w.members_size() > limits_.max_window) {
+    return Error(grpc::StatusCode::INVALID_ARGUMENT, "window update has " + std::to_string(w.members_size()) +
+                                                         " members; at most " + std::to_string(limits_.max_window));
+  }
+  std::vector<SE3> poses(size_t(w.members_size()));
+  for (int i = 0; i < w.members_size(); ++i) {
+    const auto& m = w.members(i);
+    *first_bad_id = m.keyframe_id();
+    if (i > 0 && m.keyframe_id() <= w.members(i - 1).keyframe_id()) {
+      return Error(grpc::StatusCode::INVALID_ARGUMENT, "window members must be ordered oldest first (ids increasing)");
+    }
+    if (!keyframes_.count(m.keyframe_id())) {
+      return Error(grpc::StatusCode::NOT_FOUND, "window member " + KfName(m.keyframe_id()) + " was never stored");
+    }
+    if (Status s = PoseFromProto(m.pose(), "window member " + KfName(m.keyframe_id()), &poses[size_t(i)]); !s.ok()) {
+      return Error(grpc::StatusCode::INVALID_ARGUMENT, s.message());
+    }
+    if (!std::isfinite(m.brightness().a()) || !std::isfinite(m.brightness().b())) {
+      return Error(grpc::StatusCode::INVALID_ARGUMENT, "window member " + KfName(m.keyframe_id()) + ": brightness is not finite");
+    }
+  }
+  out->camera = camera_;
+  out->keyframes.clear();
+  for (int i = 0; i < w.members_size(); ++i) {
+    KeyframeRecord& r = keyframes_.at(w.members(i).keyframe_id());
+    r.T_world_cam = poses[size_t(i)];
+    if (w.members(i).has_brightness()) {
+      r.affine_a = w.members(i).brightness().a();
+      r.affine_b = w.members(i).brightness().b();
+    }
+    *first_bad_id = r.id;
+    grpc::Status s = DecodeRecord(&r);  // after a load, images are decoded on demand
+    if (!s.ok()) return s;
+    out->keyframes.push_back({r.id, r.T_world_cam, r.affine_a, r.affine_b, r.image, r.sensor_depth});
+  }
+  return grpc::Status::OK;
+}
+
+grpc::Status Session::ApplyMarginalized(const v1::Marginalized& m, uint64_t* first_bad_id) {
+  Touch();
+  for (uint64_t id : m.keyframe_ids()) {
+    *first_bad_id = id;
+    if (!keyframes_.count(id)) return Error(grpc::StatusCode::NOT_FOUND, "marginalised " + KfName(id) + " was never stored");
+  }
+  for (uint64_t id : m.keyframe_ids()) {
+    KeyframeRecord& r = keyframes_.at(id);
+    r.marginalized = true;
+    r.image.reset();  // final pose; the compressed bytes stay for saving
+    r.sensor_depth.reset();
+  }
+  return grpc::Status::OK;
+}
+
+void Session::PublishMesh() {
+  map_->UpdateMesh();
+  tsdf::MeshDelta delta = map_->MeshChangesSince(published_generation_);
+  std::vector<EncodedBlock> blocks;
+  blocks.reserve(delta.blocks.size());
+  for (const tsdf::BlockMesh& b : delta.blocks) {
+    auto bytes = mesh::EncodeMesh(b.mesh, codec_);
+    // A block that cannot be coded (it never happens for marching-cubes
+    // output) is sent as deleted rather than stalling the stream.
+    blocks.push_back({b.index, b.version, std::make_shared<const std::string>(bytes.ok() ? std::move(*bytes) : "")});
+  }
+  published_generation_ = delta.generation;
+  num_map_blocks_.store(map_->num_blocks());
+  mesh_cache_.Publish(delta.generation, std::move(blocks));
+}
+
+MapResult Session::RunMapJob(const KeyframeWindow& window) {
+  MapResult result;
+  const WindowKeyframe& ref = window.reference();
+  result.status.set_keyframe_id(ref.id);
+  auto it = keyframes_.find(ref.id);
+  if (it == keyframes_.end()) {
+    result.status.set_code(v1::KeyframeStatus::CODE_ERROR);
+    result.status.set_error_code(int(grpc::StatusCode::NOT_FOUND));
+    result.status.set_message(KfName(ref.id) + " is no longer stored");
+    return result;
+  }
+  if (it->second.fused) {
+    // Depth is fused once per keyframe (the TSDF cannot take it back out).
+    result.status.set_code(v1::KeyframeStatus::CODE_FUSED);
+    result.status.set_message("already fused");
+  } else {
+    auto depth = depth_source_->Estimate(window);
+    if (!depth.ok()) {
+      result.status.set_code(v1::KeyframeStatus::CODE_ERROR);
+      result.status.set_error_code(int(ToGrpcCode(depth.status().code())));
+      result.status.set_message(std::string(depth_source_->name()) + " depth: " + depth.status().message());
+    } else {
+      DepthMap& d = depth->depth;
+      if (!depth->confidence.empty() && depth->confidence.size() == d.size()) {
+        for (size_t p = 0; p < d.size(); ++p) {
+          if (depth->confidence.data()[p] < defaults_.min_confidence) d.data()[p] = 0.0f;
+        }
+      }
+      auto stats = map_->Integrate(d, ref.image.get(), window.camera, ref.T_world_cam);
+      if (!stats.ok()) {
+        result.status.set_code(v1::KeyframeStatus::CODE_ERROR);
+        result.status.set_error_code(int(ToGrpcCode(stats.status().code())));
+        result.status.set_message("fusion: " + stats.status().message());
+      } else {
+        it->second.fused = true;
+        num_fused_.fetch_add(1);
+        result.status.set_code(v1::KeyframeStatus::CODE_FUSED);
+        if (stats->blocks_refused > 0) {
+          result.status.set_message(std::to_string(stats->blocks_refused) +
+                                    " blocks refused: the session's block budget is full");
+        }
+      }
+    }
+  }
+  const uint64_t before = published_generation_;
+  PublishMesh();
+  result.blocks_changed = published_generation_ != before ? 1 : 0;
+
+  // Depth for the client's tracker at its newest keyframe.
+  const WindowKeyframe& newest = window.newest();
+  tsdf::RaycastOptions ro;
+  ro.max_depth_m = max_depth_;
+  ro.compute_color = false;
+  auto cast = map_->Raycast(window.camera, newest.T_world_cam, ro);
+  if (cast.ok()) {
+    const double scale = RenderScale(max_depth_);
+    auto png = EncodePng16(DepthToU16(cast->depth, scale));
+    if (png.ok()) {
+      result.has_depth = true;
+      result.rendered.set_keyframe_id(newest.id);
+      PoseToProto(newest.T_world_cam, result.rendered.mutable_pose());
+      v1::DepthImage* di = result.rendered.mutable_depth();
+      di->set_png16(std::move(*png));
+      di->set_scale(scale);
+      di->set_width(uint32_t(window.camera.width));
+      di->set_height(uint32_t(window.camera.height));
+    }
+  }
+  return result;
+}
+
+std::vector<uint64_t> Session::KeyframeIds() const {
+  std::vector<uint64_t> ids;
+  ids.reserve(keyframes_.size());
+  for (const auto& [id, r] : keyframes_) ids.push_back(id);
+  return ids;
+}
+
+TriangleMesh Session::ExtractMesh() {
+  map_->UpdateMesh();
+  return map_->ExtractMesh();
+}
+
+// ---------------------------------------------------------------- files ----
+//
+// <dir>/session.txt   "key value" lines (format version, identity, camera, map)
+// <dir>/keyframes.txt one line per keyframe: id timestamp tx ty tz qx qy qz qw
+//                     a b codec marginalized fused depth_scale
+// <dir>/kf/<id>.img   the image bytes as the client sent them (JPEG or PNG)
+// <dir>/kf/<id>.depth the sensor depth PNG as sent (when there was one)
+// <dir>/map.tsdf      TsdfMap::Save
+// The directory is written as <dir>.saving and renamed over <dir>.
+
+StatusOr<uint64_t> Session::Save(const std::string& dir) {
+  const std::string tmp = dir + ".saving";
+  std::error_code ec;
+  fs::remove_all(tmp, ec);
+  fs::create_directories(fs::path(tmp) / "kf", ec);
+  if (ec) return Internal("cannot create " + tmp + ": " + ec.message());
+  uint64_t bytes = 0;
+  std::string token, viewer_token;
+  {
+    std::lock_guard<std::mutex> lock(identity_mutex_);
+    token = identity_.token;
+    viewer_token = identity_.viewer_token;
+  }
+  std::ostringstream meta;
+  meta << std::setprecision(17);
+  const tsdf::TsdfOptions& o = map_->options();
+  meta << "format " << kFileFormatVersion << "\n"
+       << "session_id " << identity_.id << "\n"
+       << "client_name " << Sanitize(identity_.client_name) << "\n"
+       << "token " << token << "\n"
+       << "viewer_token " << viewer_token << "\n"
+       << "created_unix_s " << identity_.created_unix_s << "\n"
+       << "camera " << camera_.fx << " " << camera_.fy << " " << camera_.cx << " " << camera_.cy << " " << camera_.width
+       << " " << camera_.height << "\n"
+       << "map " << o.voxel_size_m << " " << o.truncation_m << " " << o.max_weight << " " << o.min_depth_m << " "
+       << o.max_depth_m << " " << o.max_blocks << "\n";
+  std::ostringstream kfs;
+  kfs << std::setprecision(17);
+  for (const auto& [id, r] : keyframes_) {
+    const auto& q = r.T_world_cam.quaternion();
+    const auto& t = r.T_world_cam.translation();
+    kfs << id << " " << r.timestamp << " " << t.x() << " " << t.y() << " " << t.z() << " " << q.x() << " " << q.y()
+        << " " << q.z() << " " << q.w() << " " << r.affine_a << " " << r.affine_b << " " << int(r.codec) << " "
+        << int(r.marginalized) << " " << int(r.fused) << " " << r.depth_scale << "\n";
+    TANDEM_RETURN_IF_ERROR(WriteFile(tmp + "/kf/" + std::to_string(id) + ".img", r.image_bytes));
+    bytes += r.image_bytes.size();
+    if (!r.depth_png.empty()) {
+      TANDEM_RETURN_IF_ERROR(WriteFile(tmp + "/kf/" + std::to_string(id) + ".depth", r.depth_png));
+      bytes += r.depth_png.size();
+    }
+  }
+  TANDEM_RETURN_IF_ERROR(WriteFile(tmp + "/session.txt", meta.str()));
+  TANDEM_RETURN_IF_ERROR(WriteFile(tmp + "/keyframes.txt", kfs.str()));
+  TANDEM_RETURN_IF_ERROR(map_->Save(tmp + "/map.tsdf"));
+  fs::permissions(tmp + "/session.txt", fs::perms::owner_read | fs::perms::owner_write, ec);  // holds the tokens
+  bytes += meta.str().size() + kfs.str().size() + fs::file_size(tmp + "/map.tsdf", ec);
+  const std::string old = dir + ".old";
+  fs::remove_all(old, ec);
+  if (fs::exists(dir)) fs::rename(dir, old, ec);
+  if (ec) return Internal("cannot replace " + dir + ": " + ec.message());
+  fs::rename(tmp, dir, ec);
+  if (ec) return Internal("cannot rename " + tmp + " to " + dir + ": " + ec.message());
+  fs::remove_all(old, ec);
+  return bytes;
+}
+
+StatusOr<std::unique_ptr<Session>> Session::Load(const std::string& dir, const MapDefaults& defaults,
+                                                 const SessionLimits& limits) {
+  TANDEM_ASSIGN_OR_RETURN(std::string meta, ReadFile(dir + "/session.txt"));
+  std::istringstream in(meta);
+  std::string line;
+  Identity identity;
+  PinholeCamera K;
+  tsdf::TsdfOptions o = defaults.tsdf;
+  int format = 0;
+  bool have_camera = false, have_map = false;
+  while (std::getline(in, line)) {
+    std::istringstream ls(line);
+    std::string key;
+    ls >> key;
+    if (key == "format") ls >> format;
+    else if (key == "session_id") ls >> identity.id;
+    else if (key == "client_name") {
+      std::getline(ls, identity.client_name);
+      if (!identity.client_name.empty() && identity.client_name[0] == ' ') identity.client_name.erase(0, 1);
+    } else if (key == "token") ls >> identity.token;
+    else if (key == "viewer_token") ls >> identity.viewer_token;
+    else if (key == "created_unix_s") ls >> identity.created_unix_s;
+    else if (key == "camera") have_camera = bool(ls >> K.fx >> K.fy >> K.cx >> K.cy >> K.width >> K.height);
+    else if (key == "map") {
+      have_map = bool(ls >> o.voxel_size_m >> o.truncation_m >> o.max_weight >> o.min_depth_m >> o.max_depth_m >> o.max_blocks);
+    }
+  }
+  if (format != kFileFormatVersion) {
+    return DataLoss(dir + "/session.txt: unsupported format " + std::to_string(format));
+  }
+  if (identity.id.empty() || identity.token.empty() || !have_camera || !have_map) {
+    return DataLoss(dir + "/session.txt: missing session_id, token, camera or map");
+  }
+  if (Status s = K.Validate(); !s.ok()) return DataLoss(dir + "/session.txt: camera: " + s.message());
+  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::TsdfMap> map, tsdf::TsdfMap::Load(dir + "/map.tsdf"));
+  std::unique_ptr<Session> s(new Session(identity, K, defaults, limits));
+  s->map_ = std::move(map);
+  s->max_depth_ = s->map_->options().max_depth_m;
+  s->codec_ = mesh::CodecOptionsForVoxel(s->map_->options().voxel_size_m, defaults.mesh_steps_per_voxel);
+
+  TANDEM_ASSIGN_OR_RETURN(std::string kfs, ReadFile(dir + "/keyframes.txt"));
+  std::istringstream kin(kfs);
+  int line_no = 0;
+  while (std::getline(kin, line)) {
+    ++line_no;
+    if (line.empty()) continue;
+    std::istringstream ls(line);
+    KeyframeRecord r;
+    double t[3], q[4];
+    int codec = 0, marg = 0, fused = 0;
+    if (!(ls >> r.id >> r.timestamp >> t[0] >> t[1] >> t[2] >> q[0] >> q[1] >> q[2] >> q[3] >> r.affine_a >> r.affine_b >>
+          codec >> marg >> fused >> r.depth_scale)) {
+      return DataLoss(dir + "/keyframes.txt:" + std::to_string(line_no) + ": malformed line");
+    }
+    r.T_world_cam = SE3(Eigen::Quaterniond(q[3], q[0], q[1], q[2]), Eigen::Vector3d(t[0], t[1], t[2]));
+    r.codec = v1::EncodedImage::Codec(codec);
+    r.marginalized = marg != 0;
+    r.fused = fused != 0;
+    TANDEM_ASSIGN_OR_RETURN(r.image_bytes, ReadFile(dir + "/kf/" + std::to_string(r.id) + ".img"));
+    if (r.depth_scale > 0) {
+      TANDEM_ASSIGN_OR_RETURN(r.depth_png, ReadFile(dir + "/kf/" + std::to_string(r.id) + ".depth"));
+    }
+    s->num_fused_.fetch_add(r.fused ? 1 : 0);
+    s->keyframes_.emplace(r.id, std::move(r));
+  }
+  s->num_keyframes_.store(s->keyframes_.size());
+  s->PublishMesh();
+  return s;
+}
+
+}  // namespace tandem::service

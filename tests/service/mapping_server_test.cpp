@@ -1,0 +1,538 @@
+// The mapping server on loopback: full sessions with sensor depth, several
+// sessions at once, viewers, and every kind of bad input.
+#include <algorithm>
+#include <atomic>
+#include <filesystem>
+#include <iostream>
+#include <mutex>
+#include <thread>
+
+#include <gtest/gtest.h>
+
+#include "service_test_utils.h"
+#include "tandem/eval/mesh_metrics.h"
+#include "tandem/service/image_codec.h"
+#include "tandem/service/mapping_server.h"
+#include "test_utils.h"
+
+namespace tandem::service {
+namespace {
+
+using namespace testing;
+using Code = v1::KeyframeStatus::Code;
+
+class MappingServerTest : public ::testing::Test {
+ protected:
+  void StartServer(ServerOptions o = {}) {
+    if (o.store_dir.empty()) o.store_dir = tandem::testing::MakeTempDir("mapping_server_test");
+    stores_.push_back(o.store_dir);
+    o.log_events = false;
+    server_ = std::make_unique<MappingServer>(o);
+    ASSERT_TRUE(server_->Start("127.0.0.1:0").ok());
+    stub_ = Connect(server_->port());
+  }
+  void SetUp() override { StartServer(); }
+  void TearDown() override {
+    server_.reset();
+    for (const std::string& d : stores_) std::filesystem::remove_all(d);
+  }
+
+  v1::OpenSessionResponse Open(const PinholeCamera& K, const std::string& name = "test") {
+    grpc::ClientContext ctx;
+    v1::OpenSessionRequest req;
+    req.set_client_name(name);
+    *req.mutable_camera() = CameraProto(K);
+    req.set_protocol_version(1);
+    v1::OpenSessionResponse resp;
+    grpc::Status st = stub_->OpenSession(&ctx, req, &resp);
+    EXPECT_TRUE(st.ok()) << st.error_message();
+    EXPECT_EQ(resp.token().size(), 32u);
+    return resp;
+  }
+  v1::SessionInfo Describe(const v1::OpenSessionResponse& s) {
+    grpc::ClientContext ctx;
+    SetToken(&ctx, s.viewer_token());
+    v1::SessionRef ref;
+    ref.set_session_id(s.session_id());
+    v1::SessionInfo info;
+    EXPECT_TRUE(stub_->DescribeSession(&ctx, ref, &info).ok());
+    return info;
+  }
+
+  std::unique_ptr<MappingServer> server_;
+  std::unique_ptr<v1::Mapping::Stub> stub_;
+  std::vector<std::string> stores_;
+};
+
+// Median |rendered - truth| over pixels valid in both, and the share of
+// true pixels the rendering covers.
+std::pair<double, double> DepthError(const v1::RenderedDepth& r, const DepthMap& truth) {
+  auto raw = DecodePng16(r.depth().png16());
+  EXPECT_TRUE(raw.ok());
+  const DepthMap d = U16ToDepth(*raw, r.depth().scale());
+  std::vector<float> err;
+  size_t valid = 0;
+  for (size_t p = 0; p < truth.size(); ++p) {
+    if (!IsValidDepth(truth.data()[p])) continue;
+    ++valid;
+    if (IsValidDepth(d.data()[p])) err.push_back(std::abs(d.data()[p] - truth.data()[p]));
+  }
+  if (err.empty()) return {1e9, 0};
+  std::nth_element(err.begin(), err.begin() + err.size() / 2, err.end());
+  return {err[err.size() / 2], double(err.size()) / valid};
+}
+
+TEST_F(MappingServerTest, FullSessionWithSensorDepthGivesDepthAndMesh) {
+  const Sequence seq = MakeSequence(11, 12);
+  const v1::OpenSessionResponse s = Open(seq.camera);
+
+  // A viewer that is there from the start follows the deltas.
+  std::mutex vm;
+  std::map<std::tuple<int, int, int>, std::string> viewer_blocks;
+  std::atomic<uint64_t> viewer_generation{0};
+  grpc::ClientContext viewer_ctx;
+  SetToken(&viewer_ctx, s.viewer_token());
+  v1::SubscribeMeshRequest sub;
+  sub.set_session_id(s.session_id());
+  auto viewer = stub_->SubscribeMesh(&viewer_ctx, sub);
+  std::thread viewer_thread([&] {
+    v1::MeshUpdate u;
+    while (viewer->Read(&u)) {
+      std::lock_guard<std::mutex> lock(vm);
+      for (const auto& b : u.blocks()) {
+        if (b.draco().empty()) {
+          viewer_blocks.erase({b.index().x(), b.index().y(), b.index().z()});
+        } else {
+          viewer_blocks[{b.index().x(), b.index().y(), b.index().z()}] = b.draco();
+        }
+      }
+      viewer_generation = u.generation();
+    }
+  });
+
+  // Paced like a client slower than the server: every window is fused.
+  const TrackResult r = RunTrack(stub_.get(), s.session_id(), s.token(), SessionMessages(seq), /*paced=*/true);
+  ASSERT_TRUE(r.status.ok()) << r.status.error_message();
+  size_t fused = 0, skipped = 0;
+  for (uint64_t id = 1; id <= seq.frames.size(); ++id) {
+    EXPECT_NE(r.Last(id, Code::KeyframeStatus_Code_CODE_RECEIVED), nullptr) << "keyframe " << id;
+    if (r.Last(id, Code::KeyframeStatus_Code_CODE_FUSED)) ++fused;
+    if (r.Last(id, Code::KeyframeStatus_Code_CODE_SKIPPED)) ++skipped;
+  }
+  for (const auto& st : r.statuses) EXPECT_NE(st.code(), Code::KeyframeStatus_Code_CODE_ERROR) << st.message();
+  // Every keyframe but the newest is some window's reference.
+  EXPECT_EQ(fused, seq.frames.size() - 1);
+  EXPECT_EQ(skipped, 0u);
+  EXPECT_EQ(r.depths.size(), seq.frames.size());
+  ASSERT_FALSE(r.depths.empty());
+  EXPECT_EQ(r.depths.back().keyframe_id(), seq.frames.size());
+
+  // Rendered depth at the newest keyframe matches the renderer's depth.
+  const auto [median, coverage] = DepthError(r.depths.back(), seq.frames.back().depth);
+  std::cout << fused << " keyframes fused, " << skipped << " skipped; rendered depth at keyframe "
+            << r.depths.back().keyframe_id() << ": median error " << median * 1000 << " mm, coverage "
+            << coverage * 100 << " %\n";
+  EXPECT_LT(median, 0.01);
+  EXPECT_GT(coverage, 0.5);
+
+  v1::SessionInfo info = Describe(s);
+  for (int i = 0; i < 100 && info.state() != v1::SessionInfo::STATE_IDLE; ++i) {  // the server sees the end a bit later
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+    info = Describe(s);
+  }
+  EXPECT_EQ(info.keyframes(), seq.frames.size());
+  EXPECT_EQ(info.keyframes_fused(), fused);
+  EXPECT_EQ(info.state(), v1::SessionInfo::STATE_IDLE);
+
+  // A viewer that joins late gets the whole mesh, and it is accurate.
+  const Snapshot late = TakeSnapshot(stub_.get(), s.session_id(), s.viewer_token());
+  ASSERT_TRUE(late.status.ok()) << late.status.error_message();
+  EXPECT_EQ(late.generation, info.mesh_generation());
+  const TriangleMesh mesh = DecodeSnapshot(late, 0.01);
+  size_t bytes = 0;
+  for (const auto& [i, b] : late.blocks) bytes += b.size();
+  ASSERT_GT(mesh.triangles.size(), 10000u);
+  // Completion over the surfaces the keyframes saw (as the TSDF tests do).
+  std::vector<eval::DepthView> views;
+  for (size_t i = 0; i < seq.frames.size(); ++i) views.push_back({seq.camera, seq.poses[i], seq.frames[i].depth});
+  auto m = eval::EvaluateMesh(seq.scene->mesh(), mesh, {}, &views);
+  ASSERT_TRUE(m.ok()) << m.status().ToString();
+  std::cout << "mesh: " << late.blocks.size() << " blocks in " << late.messages << " messages, " << mesh.triangles.size()
+            << " triangles, " << double(bytes) / mesh.triangles.size() << " Draco bytes/triangle; accuracy "
+            << m->accuracy_m * 1000 << " mm, completion " << m->completion_m * 1000 << " mm, completion ratio "
+            << m->completion_ratio * 100 << " %, precision ratio " << m->precision_ratio * 100 << " %\n";
+  EXPECT_LT(m->accuracy_m, 0.01);
+  EXPECT_GT(m->precision_ratio, 0.95);
+  EXPECT_GT(late.messages, 1u);  // batched
+
+  // The early viewer, once caught up, holds exactly the same blocks.
+  for (int i = 0; i < 200 && viewer_generation.load() < info.mesh_generation(); ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(25));
+  }
+  viewer_ctx.TryCancel();
+  viewer_thread.join();
+  (void)viewer->Finish();
+  {
+    std::lock_guard<std::mutex> lock(vm);
+    EXPECT_EQ(viewer_generation.load(), info.mesh_generation());
+    EXPECT_TRUE(viewer_blocks == late.blocks) << viewer_blocks.size() << " vs " << late.blocks.size() << " blocks";
+  }
+
+  // Downloads.
+  for (auto format : {v1::DownloadMeshRequest::FORMAT_PLY, v1::DownloadMeshRequest::FORMAT_OBJ,
+                      v1::DownloadMeshRequest::FORMAT_DRACO}) {
+    grpc::ClientContext ctx;
+    SetToken(&ctx, s.viewer_token());
+    v1::DownloadMeshRequest req;
+    req.set_session_id(s.session_id());
+    req.set_format(format);
+    v1::MeshFile file;
+    grpc::Status st = stub_->DownloadMesh(&ctx, req, &file);
+    ASSERT_TRUE(st.ok()) << st.error_message();
+    EXPECT_GT(file.data().size(), 1000u);
+    EXPECT_NEAR(double(file.triangles()), double(mesh.triangles.size()), 0.01 * mesh.triangles.size());
+  }
+}
+
+TEST_F(MappingServerTest, ThreeSessionsAtOnce) {
+  std::vector<Sequence> seqs;
+  for (uint64_t seed : {21u, 22u, 23u}) seqs.push_back(MakeSequence(seed, 6));
+  std::vector<v1::OpenSessionResponse> sessions;
+  for (const auto& q : seqs) sessions.push_back(Open(q.camera));
+  std::vector<TrackResult> results(3);
+  std::vector<std::thread> clients;
+  for (size_t k = 0; k < 3; ++k) {
+    clients.emplace_back([&, k] {
+      results[k] = RunTrack(stub_.get(), sessions[k].session_id(), sessions[k].token(), SessionMessages(seqs[k]));
+    });
+  }
+  for (auto& t : clients) t.join();
+  std::set<uint64_t> block_counts;
+  for (size_t k = 0; k < 3; ++k) {
+    ASSERT_TRUE(results[k].status.ok()) << results[k].status.error_message();
+    ASSERT_FALSE(results[k].depths.empty());
+    const auto [median, coverage] = DepthError(results[k].depths.back(), seqs[k].frames.back().depth);
+    EXPECT_LT(median, 0.01) << "session " << k;
+    const v1::SessionInfo info = Describe(sessions[k]);
+    EXPECT_EQ(info.keyframes(), 6u);
+    // At full speed newer windows replace queued ones: each reference
+    // keyframe is fused or skipped, and the newest window always runs.
+    size_t fused = 0, skipped = 0;
+    for (uint64_t id = 1; id <= 5; ++id) {
+      fused += results[k].Last(id, Code::KeyframeStatus_Code_CODE_FUSED) != nullptr;
+      skipped += results[k].Last(id, Code::KeyframeStatus_Code_CODE_SKIPPED) != nullptr;
+    }
+    EXPECT_GE(fused + skipped, 5u);
+    EXPECT_GE(fused, 1u);
+    EXPECT_NE(results[k].Last(5, Code::KeyframeStatus_Code_CODE_FUSED), nullptr);
+    EXPECT_EQ(info.keyframes_fused(), fused);
+    block_counts.insert(info.blocks());
+  }
+  EXPECT_EQ(block_counts.size(), 3u);  // three different maps
+  grpc::ClientContext ctx;
+  v1::ListSessionsResponse list;
+  ASSERT_TRUE(stub_->ListSessions(&ctx, {}, &list).ok());
+  EXPECT_EQ(list.sessions_size(), 3);
+  for (const auto& info : list.sessions()) EXPECT_EQ(info.keyframes(), 6u);
+}
+
+TEST_F(MappingServerTest, SessionCallsCheckTokensAndIds) {
+  const Sequence seq = MakeSequence(31, 2);
+  const v1::OpenSessionResponse s = Open(seq.camera);
+  EXPECT_NE(s.token(), s.viewer_token());
+  auto describe = [&](const std::string& id, const std::string& token) {
+    grpc::ClientContext ctx;
+    if (!token.empty()) SetToken(&ctx, token);
+    v1::SessionRef ref;
+    ref.set_session_id(id);
+    v1::SessionInfo info;
+    return stub_->DescribeSession(&ctx, ref, &info).error_code();
+  };
+  EXPECT_EQ(describe(s.session_id(), ""), grpc::StatusCode::UNAUTHENTICATED);
+  EXPECT_EQ(describe(s.session_id(), "0123"), grpc::StatusCode::PERMISSION_DENIED);
+  EXPECT_EQ(describe("feedfeedfeedfeed", s.token()), grpc::StatusCode::NOT_FOUND);
+  EXPECT_EQ(describe(s.session_id(), s.viewer_token()), grpc::StatusCode::OK);
+  {  // The viewer token is read-only.
+    grpc::ClientContext ctx;
+    SetToken(&ctx, s.viewer_token());
+    v1::SessionRef ref;
+    ref.set_session_id(s.session_id());
+    v1::SaveSessionResponse resp;
+    EXPECT_EQ(stub_->SaveSession(&ctx, ref, &resp).error_code(), grpc::StatusCode::PERMISSION_DENIED);
+    const TrackResult r = RunTrack(stub_.get(), s.session_id(), s.viewer_token(), {});
+    EXPECT_EQ(r.status.error_code(), grpc::StatusCode::PERMISSION_DENIED);
+  }
+  // Bad OpenSession requests.
+  auto open = [&](v1::OpenSessionRequest req) {
+    grpc::ClientContext ctx;
+    v1::OpenSessionResponse resp;
+    return stub_->OpenSession(&ctx, req, &resp);
+  };
+  v1::OpenSessionRequest bad;
+  *bad.mutable_camera() = CameraProto(seq.camera);
+  bad.mutable_camera()->set_fx(0);
+  EXPECT_EQ(open(bad).error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  *bad.mutable_camera() = CameraProto(seq.camera);
+  bad.mutable_camera()->set_cx(std::nan(""));
+  EXPECT_EQ(open(bad).error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  *bad.mutable_camera() = CameraProto(seq.camera);
+  bad.mutable_map()->set_voxel_size(-1);
+  EXPECT_EQ(open(bad).error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  bad.mutable_map()->set_voxel_size(0);
+  bad.set_protocol_version(2);
+  grpc::Status newer = open(bad);
+  EXPECT_EQ(newer.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+  EXPECT_NE(newer.error_message().find("protocol version"), std::string::npos);
+
+  // A closed session: saved -> FAILED_PRECONDITION (load it first); discarded -> NOT_FOUND.
+  {
+    grpc::ClientContext ctx;
+    SetToken(&ctx, s.token());
+    v1::CloseSessionRequest req;
+    req.set_session_id(s.session_id());
+    v1::CloseSessionResponse resp;
+    ASSERT_TRUE(stub_->CloseSession(&ctx, req, &resp).ok());
+    EXPECT_FALSE(resp.saved_path().empty());
+  }
+  EXPECT_EQ(RunTrack(stub_.get(), s.session_id(), s.token(), {}).status.error_code(),
+            grpc::StatusCode::FAILED_PRECONDITION);
+  const v1::OpenSessionResponse s2 = Open(seq.camera);
+  {
+    grpc::ClientContext ctx;
+    SetToken(&ctx, s2.token());
+    v1::CloseSessionRequest req;
+    req.set_session_id(s2.session_id());
+    req.set_discard(true);
+    v1::CloseSessionResponse resp;
+    ASSERT_TRUE(stub_->CloseSession(&ctx, req, &resp).ok());
+    EXPECT_TRUE(resp.saved_path().empty());
+  }
+  EXPECT_EQ(RunTrack(stub_.get(), s2.session_id(), s2.token(), {}).status.error_code(), grpc::StatusCode::NOT_FOUND);
+  // Loading needs the saved read-write token.
+  {
+    grpc::ClientContext ctx;
+    SetToken(&ctx, s.viewer_token());
+    v1::LoadSessionRequest req;
+    req.set_session_id(s.session_id());
+    v1::OpenSessionResponse resp;
+    EXPECT_EQ(stub_->LoadSession(&ctx, req, &resp).error_code(), grpc::StatusCode::PERMISSION_DENIED);
+  }
+  {
+    grpc::ClientContext ctx;
+    SetToken(&ctx, s.token());
+    v1::LoadSessionRequest req;
+    req.set_session_id("../../etc");
+    v1::OpenSessionResponse resp;
+    EXPECT_EQ(stub_->LoadSession(&ctx, req, &resp).error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  }
+}
+
+TEST_F(MappingServerTest, TrackStreamErrorsEndTheStream) {
+  const Sequence seq = MakeSequence(41, 2);
+  const v1::OpenSessionResponse s = Open(seq.camera);
+  // No first message naming the session.
+  EXPECT_EQ(RunTrack(stub_.get(), "", s.token(), {KeyframeMessage(seq, 0, 1)}).status.error_code(),
+            grpc::StatusCode::FAILED_PRECONDITION);
+  EXPECT_EQ(RunTrack(stub_.get(), "abcdefabcdefabcd", s.token(), {}).status.error_code(), grpc::StatusCode::NOT_FOUND);
+  EXPECT_EQ(RunTrack(stub_.get(), s.session_id(), "", {}).status.error_code(), grpc::StatusCode::UNAUTHENTICATED);
+  EXPECT_EQ(RunTrack(stub_.get(), s.session_id(), "nope", {}).status.error_code(), grpc::StatusCode::PERMISSION_DENIED);
+  // None of that hurt the session.
+  const TrackResult ok = RunTrack(stub_.get(), s.session_id(), s.token(), {KeyframeMessage(seq, 0, 1)});
+  EXPECT_TRUE(ok.status.ok());
+  EXPECT_NE(ok.Last(1, Code::KeyframeStatus_Code_CODE_RECEIVED), nullptr);
+}
+
+TEST_F(MappingServerTest, BadMessagesAreRejectedAndTheSessionGoesOn) {
+  const Sequence seq = MakeSequence(51, 3);
+  const v1::OpenSessionResponse s = Open(seq.camera);
+  std::vector<v1::ClientMessage> msgs;
+  std::vector<std::pair<uint64_t, grpc::StatusCode>> expected;
+  auto add = [&](v1::ClientMessage m, uint64_t id, grpc::StatusCode code) {
+    msgs.push_back(std::move(m));
+    expected.push_back({id, code});
+  };
+  // Wrong declared size; a real image of the wrong size; undecodable bytes.
+  v1::ClientMessage m = KeyframeMessage(seq, 0, 10);
+  m.mutable_keyframe()->mutable_image()->set_width(640);
+  add(m, 10, grpc::StatusCode::INVALID_ARGUMENT);
+  m = KeyframeMessage(seq, 0, 11);
+  m.mutable_keyframe()->mutable_image()->set_codec(v1::EncodedImage::CODEC_PNG);
+  m.mutable_keyframe()->mutable_image()->set_data(*EncodePng(ImageRgb(100, 80)));
+  add(m, 11, grpc::StatusCode::INVALID_ARGUMENT);
+  m = KeyframeMessage(seq, 0, 12);
+  m.mutable_keyframe()->mutable_image()->set_data("this is not a jpeg at all");
+  add(m, 12, grpc::StatusCode::INVALID_ARGUMENT);
+  m = KeyframeMessage(seq, 0, 13);
+  m.mutable_keyframe()->mutable_image()->set_data(m.keyframe().image().data().substr(0, 300));
+  add(m, 13, grpc::StatusCode::INVALID_ARGUMENT);
+  m = KeyframeMessage(seq, 0, 14);
+  m.mutable_keyframe()->mutable_image()->set_codec(v1::EncodedImage::CODEC_UNSPECIFIED);
+  add(m, 14, grpc::StatusCode::INVALID_ARGUMENT);
+  // NaN and non-unit quaternions.
+  m = KeyframeMessage(seq, 0, 15);
+  m.mutable_keyframe()->mutable_pose()->set_qx(std::nan(""));
+  add(m, 15, grpc::StatusCode::INVALID_ARGUMENT);
+  m = KeyframeMessage(seq, 0, 16);
+  m.mutable_keyframe()->mutable_pose()->set_qw(3.0);
+  add(m, 16, grpc::StatusCode::INVALID_ARGUMENT);
+  // Sensor depth that is not a 16-bit PNG, or of the wrong size.
+  m = KeyframeMessage(seq, 0, 17);
+  m.mutable_keyframe()->mutable_sensor_depth()->set_png16(*EncodePng(ImageU8(320, 240)));
+  add(m, 17, grpc::StatusCode::INVALID_ARGUMENT);
+  m = KeyframeMessage(seq, 0, 18);
+  m.mutable_keyframe()->mutable_sensor_depth()->set_scale(0);
+  add(m, 18, grpc::StatusCode::INVALID_ARGUMENT);
+  // A good one, then a duplicate and an out-of-order id.
+  add(KeyframeMessage(seq, 0, 20), 20, grpc::StatusCode::OK);
+  add(KeyframeMessage(seq, 1, 20), 20, grpc::StatusCode::ALREADY_EXISTS);
+  add(KeyframeMessage(seq, 1, 19), 19, grpc::StatusCode::FAILED_PRECONDITION);
+  // Windows: unknown member, NaN pose, unordered members, empty.
+  v1::ClientMessage w;
+  w.mutable_window()->add_members()->set_keyframe_id(99);
+  w.mutable_window()->mutable_members(0)->mutable_pose()->set_qw(1);
+  add(w, 99, grpc::StatusCode::NOT_FOUND);
+  w.Clear();
+  auto* member = w.mutable_window()->add_members();
+  member->set_keyframe_id(20);
+  member->mutable_pose()->set_tx(std::nan(""));
+  member->mutable_pose()->set_qw(1);
+  add(w, 20, grpc::StatusCode::INVALID_ARGUMENT);
+  w.Clear();
+  w.mutable_window();
+  add(w, 0, grpc::StatusCode::INVALID_ARGUMENT);
+  v1::ClientMessage marg;
+  marg.mutable_marginalized()->add_keyframe_ids(77);
+  add(marg, 77, grpc::StatusCode::NOT_FOUND);
+  add(v1::ClientMessage(), 0, grpc::StatusCode::INVALID_ARGUMENT);  // no payload
+  // The session goes on: a good keyframe and window are fused.
+  add(KeyframeMessage(seq, 1, 21), 21, grpc::StatusCode::OK);
+  v1::ClientMessage good = WindowMessage(seq, 0, 1);
+  good.mutable_window()->mutable_members(0)->set_keyframe_id(20);
+  good.mutable_window()->mutable_members(1)->set_keyframe_id(21);
+  msgs.push_back(good);
+
+  const TrackResult r = RunTrack(stub_.get(), s.session_id(), s.token(), msgs);
+  ASSERT_TRUE(r.status.ok()) << r.status.error_message();
+  // Answers come in message order (one lane per session).
+  size_t next = 0;
+  for (const auto& st : r.statuses) {
+    if (st.code() == Code::KeyframeStatus_Code_CODE_FUSED || st.code() == Code::KeyframeStatus_Code_CODE_SKIPPED) continue;
+    ASSERT_LT(next, expected.size());
+    const auto [id, code] = expected[next++];
+    EXPECT_EQ(st.keyframe_id(), id) << st.message();
+    if (code == grpc::StatusCode::OK) {
+      EXPECT_EQ(st.code(), Code::KeyframeStatus_Code_CODE_RECEIVED) << st.message();
+    } else {
+      EXPECT_EQ(st.code(), Code::KeyframeStatus_Code_CODE_ERROR);
+      EXPECT_EQ(st.error_code(), int(code)) << "keyframe " << id << ": " << st.message();
+      EXPECT_FALSE(st.message().empty());
+    }
+  }
+  EXPECT_EQ(next, expected.size());
+  EXPECT_NE(r.Last(20, Code::KeyframeStatus_Code_CODE_FUSED), nullptr);
+  EXPECT_EQ(r.depths.size(), 1u);
+  const v1::SessionInfo info = Describe(s);
+  EXPECT_EQ(info.keyframes(), 2u);
+  EXPECT_EQ(info.keyframes_fused(), 1u);
+}
+
+TEST_F(MappingServerTest, LimitsGiveResourceExhausted) {
+  ServerOptions o;
+  o.max_sessions = 2;
+  o.session.max_keyframes = 2;
+  o.max_receive_message_bytes = 256 << 10;
+  StartServer(o);
+  const Sequence seq = MakeSequence(61, 3);
+  const v1::OpenSessionResponse s = Open(seq.camera);
+  (void)Open(seq.camera);
+  {
+    grpc::ClientContext ctx;
+    v1::OpenSessionRequest req;
+    *req.mutable_camera() = CameraProto(seq.camera);
+    v1::OpenSessionResponse resp;
+    EXPECT_EQ(stub_->OpenSession(&ctx, req, &resp).error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
+  }
+  // Too many keyframes for the session.
+  TrackResult r = RunTrack(stub_.get(), s.session_id(), s.token(),
+                           {KeyframeMessage(seq, 0, 1), KeyframeMessage(seq, 1, 2), KeyframeMessage(seq, 2, 3)});
+  ASSERT_TRUE(r.status.ok());
+  const v1::KeyframeStatus* third = r.Last(3, Code::KeyframeStatus_Code_CODE_ERROR);
+  ASSERT_NE(third, nullptr);
+  EXPECT_EQ(third->error_code(), int(grpc::StatusCode::RESOURCE_EXHAUSTED));
+  // An oversized message ends the stream; the session stays usable.
+  v1::ClientMessage big = KeyframeMessage(seq, 2, 3);
+  big.mutable_keyframe()->mutable_image()->set_data(std::string(300 << 10, 'x'));
+  r = RunTrack(stub_.get(), s.session_id(), s.token(), {big});
+  EXPECT_EQ(r.status.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED) << r.status.error_message();
+  r = RunTrack(stub_.get(), s.session_id(), s.token(), {WindowMessage(seq, 0, 1)});
+  EXPECT_TRUE(r.status.ok());
+  EXPECT_NE(r.Last(1, Code::KeyframeStatus_Code_CODE_FUSED), nullptr);
+}
+
+TEST_F(MappingServerTest, ClientDisconnectingMidStreamLeavesTheSessionUsable) {
+  const Sequence seq = MakeSequence(71, 4);
+  const v1::OpenSessionResponse s = Open(seq.camera);
+  {
+    grpc::ClientContext ctx;
+    SetToken(&ctx, s.token());
+    auto stream = stub_->Track(&ctx);
+    v1::ClientMessage first;
+    first.set_session_id(s.session_id());
+    ASSERT_TRUE(stream->Write(first));
+    ASSERT_TRUE(stream->Write(KeyframeMessage(seq, 0, 1)));
+    ASSERT_TRUE(stream->Write(WindowMessage(seq, 0, 0)));
+    v1::ServerMessage m;
+    ASSERT_TRUE(stream->Read(&m));  // RECEIVED
+    // A second tracking stream on the same session is refused while this one is open.
+    EXPECT_EQ(RunTrack(stub_.get(), s.session_id(), s.token(), {}).status.error_code(),
+              grpc::StatusCode::FAILED_PRECONDITION);
+    ctx.TryCancel();
+    EXPECT_EQ(stream->Finish().error_code(), grpc::StatusCode::CANCELLED);
+  }
+  // The server notices and the session takes a new stream.
+  TrackResult r;
+  for (int attempt = 0; attempt < 100; ++attempt) {
+    r = RunTrack(stub_.get(), s.session_id(), s.token(), {KeyframeMessage(seq, 1, 2), WindowMessage(seq, 0, 1)});
+    if (r.status.error_code() != grpc::StatusCode::FAILED_PRECONDITION) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  ASSERT_TRUE(r.status.ok()) << r.status.error_message();
+  EXPECT_NE(r.Last(2, Code::KeyframeStatus_Code_CODE_RECEIVED), nullptr);
+  EXPECT_EQ(Describe(s).keyframes(), 2u);
+}
+
+TEST_F(MappingServerTest, IdleSessionsAreSavedAndExpire) {
+  ServerOptions o;
+  o.idle_timeout_s = 0.3;
+  StartServer(o);
+  const Sequence seq = MakeSequence(81, 3);
+  const v1::OpenSessionResponse s = Open(seq.camera);
+  ASSERT_TRUE(RunTrack(stub_.get(), s.session_id(), s.token(), SessionMessages(seq)).status.ok());
+  const uint64_t blocks = Describe(s).blocks();
+  for (int i = 0; i < 100 && server_->num_open_sessions() > 0; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  }
+  ASSERT_EQ(server_->num_open_sessions(), 0u);
+  v1::ListSessionsResponse list;
+  for (int i = 0; i < 100 && list.sessions_size() == 0; ++i) {  // saving runs after it left the open set
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    grpc::ClientContext ctx;
+    ASSERT_TRUE(stub_->ListSessions(&ctx, {}, &list).ok());
+  }
+  ASSERT_EQ(list.sessions_size(), 1);
+  EXPECT_EQ(list.sessions(0).state(), v1::SessionInfo::STATE_SAVED);
+  // Loading brings it back with new tokens and the same map.
+  grpc::ClientContext lctx;
+  SetToken(&lctx, s.token());
+  v1::LoadSessionRequest req;
+  req.set_session_id(s.session_id());
+  v1::OpenSessionResponse loaded;
+  grpc::Status st = stub_->LoadSession(&lctx, req, &loaded);
+  ASSERT_TRUE(st.ok()) << st.error_message();
+  EXPECT_NE(loaded.token(), s.token());
+  EXPECT_EQ(loaded.acknowledged_keyframes_size(), 3);
+  EXPECT_EQ(Describe(loaded).blocks(), blocks);
+}
+
+}  // namespace
+}  // namespace tandem::service

@@ -1,0 +1,207 @@
+#include "service_test_utils.h"
+
+#include <condition_variable>
+#include <mutex>
+#include <thread>
+
+#include <gtest/gtest.h>
+
+#include "tandem/mesh/mesh_codec.h"
+#include "tandem/render/trajectory.h"
+#include "tandem/service/image_codec.h"
+
+namespace tandem::service::testing {
+
+Sequence MakeSequence(uint64_t seed, int num_keyframes, int stride) {
+  Sequence seq;
+  auto scene = render::GenerateScene({}, seed);
+  EXPECT_TRUE(scene.ok());
+  seq.scene = std::make_unique<render::Scene>(std::move(*scene));
+  render::TrajectoryOptions topt;
+  topt.num_frames = num_keyframes * stride;
+  auto poses = render::GenerateTrajectory(*seq.scene, topt, seed);
+  EXPECT_TRUE(poses.ok());
+  seq.camera = render::DefaultCamera().Resized(320, 240);
+  render::RenderOptions ro;
+  ro.num_threads = 1;
+  render::Renderer renderer(*seq.scene, seq.camera, ro);
+  for (int i = 0; i < num_keyframes; ++i) {
+    seq.poses.push_back((*poses)[size_t(i * stride)]);
+    seq.frames.push_back(renderer.Render(seq.poses.back()));
+  }
+  return seq;
+}
+
+v1::CameraIntrinsics CameraProto(const PinholeCamera& K) {
+  v1::CameraIntrinsics c;
+  c.set_fx(K.fx);
+  c.set_fy(K.fy);
+  c.set_cx(K.cx);
+  c.set_cy(K.cy);
+  c.set_width(uint32_t(K.width));
+  c.set_height(uint32_t(K.height));
+  return c;
+}
+
+namespace {
+void SetPose(const SE3& T, v1::Pose* p) {
+  p->set_tx(T.translation().x());
+  p->set_ty(T.translation().y());
+  p->set_tz(T.translation().z());
+  p->set_qx(T.quaternion().x());
+  p->set_qy(T.quaternion().y());
+  p->set_qz(T.quaternion().z());
+  p->set_qw(T.quaternion().w());
+}
+}  // namespace
+
+v1::ClientMessage KeyframeMessage(const Sequence& seq, size_t i, uint64_t id, bool with_depth) {
+  v1::ClientMessage m;
+  v1::Keyframe* kf = m.mutable_keyframe();
+  kf->set_id(id);
+  kf->set_timestamp(double(i) / 30.0);
+  auto jpeg = EncodeJpeg(seq.frames[i].rgb, 90);
+  EXPECT_TRUE(jpeg.ok());
+  kf->mutable_image()->set_codec(v1::EncodedImage::CODEC_JPEG);
+  kf->mutable_image()->set_data(*jpeg);
+  kf->mutable_image()->set_width(uint32_t(seq.camera.width));
+  kf->mutable_image()->set_height(uint32_t(seq.camera.height));
+  SetPose(seq.poses[i], kf->mutable_pose());
+  if (with_depth) {
+    auto png = EncodePng16(DepthToU16(seq.frames[i].depth, 5000.0));
+    EXPECT_TRUE(png.ok());
+    kf->mutable_sensor_depth()->set_png16(*png);
+    kf->mutable_sensor_depth()->set_scale(5000.0);
+    kf->mutable_sensor_depth()->set_width(uint32_t(seq.camera.width));
+    kf->mutable_sensor_depth()->set_height(uint32_t(seq.camera.height));
+  }
+  return m;
+}
+
+v1::ClientMessage WindowMessage(const Sequence& seq, size_t first, size_t last) {
+  v1::ClientMessage m;
+  for (size_t k = first; k <= last; ++k) {
+    auto* member = m.mutable_window()->add_members();
+    member->set_keyframe_id(k + 1);
+    SetPose(seq.poses[k], member->mutable_pose());
+  }
+  return m;
+}
+
+std::vector<v1::ClientMessage> SessionMessages(const Sequence& seq) {
+  std::vector<v1::ClientMessage> out;
+  for (size_t i = 0; i < seq.frames.size(); ++i) {
+    out.push_back(KeyframeMessage(seq, i, i + 1));
+    const size_t first = i >= 6 ? i - 6 : 0;
+    out.push_back(WindowMessage(seq, first, i));
+    if (i >= 7) {
+      v1::ClientMessage marg;
+      marg.mutable_marginalized()->add_keyframe_ids(i - 7 + 1);
+      out.push_back(marg);
+    }
+  }
+  return out;
+}
+
+std::unique_ptr<v1::Mapping::Stub> Connect(int port) {
+  grpc::ChannelArguments args;
+  args.SetMaxReceiveMessageSize(256 << 20);
+  auto channel = grpc::CreateCustomChannel("127.0.0.1:" + std::to_string(port), grpc::InsecureChannelCredentials(), args);
+  return v1::Mapping::NewStub(channel);
+}
+
+void SetToken(grpc::ClientContext* ctx, const std::string& token) { ctx->AddMetadata("tandem-session-token", token); }
+
+const v1::KeyframeStatus* TrackResult::Last(uint64_t id, v1::KeyframeStatus::Code code) const {
+  const v1::KeyframeStatus* found = nullptr;
+  for (const auto& s : statuses) {
+    if (s.keyframe_id() == id && s.code() == code) found = &s;
+  }
+  return found;
+}
+
+TrackResult RunTrack(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token,
+                     const std::vector<v1::ClientMessage>& messages, bool paced) {
+  TrackResult result;
+  std::mutex mutex;
+  std::condition_variable cv;
+  size_t map_answers = 0;
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+  if (!token.empty()) SetToken(&ctx, token);
+  auto stream = stub->Track(&ctx);
+  std::thread reader([&] {
+    v1::ServerMessage m;
+    while (stream->Read(&m)) {
+      std::lock_guard<std::mutex> lock(mutex);
+      if (m.has_status()) {
+        result.statuses.push_back(m.status());
+        if (m.status().code() != v1::KeyframeStatus::CODE_RECEIVED) ++map_answers;
+      }
+      if (m.has_rendered_depth()) result.depths.push_back(m.rendered_depth());
+      cv.notify_all();
+    }
+    std::lock_guard<std::mutex> lock(mutex);
+    map_answers = SIZE_MAX;
+    cv.notify_all();
+  });
+  size_t windows = 0;
+  bool ok = true;
+  if (!session_id.empty()) {
+    v1::ClientMessage first;
+    first.set_session_id(session_id);
+    ok = stream->Write(first);
+  }
+  for (const auto& m : messages) {
+    if (!ok) break;
+    ok = stream->Write(m);
+    if (paced && m.has_window()) {
+      ++windows;
+      std::unique_lock<std::mutex> lock(mutex);
+      cv.wait(lock, [&] { return map_answers >= windows; });
+    }
+  }
+  stream->WritesDone();
+  reader.join();
+  result.status = stream->Finish();
+  return result;
+}
+
+Snapshot TakeSnapshot(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token) {
+  Snapshot snap;
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(30));
+  SetToken(&ctx, token);
+  v1::SubscribeMeshRequest req;
+  req.set_session_id(session_id);
+  auto reader = stub->SubscribeMesh(&ctx, req);
+  v1::MeshUpdate u;
+  bool complete = false;
+  while (reader->Read(&u)) {
+    ++snap.messages;
+    EXPECT_TRUE(u.snapshot());
+    for (const auto& b : u.blocks()) snap.blocks[{b.index().x(), b.index().y(), b.index().z()}] = b.draco();
+    snap.generation = u.generation();
+    if (u.last_of_snapshot()) {
+      complete = true;
+      break;
+    }
+  }
+  if (complete) ctx.TryCancel();  // the stream goes on with deltas
+  grpc::Status st = reader->Finish();
+  snap.status = complete ? grpc::Status::OK : st;
+  return snap;
+}
+
+TriangleMesh DecodeSnapshot(const Snapshot& snapshot, double voxel_size) {
+  TriangleMesh all;
+  const auto opt = mesh::CodecOptionsForVoxel(voxel_size);
+  for (const auto& [index, bytes] : snapshot.blocks) {
+    auto m = mesh::DecodeMesh(bytes, opt);
+    EXPECT_TRUE(m.ok()) << m.status().ToString();
+    if (m.ok()) all.Append(*m);
+  }
+  return all;
+}
+
+}  // namespace tandem::service::testing

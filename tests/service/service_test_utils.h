@@ -1,0 +1,66 @@
+// Shared pieces of the service tests: a rendered sequence, wire messages
+// built from it, and a small synchronous client of the real server.
+#pragma once
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <grpcpp/grpcpp.h>
+
+#include "tandem/render/renderer.h"
+#include "tandem/render/scene.h"
+#include "tandem/v1/mapping.grpc.pb.h"
+
+namespace tandem::service::testing {
+
+/// A generated scene with a trajectory rendered at 320x240.
+struct Sequence {
+  std::unique_ptr<render::Scene> scene;
+  PinholeCamera camera;
+  std::vector<SE3> poses;
+  std::vector<render::RenderedFrame> frames;
+};
+/// `num_keyframes` frames, every `stride`-th of the default trajectory.
+Sequence MakeSequence(uint64_t seed, int num_keyframes, int stride = 4);
+
+v1::CameraIntrinsics CameraProto(const PinholeCamera& K);
+/// A keyframe message (JPEG image, 16-bit sensor depth at scale 5000).
+v1::ClientMessage KeyframeMessage(const Sequence& seq, size_t i, uint64_t id, bool with_depth = true);
+/// A window of the keyframes [first, last] of the sequence (ids = index + 1).
+v1::ClientMessage WindowMessage(const Sequence& seq, size_t first, size_t last);
+/// The usual client stream: keyframe, window (up to 7 members), and
+/// marginalisation of the member that left, for every keyframe.
+std::vector<v1::ClientMessage> SessionMessages(const Sequence& seq);
+
+std::unique_ptr<v1::Mapping::Stub> Connect(int port);
+void SetToken(grpc::ClientContext* ctx, const std::string& token);
+
+/// What one Track stream got back.
+struct TrackResult {
+  grpc::Status status;
+  std::vector<v1::KeyframeStatus> statuses;
+  std::vector<v1::RenderedDepth> depths;
+  /// Status for keyframe id (the last one received), or nullptr.
+  const v1::KeyframeStatus* Last(uint64_t id, v1::KeyframeStatus::Code code) const;
+};
+/// Opens a Track stream, sends a first message naming `session_id` (unless
+/// it is empty), then `messages`, half-closes and reads until the end.
+/// `paced`: after each window, waits for its map work's answer (a client
+/// slower than the server, so that no window is skipped).
+TrackResult RunTrack(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token,
+                     const std::vector<v1::ClientMessage>& messages, bool paced = false);
+
+/// The full mesh as a viewer gets it: SubscribeMesh snapshot, block index ->
+/// Draco bytes, plus the generation reached.
+struct Snapshot {
+  grpc::Status status;
+  std::map<std::tuple<int, int, int>, std::string> blocks;
+  uint64_t generation = 0;
+  size_t messages = 0;
+};
+Snapshot TakeSnapshot(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token);
+/// The joined decoded mesh of a snapshot.
+TriangleMesh DecodeSnapshot(const Snapshot& snapshot, double voxel_size);
+
+}  // namespace tandem::service::testing
