@@ -2,6 +2,9 @@
 if(TARGET tandem_mesh_codec AND TARGET tandem_render)
   tandem_test(mesh_codec_test SOURCES mesh_codec_test.cpp DEPS tandem_mesh_codec tandem_tsdf tandem_render)
 endif()
+if(TARGET tandem_server)
+  tandem_test(scheduler_test SOURCES scheduler_test.cpp DEPS tandem_server)
+endif()
 if(TARGET tandem_server AND TARGET tandem_render AND TARGET tandem_eval)
   add_library(tandem_service_test_utils STATIC service_test_utils.cpp)
   target_link_libraries(tandem_service_test_utils PUBLIC tandem_server tandem_render tandem_image_codec
