@@ -1,4 +1,5 @@
-# server/mvs: CVA-MVSNet on LibTorch (needs only LibTorch and tandem_common).
+# server/mvs: CVA-MVSNet on LibTorch (needs only LibTorch and tandem_common;
+# the training library and command also need tandem_render).
 # Skipped, with a message, where LibTorch is absent.
 find_package(Torch QUIET)
 if(NOT Torch_FOUND)
@@ -6,11 +7,54 @@ if(NOT Torch_FOUND)
   return()
 endif()
 
+# CUDA-only code (streams, caching-allocator statistics) is compiled where
+# the LibTorch has CUDA: Debian's 1.13 is CPU-only, PyTorch's wheels are not.
+# Both checks compile and link a line against this LibTorch, so an API that
+# moved between versions turns the feature off instead of breaking the build.
+set(TANDEM_TORCH_CUDA OFF)
+set(TANDEM_TORCH_MEMORY_STATS OFF)
+if(TARGET torch_cuda OR TARGET c10_cuda OR C10_CUDA_LIBRARY)
+  include(CheckCXXSourceCompiles)
+  set(CMAKE_REQUIRED_LIBRARIES ${TORCH_LIBRARIES})
+  set(CMAKE_REQUIRED_INCLUDES ${TORCH_INCLUDE_DIRS})
+  set(CMAKE_REQUIRED_FLAGS "${TORCH_CXX_FLAGS}")
+  set(CMAKE_REQUIRED_QUIET ON)
+  check_cxx_source_compiles([[
+    #include <c10/cuda/CUDAGuard.h>
+    #include <c10/cuda/CUDAStream.h>
+    int main() {
+      c10::cuda::CUDAStream s = c10::cuda::getStreamFromPool(false, 0);
+      c10::cuda::CUDAStreamGuard g(c10::cuda::getStreamFromExternal(s.stream(), 0));
+      return 0;
+    }]] TANDEM_TORCH_HAS_CUDA_STREAMS)
+  check_cxx_source_compiles([[
+    #include <c10/cuda/CUDACachingAllocator.h>
+    int main() {
+      c10::cuda::CUDACachingAllocator::resetPeakStats(0);
+      const auto stats = c10::cuda::CUDACachingAllocator::getDeviceStats(0);
+      return int(stats.allocated_bytes[0].peak + stats.reserved_bytes[0].peak);
+    }]] TANDEM_TORCH_HAS_MEMORY_STATS)
+  unset(CMAKE_REQUIRED_LIBRARIES)
+  unset(CMAKE_REQUIRED_INCLUDES)
+  unset(CMAKE_REQUIRED_FLAGS)
+  unset(CMAKE_REQUIRED_QUIET)
+  set(TANDEM_TORCH_CUDA ${TANDEM_TORCH_HAS_CUDA_STREAMS})
+  if(TANDEM_TORCH_CUDA)
+    set(TANDEM_TORCH_MEMORY_STATS ${TANDEM_TORCH_HAS_MEMORY_STATS})
+  endif()
+endif()
+message(STATUS "server/mvs: LibTorch ${Torch_VERSION}, CUDA code ${TANDEM_TORCH_CUDA}, "
+               "allocator statistics ${TANDEM_TORCH_MEMORY_STATS}")
+
 tandem_library(tandem_mvs
   SOURCES
     src/options.cpp
     src/network.cpp
     src/cva_mvsnet.cpp
+    src/depth_range.cpp
+    src/mvs_device.cpp
+    src/tensor_file.cpp
+    src/weight_file.cpp
     src/import_torchscript.cpp
     src/torchscript_mvsnet.cpp
   INCLUDES ${CMAKE_CURRENT_SOURCE_DIR}/include
@@ -19,6 +63,31 @@ tandem_library(tandem_mvs
 # Torch's headers stay private: the public headers do not include them.
 target_include_directories(tandem_mvs SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
 target_compile_options(tandem_mvs PRIVATE ${TORCH_CXX_FLAGS})
+# Public so that every target including the internal headers sees one layout.
+if(TANDEM_TORCH_CUDA)
+  target_compile_definitions(tandem_mvs PUBLIC TANDEM_TORCH_CUDA=1)
+endif()
+if(TANDEM_TORCH_MEMORY_STATS)
+  target_compile_definitions(tandem_mvs PUBLIC TANDEM_TORCH_MEMORY_STATS=1)
+endif()
+
+if(TARGET tandem_render AND TARGET tandem_eval)
+  # Training on rendered windows (the renderer is not a dependency of the
+  # inference library the server links).
+  tandem_library(tandem_mvs_training
+    SOURCES
+      src/training_data.cpp
+      src/trainer.cpp
+    INCLUDES ${CMAKE_CURRENT_SOURCE_DIR}/include
+    DEPS tandem_mvs tandem_render tandem_eval
+    PRIVATE_DEPS ${TORCH_LIBRARIES})
+  target_include_directories(tandem_mvs_training SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
+  target_compile_options(tandem_mvs_training PRIVATE ${TORCH_CXX_FLAGS})
+  tandem_executable(tandem_mvs_train SOURCES apps/mvs_train.cpp DEPS tandem_mvs_training)
+  if(TANDEM_BUILD_BENCHMARKS)
+    tandem_executable(tandem_bench_mvs SOURCES apps/bench_mvs.cpp DEPS tandem_mvs_training)
+  endif()
+endif()
 
 if(TARGET tandem_dataset AND TARGET tandem_eval)
   tandem_executable(tandem_mvs_run SOURCES apps/mvs_run.cpp DEPS tandem_mvs tandem_dataset tandem_eval)

@@ -3,6 +3,7 @@
 #include <set>
 #include <sstream>
 
+#include "tandem/mvs/internal/device_scope.h"
 #include "tandem/mvs/internal/network.h"
 
 namespace tandem::mvs {
@@ -37,7 +38,7 @@ MvsFeatures& MvsFeatures::operator=(const MvsFeatures&) = default;
 int MvsFeatures::width() const { return impl_ ? impl_->width : 0; }
 int MvsFeatures::height() const { return impl_ ? impl_->height : 0; }
 
-namespace {
+namespace internal {
 
 std::string ShapeString(const torch::Tensor& t) {
   std::ostringstream s;
@@ -45,8 +46,6 @@ std::string ShapeString(const torch::Tensor& t) {
   return t.dim() == 0 ? "scalar" : s.str();
 }
 
-// Loads named tensors into the module. A layer whose batch norm is absent
-// from the weights but which has a bias there takes them as folded weights.
 Status LoadWeights(CvaMvsNetModule& module, const MvsWeights::Impl& weights) {
   torch::NoGradGuard no_grad;
   std::set<std::string> used;
@@ -62,6 +61,8 @@ Status LoadWeights(CvaMvsNetModule& module, const MvsWeights::Impl& weights) {
     return Status::Ok();
   };
   for (auto& [name, layer] : module->Layers()) {
+    // A layer whose batch norm is absent from the weights but which has a
+    // bias there takes them as folded weights.
     if (layer->has_batch_norm() && !weights.tensors.count(name + ".bn.weight") && weights.tensors.count(name + ".bias")) {
       layer->DropBatchNorm();
     }
@@ -84,13 +85,25 @@ Status LoadWeights(CvaMvsNetModule& module, const MvsWeights::Impl& weights) {
   return Status::Ok();
 }
 
-}  // namespace
+MvsWeights ModuleWeights(const CvaMvsNetModule& module) {
+  auto w = std::make_shared<MvsWeights::Impl>();
+  for (const auto& p : module->named_parameters()) {
+    w->tensors[p.key()] = p.value().detach().to(torch::kCPU, torch::kFloat32).contiguous().clone();
+  }
+  for (const auto& b : module->named_buffers()) {
+    w->tensors[b.key()] = b.value().detach().to(torch::kCPU, torch::kFloat32).contiguous().clone();
+  }
+  return MvsWeights(std::move(w));
+}
+
+}  // namespace internal
 
 // ---- CvaMvsNet ---------------------------------------------------------------
 
 struct CvaMvsNet::Impl {
   MvsOptions options;
   torch::Device device{torch::kCPU};
+  torch::ScalarType dtype = torch::kFloat32;  // of weights, features and cost volumes
   CvaMvsNetModule module{nullptr};
 };
 
@@ -109,11 +122,18 @@ StatusOr<std::unique_ptr<CvaMvsNet::Impl>> MakeImpl(const MvsOptions& options, c
     impl->device = device;
     impl->module = CvaMvsNetModule(options);
     if (weights) {
-      TANDEM_RETURN_IF_ERROR(LoadWeights(impl->module, weights->impl()));
+      TANDEM_RETURN_IF_ERROR(internal::LoadWeights(impl->module, weights->impl()));
+      // Inference: batch norm with running statistics is an affine map.
       impl->module->FoldBatchNorm();
     }
     impl->module->eval();
     impl->module->to(device);
+    if (options.precision == MvsPrecision::kFloat16) {
+      impl->dtype = torch::kHalf;
+      impl->module->to(torch::kHalf);
+    }
+    if (device.is_cuda() && options.channels_last) impl->module->ToChannelsLast();
+    if (device.is_cuda() && options.cudnn_benchmark) at::globalContext().setBenchmarkCuDNN(true);
     return impl;
   } catch (const std::exception& e) {
     return Internal(std::string("building CVA-MVSNet failed: ") + e.what());
@@ -132,21 +152,17 @@ StatusOr<std::unique_ptr<CvaMvsNet>> CvaMvsNet::Create(const MvsOptions& options
   return std::unique_ptr<CvaMvsNet>(new CvaMvsNet(std::move(impl)));
 }
 
-MvsWeights CvaMvsNet::weights() const {
-  auto w = std::make_shared<MvsWeights::Impl>();
-  for (const auto& p : impl_->module->named_parameters()) w->tensors[p.key()] = p.value().detach().cpu().clone();
-  for (const auto& b : impl_->module->named_buffers()) w->tensors[b.key()] = b.value().detach().cpu().clone();
-  return MvsWeights(std::move(w));
-}
+MvsWeights CvaMvsNet::weights() const { return internal::ModuleWeights(impl_->module); }
 
-StatusOr<MvsFeatures> CvaMvsNet::ComputeFeatures(const ImageRgb& image) {
+StatusOr<MvsFeatures> CvaMvsNet::ComputeFeatures(const ImageRgb& image, CudaStream stream) {
   if (image.empty() || image.width() % kImageSizeMultiple != 0 || image.height() % kImageSizeMultiple != 0) {
     return InvalidArgument("image size " + std::to_string(image.width()) + "x" + std::to_string(image.height()) +
                            " is not a positive multiple of " + std::to_string(kImageSizeMultiple));
   }
   try {
+    internal::StreamScope scope(impl_->device, stream);
     torch::NoGradGuard no_grad;
-    const torch::Tensor x = internal::ImagesToTensor({&image}).to(impl_->device);
+    const torch::Tensor x = internal::UploadImages({&image}, impl_->device, impl_->dtype);
     auto f = std::make_shared<MvsFeatures::Impl>();
     f->stages = impl_->module->feature(x);
     f->width = image.width();
@@ -157,24 +173,8 @@ StatusOr<MvsFeatures> CvaMvsNet::ComputeFeatures(const ImageRgb& image) {
   }
 }
 
-namespace {
-
-internal::WindowGeometry MakeGeometry(const MvsWindow& window, const std::vector<int>& order, torch::Device device) {
-  std::vector<SE3> poses;
-  for (int v : order) poses.push_back(window.T_world_cam[size_t(v)]);
-  internal::WindowGeometry g;
-  for (int s = 0; s < kNumStages; ++s) {
-    g.ref_to_src[size_t(s)] =
-        internal::RefToSourceMaps(internal::StageIntrinsics(window.camera, s), poses).to(device);
-  }
-  g.depth_min = torch::full({1}, float(window.depth_min_m), torch::kFloat32).to(device);
-  g.depth_max = torch::full({1}, float(window.depth_max_m), torch::kFloat32).to(device);
-  return g;
-}
-
-}  // namespace
-
-StatusOr<MvsOutput> CvaMvsNet::PredictFromFeatures(const MvsWindow& window, const std::vector<MvsFeatures>& features) {
+StatusOr<MvsOutput> CvaMvsNet::PredictFromFeatures(const MvsWindow& window, const std::vector<MvsFeatures>& features,
+                                                   CudaStream stream) {
   TANDEM_RETURN_IF_ERROR(ValidateWindow(window, impl_->options));
   if (features.size() != window.T_world_cam.size()) {
     return InvalidArgument("got " + std::to_string(features.size()) + " feature sets for a window of " +
@@ -185,22 +185,33 @@ StatusOr<MvsOutput> CvaMvsNet::PredictFromFeatures(const MvsWindow& window, cons
         features[i].height() != window.camera.height) {
       return InvalidArgument("features " + std::to_string(i) + " are empty or of another image size than the camera");
     }
+    const torch::Tensor& f = features[i].impl().stages[0];
+    if (f.device() != impl_->device || f.scalar_type() != impl_->dtype) {
+      return InvalidArgument("features " + std::to_string(i) + " were computed by a network of another device or precision");
+    }
   }
   try {
+    internal::StreamScope scope(impl_->device, stream);
     torch::NoGradGuard no_grad;
     const std::vector<int> order = internal::ViewOrder(window);
     std::vector<std::array<torch::Tensor, kNumStages>> ordered;
-    for (int v : order) ordered.push_back(features[size_t(v)].impl().stages);
-    auto results = impl_->module->PredictDepth(ordered, MakeGeometry(window, order, impl_->device));
+    std::vector<SE3> poses;
+    for (int v : order) {
+      ordered.push_back(features[size_t(v)].impl().stages);
+      poses.push_back(window.T_world_cam[size_t(v)]);
+    }
+    const internal::WindowGeometry geometry =
+        internal::UploadGeometry(window.camera, poses, window.depth_min_m, window.depth_max_m, impl_->device);
+    auto results = impl_->module->PredictDepth(ordered, geometry);
     internal::StageResult& last = results[kNumStages - 1];
     internal::FilterEdges(&last, impl_->options.discard_percentage);
-    return MvsOutput{internal::TensorToImage(last.depth), internal::TensorToImage(last.confidence)};
+    return internal::DownloadOutput(last);
   } catch (const std::exception& e) {
     return Internal(std::string("CVA-MVSNet failed: ") + e.what());
   }
 }
 
-StatusOr<MvsOutput> CvaMvsNet::Predict(const MvsWindow& window) {
+StatusOr<MvsOutput> CvaMvsNet::Predict(const MvsWindow& window, CudaStream stream) {
   TANDEM_RETURN_IF_ERROR(ValidateWindow(window, impl_->options));
   if (window.images.size() != window.T_world_cam.size()) {
     return InvalidArgument("the window has " + std::to_string(window.images.size()) + " images and " +
@@ -208,11 +219,12 @@ StatusOr<MvsOutput> CvaMvsNet::Predict(const MvsWindow& window) {
   }
   std::vector<MvsFeatures> features;
   try {
+    internal::StreamScope scope(impl_->device, stream);
     torch::NoGradGuard no_grad;
     // One batched pass of the feature network over all views.
     std::vector<const ImageRgb*> images;
     for (const ImageRgb& image : window.images) images.push_back(&image);
-    const torch::Tensor x = internal::ImagesToTensor(images).to(impl_->device);
+    const torch::Tensor x = internal::UploadImages(images, impl_->device, impl_->dtype);
     const auto stages = impl_->module->feature(x);
     for (int64_t v = 0; v < int64_t(images.size()); ++v) {
       auto f = std::make_shared<MvsFeatures::Impl>();
@@ -224,7 +236,7 @@ StatusOr<MvsOutput> CvaMvsNet::Predict(const MvsWindow& window) {
   } catch (const std::exception& e) {
     return Internal(std::string("CVA-MVSNet features failed: ") + e.what());
   }
-  return PredictFromFeatures(window, features);
+  return PredictFromFeatures(window, features, stream);
 }
 
 }  // namespace tandem::mvs

@@ -1,6 +1,7 @@
 #include "tandem/mvs/internal/network.h"
 
 #include <cmath>
+#include <cstring>
 #include <sstream>
 
 namespace tandem::mvs::internal {
@@ -116,6 +117,12 @@ void ConvUnitImpl::FoldBatchNorm() {
   DropBatchNorm();
   weight_.copy_(new_weight);
   bias_.copy_(new_bias);
+}
+
+void ConvUnitImpl::ToChannelsLast() {
+  torch::NoGradGuard no_grad;
+  const auto format = spec_.dims == 3 ? at::MemoryFormat::ChannelsLast3d : at::MemoryFormat::ChannelsLast;
+  weight_.set_data(weight_.contiguous(format));
 }
 
 torch::Tensor ConvUnitImpl::forward(torch::Tensor x) {
@@ -267,16 +274,26 @@ void CvaMvsNetModuleImpl::FoldBatchNorm() {
   for (auto& [name, layer] : Layers()) layer->FoldBatchNorm();
 }
 
+void CvaMvsNetModuleImpl::ToChannelsLast() {
+  torch::NoGradGuard no_grad;
+  for (int s = 0; s < kNumStages; ++s) {
+    for (auto& [name, layer] : stages[size_t(s)]->regularization->Layers()) layer->ToChannelsLast();
+  }
+  channels_last_ = true;
+}
+
 std::array<StageResult, kNumStages> CvaMvsNetModuleImpl::PredictDepth(
     const std::vector<std::array<torch::Tensor, kNumStages>>& features, const WindowGeometry& geometry) {
   const int64_t num_views = int64_t(features.size());
+  // Without autograd the big per-view volumes are updated in place.
+  const bool in_place = !torch::GradMode::is_enabled();
   std::array<StageResult, kNumStages> results;
   torch::Tensor interval;
   for (int s = 0; s < kNumStages; ++s) {
     const torch::Tensor& ref = features[0][size_t(s)];
     const int planes = options_.planes_per_stage[size_t(s)];
     const int64_t height = ref.size(2), width = ref.size(3);
-    torch::Tensor hypotheses;
+    torch::Tensor hypotheses;  // float32 whatever the features' precision
     if (s == 0) {
       std::tie(hypotheses, interval) =
           UniformHypotheses(geometry.depth_min, geometry.depth_max, planes, height, width);
@@ -290,29 +307,30 @@ std::array<StageResult, kNumStages> CvaMvsNetModuleImpl::PredictDepth(
       hypotheses = AdaptiveHypotheses(previous, interval * options_.interval_ratios[size_t(s)], planes);
     }
 
-    const torch::Tensor ref_volume = ref.unsqueeze(2).expand({-1, -1, planes, -1, -1});
+    // All source views at once: (V - 1, C, D, H, W).
+    std::vector<torch::Tensor> sources;
+    for (int64_t v = 1; v < num_views; ++v) sources.push_back(features[size_t(v)][size_t(s)]);
+    torch::Tensor warped = WarpFeatures(torch::cat(sources, 0), hypotheses, geometry.ref_to_src[size_t(s)]);
+    const torch::Tensor ref_volume = ref.unsqueeze(2);  // (1, C, 1, H, W), broadcast over views and planes
     StageNet& stage = stages[size_t(s)];
     torch::Tensor cost;
     if (options_.view_aggregation) {
-      for (int64_t v = 1; v < num_views; ++v) {
-        const torch::Tensor warped = WarpFeatures(features[size_t(v)][size_t(s)], hypotheses,
-                                                  geometry.ref_to_src[size_t(s)][v - 1]);
+      if (in_place) {
+        torch::Tensor squared = warped.sub_(ref_volume).pow_(2);
+        const torch::Tensor weight = stage->aggregation(squared).add_(1.0);
+        cost = squared.mul_(weight).sum(0, /*keepdim=*/true).div_(double(num_views - 1));
+      } else {
         const torch::Tensor squared = (warped - ref_volume).pow(2);
-        const torch::Tensor weighted = (stage->aggregation(squared) + 1) * squared;
-        cost = cost.defined() ? cost + weighted : weighted;
+        cost = ((stage->aggregation(squared) + 1) * squared).sum(0, /*keepdim=*/true) / double(num_views - 1);
       }
-      cost = cost / double(num_views - 1);
     } else {
-      torch::Tensor sum = ref_volume, sum_sq = ref_volume.pow(2);
-      for (int64_t v = 1; v < num_views; ++v) {
-        const torch::Tensor warped = WarpFeatures(features[size_t(v)][size_t(s)], hypotheses,
-                                                  geometry.ref_to_src[size_t(s)][v - 1]);
-        sum = sum + warped;
-        sum_sq = sum_sq + warped.pow(2);
-      }
-      cost = sum_sq / double(num_views) - (sum / double(num_views)).pow(2);
+      const double n = double(num_views);
+      const torch::Tensor sum = warped.sum(0, /*keepdim=*/true) + ref_volume;
+      const torch::Tensor sum_sq = warped.pow(2).sum(0, /*keepdim=*/true) + ref_volume.pow(2);
+      cost = sum_sq / n - (sum / n).pow(2);
     }
-    const torch::Tensor logits = stage->regularization(cost).squeeze(1);
+    if (channels_last_) cost = cost.contiguous(at::MemoryFormat::ChannelsLast3d);
+    const torch::Tensor logits = stage->regularization(cost).squeeze(1).to(torch::kFloat32);
     results[size_t(s)] = RegressDepth(logits, hypotheses);
   }
   return results;
@@ -340,34 +358,37 @@ torch::Tensor AdaptiveHypotheses(const torch::Tensor& depth, const torch::Tensor
 
 torch::Tensor WarpFeatures(const torch::Tensor& src, const torch::Tensor& hypotheses,
                            const torch::Tensor& ref_to_src) {
-  const int64_t batch = hypotheses.size(0), planes = hypotheses.size(1);
-  const int64_t height = hypotheses.size(2), width = hypotheses.size(3);
+  const int64_t planes = hypotheses.size(1), height = hypotheses.size(2), width = hypotheses.size(3);
   const auto options = hypotheses.options();
-  const torch::Tensor map = ref_to_src.to(options).view({1, 3, 4});
+  const torch::Tensor map = ref_to_src.to(options).view({-1, 3, 4});
+  const int64_t views = map.size(0);
   const torch::Tensor rot = map.slice(2, 0, 3), trans = map.slice(2, 3, 4);
 
   const torch::Tensor ys = torch::arange(height, options).view({-1, 1}).expand({height, width}).reshape({-1});
   const torch::Tensor xs = torch::arange(width, options).view({1, -1}).expand({height, width}).reshape({-1});
   const torch::Tensor pixels = torch::stack({xs, ys, torch::ones_like(xs)});  // (3, HW)
 
-  const torch::Tensor rays = torch::matmul(rot, pixels.unsqueeze(0).expand({batch, -1, -1}));  // (B, 3, HW)
+  const torch::Tensor rays = torch::matmul(rot, pixels);  // (V, 3, HW)
   const torch::Tensor points =
-      rays.unsqueeze(2) * hypotheses.view({batch, 1, planes, -1}) + trans.view({batch, 3, 1, 1});  // (B, 3, D, HW)
-  const torch::Tensor z = points.slice(1, 2, 3);
-  const torch::Tensor xy = points.slice(1, 0, 2) / z;
-  const torch::Tensor gx = xy.select(1, 0) / (0.5 * double(width - 1)) - 1;
-  const torch::Tensor gy = xy.select(1, 1) / (0.5 * double(height - 1)) - 1;
-  const torch::Tensor grid = torch::stack({gx, gy}, 3).view({batch, planes * height, width, 2});
+      rays.unsqueeze(2) * hypotheses.view({1, 1, planes, -1}) + trans.view({views, 3, 1, 1});  // (V, 3, D, HW)
+  const torch::Tensor z = points.select(1, 2);
+  const torch::Tensor gx = points.select(1, 0) / z / (0.5 * double(width - 1)) - 1;
+  const torch::Tensor gy = points.select(1, 1) / z / (0.5 * double(height - 1)) - 1;
+  torch::Tensor grid = torch::stack({gx, gy}, -1);  // (V, D, HW, 2)
+  // Points behind the camera and non-finite projections go to -2 (more than
+  // a pixel outside the image, so every bilinear tap reads the zero padding);
+  // clamping to [-2, 2] changes no in-image sample and keeps huge values out
+  // of the sampler's integer arithmetic. The features need no mask then.
+  grid = grid.masked_fill((z < 0.001).unsqueeze(-1), -2.0);
+  grid = torch::nan_to_num(grid, -2.0, 2.0, -2.0).clamp(-2.0, 2.0);
+  grid = grid.view({views, planes * height, width, 2}).to(src.scalar_type());
 
-  torch::Tensor warped = F::grid_sample(src, grid,
-                                        F::GridSampleFuncOptions()
-                                            .mode(torch::kBilinear)
-                                            .padding_mode(torch::kZeros)
-                                            .align_corners(true));  // (B, C, D*H, W)
-  const torch::Tensor behind = (z < 0.001).view({batch, 1, planes * height, width});
-  warped = warped.masked_fill(behind, 0.0);
-  warped = warped.masked_fill(torch::isnan(warped), 0.0);
-  return warped.view({batch, -1, planes, height, width});
+  const torch::Tensor warped = F::grid_sample(src, grid,
+                                              F::GridSampleFuncOptions()
+                                                  .mode(torch::kBilinear)
+                                                  .padding_mode(torch::kZeros)
+                                                  .align_corners(true));  // (V, C, D*H, W)
+  return warped.view({views, -1, planes, height, width});
 }
 
 StageResult RegressDepth(const torch::Tensor& logits, const torch::Tensor& hypotheses) {
@@ -465,6 +486,50 @@ ImageF TensorToImage(const torch::Tensor& t) {
   return image;
 }
 
+torch::Tensor UploadImages(const std::vector<const ImageRgb*>& images, torch::Device device,
+                           torch::ScalarType dtype) {
+  const int64_t n = int64_t(images.size());
+  const int64_t h = images[0]->height(), w = images[0]->width();
+  torch::Tensor host =
+      torch::empty({n, h, w, 3}, torch::TensorOptions().dtype(torch::kUInt8).pinned_memory(device.is_cuda()));
+  static_assert(sizeof(Rgb8) == 3, "Rgb8 must be 3 packed bytes");
+  uint8_t* data = host.data_ptr<uint8_t>();
+  for (int64_t v = 0; v < n; ++v) {
+    const size_t bytes = size_t(h * w * 3);
+    std::memcpy(data + size_t(v) * bytes, images[size_t(v)]->data(), bytes);
+  }
+  const torch::Tensor pixels = host.to(device, /*non_blocking=*/true);
+  return pixels.permute({0, 3, 1, 2}).contiguous().to(dtype).div_(255.0);
+}
+
+WindowGeometry UploadGeometry(const PinholeCamera& camera, const std::vector<SE3>& T_world_cam, double depth_min_m,
+                              double depth_max_m, torch::Device device) {
+  const int64_t sources = int64_t(T_world_cam.size()) - 1;
+  const int64_t per_stage = sources * 12;
+  torch::Tensor host = torch::empty({kNumStages * per_stage + 2},
+                                    torch::TensorOptions().dtype(torch::kFloat32).pinned_memory(device.is_cuda()));
+  for (int s = 0; s < kNumStages; ++s) {
+    host.slice(0, s * per_stage, (s + 1) * per_stage).copy_(RefToSourceMaps(StageIntrinsics(camera, s), T_world_cam).view({-1}));
+  }
+  float* tail = host.data_ptr<float>() + kNumStages * per_stage;
+  tail[0] = float(depth_min_m);
+  tail[1] = float(depth_max_m);
+  const torch::Tensor all = host.to(device, /*non_blocking=*/true);
+  WindowGeometry g;
+  for (int s = 0; s < kNumStages; ++s) {
+    g.ref_to_src[size_t(s)] = all.slice(0, s * per_stage, (s + 1) * per_stage).view({sources, 3, 4});
+  }
+  g.depth_min = all.slice(0, kNumStages * per_stage, kNumStages * per_stage + 1);
+  g.depth_max = all.slice(0, kNumStages * per_stage + 1, kNumStages * per_stage + 2);
+  return g;
+}
+
+MvsOutput DownloadOutput(const StageResult& result) {
+  const torch::Tensor both =
+      torch::stack({result.depth.select(0, 0), result.confidence.select(0, 0)}).to(torch::kFloat32).to(torch::kCPU);
+  return MvsOutput{TensorToImage(both.slice(0, 0, 1)), TensorToImage(both.slice(0, 1, 2))};
+}
+
 StatusOr<torch::Device> ParseDevice(const std::string& device) {
   try {
     torch::Device d(device);
@@ -472,6 +537,11 @@ StatusOr<torch::Device> ParseDevice(const std::string& device) {
       return FailedPrecondition("device '" + device + "': CUDA is not available in this LibTorch / on this machine");
     }
     if (!d.is_cpu() && !d.is_cuda()) return InvalidArgument("device '" + device + "': only cpu and cuda are supported");
+    if (d.is_cuda() && !d.has_index()) d = torch::Device(torch::kCUDA, 0);
+    if (d.is_cuda() && d.index() >= int(torch::cuda::device_count())) {
+      return InvalidArgument("device '" + device + "': this machine has " + std::to_string(torch::cuda::device_count()) +
+                             " CUDA device(s)");
+    }
     return d;
   } catch (const std::exception& e) {
     return InvalidArgument("device '" + device + "' is not a device name (cpu, cuda, cuda:N)");

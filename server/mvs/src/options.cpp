@@ -6,6 +6,14 @@
 
 namespace tandem::mvs {
 
+const char* MvsPrecisionName(MvsPrecision precision) {
+  switch (precision) {
+    case MvsPrecision::kFloat32: return "fp32";
+    case MvsPrecision::kFloat16: return "fp16";
+  }
+  return "?";
+}
+
 Status MvsOptions::Validate() const {
   for (int s = 0; s < kNumStages; ++s) {
     const std::string stage = "[" + std::to_string(s) + "]";
@@ -30,6 +38,9 @@ Status MvsOptions::Validate() const {
     return InvalidArgument("discard_percentage = " + std::to_string(discard_percentage) + ": must be in [0, 100)");
   }
   if (device.empty()) return InvalidArgument("device is empty (use cpu, cuda or cuda:N)");
+  if (precision == MvsPrecision::kFloat16 && device.rfind("cuda", 0) != 0) {
+    return InvalidArgument("precision = fp16 needs a CUDA device, but device is '" + device + "'");
+  }
   return Status::Ok();
 }
 

@@ -32,7 +32,13 @@
 #include "tandem/common/status.h"
 #include "tandem/mvs/mvs_options.h"
 
+struct CUstream_st;  // CUDA's stream type (cudaStream_t is CUstream_st*)
+
 namespace tandem::mvs {
+
+/// A CUDA stream owned by the caller (a cudaStream_t), or null for the
+/// device's current stream. Ignored on the CPU.
+using CudaStream = CUstream_st*;
 
 /// A window of keyframes, oldest first, sharing one pinhole camera.
 struct MvsWindow {
@@ -117,6 +123,13 @@ class MvsFeatures {
 };
 
 /// The project's CVA-MVSNet (inference).
+///
+/// On CUDA every call is asynchronous on its stream up to its end: the
+/// inputs travel in one pinned copy each (images as 8 bits, the window's
+/// geometry as one small block), nothing inside waits for the device, and
+/// the result comes back in one copy that waits for that stream alone. With
+/// MvsPrecision::kFloat16 the network runs in half precision with the
+/// geometry, softmax and depth regression in float32.
 class CvaMvsNet {
  public:
   /// A network with randomly initialised weights (for tests and training).
@@ -127,17 +140,21 @@ class CvaMvsNet {
 
   const MvsOptions& options() const;
 
-  /// Depth of the window's reference view (stage 3).
-  StatusOr<MvsOutput> Predict(const MvsWindow& window);
+  /// Depth of the window's reference view (stage 3), on `stream`.
+  StatusOr<MvsOutput> Predict(const MvsWindow& window, CudaStream stream = nullptr);
 
-  /// Step 1 alone: features of one image (sides divisible by 32).
-  StatusOr<MvsFeatures> ComputeFeatures(const ImageRgb& image);
+  /// Step 1 alone: features of one image (sides divisible by 32), left on
+  /// the device; returns without waiting for it.
+  StatusOr<MvsFeatures> ComputeFeatures(const ImageRgb& image, CudaStream stream = nullptr);
   /// Step 2 alone: `features[i]` belongs to `window.images[i]`; the window's
   /// images may be left empty (only poses, camera, range and reference are
-  /// used).
-  StatusOr<MvsOutput> PredictFromFeatures(const MvsWindow& window, const std::vector<MvsFeatures>& features);
+  /// used). Features computed on another stream must be complete (e.g. that
+  /// stream synchronised) before this call.
+  StatusOr<MvsOutput> PredictFromFeatures(const MvsWindow& window, const std::vector<MvsFeatures>& features,
+                                          CudaStream stream = nullptr);
 
-  /// The network's parameters (e.g. to compare with imported ones).
+  /// The network's parameters in float32 (e.g. to compare with imported
+  /// ones, or to save).
   MvsWeights weights() const;
 
   struct Impl;

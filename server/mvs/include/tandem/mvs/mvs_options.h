@@ -13,6 +13,13 @@ namespace tandem::mvs {
 /// Number of cascade stages (1/4, 1/2, 1 of the image size).
 inline constexpr int kNumStages = 3;
 
+/// Arithmetic of inference. kFloat16 keeps the weights, features and cost
+/// volumes in IEEE half precision and computes the geometry (projections),
+/// the softmax over planes and the depth regression in float32; it needs a
+/// CUDA device (LibTorch's CPU kernels have no fast half convolutions).
+enum class MvsPrecision { kFloat32, kFloat16 };
+const char* MvsPrecisionName(MvsPrecision precision);  ///< "fp32", "fp16"
+
 struct MvsOptions {
   /// Depth planes per stage. Stage 1 spreads them uniformly over
   /// [depth_min, depth_max]; later stages place them around the upsampled
@@ -34,8 +41,17 @@ struct MvsOptions {
   /// reference pixels with the largest local depth discontinuity whose depth
   /// and confidence are set to 0. 0 keeps every pixel.
   double discard_percentage = 0.0;
-  /// "cpu", "cuda" or "cuda:N".
+  /// "cpu", "cuda" or "cuda:N" ("cuda" = device 0).
   std::string device = "cpu";
+  /// Inference arithmetic (see MvsPrecision). Training always uses float32.
+  MvsPrecision precision = MvsPrecision::kFloat32;
+  /// CUDA only: let cuDNN time its convolution algorithms for each new input
+  /// shape and keep the fastest (the first window of a new size is slow).
+  /// This sets LibTorch's process-wide cuDNN flag when a network is created.
+  bool cudnn_benchmark = true;
+  /// CUDA only: keep the 3D cost volumes and weights channels-last (NDHWC),
+  /// the layout cuDNN's tensor-core kernels prefer for half precision.
+  bool channels_last = false;
 
   /// Ok, or InvalidArgument naming the offending field.
   Status Validate() const;

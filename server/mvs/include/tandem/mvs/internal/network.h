@@ -97,6 +97,8 @@ class ConvUnitImpl : public torch::nn::Module {
   /// Replaces the batch norm by an own bias (for weights that were folded
   /// elsewhere); weight and bias are set after this.
   void DropBatchNorm();
+  /// Stores the weight channels-last (NHWC / NDHWC) for cuDNN.
+  void ToChannelsLast();
   torch::Tensor& weight() { return weight_; }
   /// Undefined when the layer has no bias.
   torch::Tensor& bias() { return bias_; }
@@ -182,12 +184,16 @@ class CvaMvsNetModuleImpl : public torch::nn::Module {
   /// Every layer, named by its module path ("stage2.regularization.conv5").
   std::vector<NamedLayer> Layers() const;
   void FoldBatchNorm();
+  /// Cost volumes and 3D U-Net weights channels-last from now on.
+  void ToChannelsLast();
+  const MvsOptions& options() const { return options_; }
 
   FeatureNet feature{nullptr};
   std::array<StageNet, kNumStages> stages{StageNet{nullptr}, StageNet{nullptr}, StageNet{nullptr}};
 
  private:
   MvsOptions options_;
+  bool channels_last_ = false;
 };
 TORCH_MODULE(CvaMvsNetModule);
 
@@ -200,9 +206,11 @@ std::pair<torch::Tensor, torch::Tensor> UniformHypotheses(const torch::Tensor& d
 /// (1, D, H, W) planes `interval` apart around `depth` (1, H, W): the lowest
 /// at max(depth - D/2 interval, 0.001).
 torch::Tensor AdaptiveHypotheses(const torch::Tensor& depth, const torch::Tensor& interval, int planes);
-/// Source features (1, C, H, W) sampled at the reference pixels' projections
-/// for every hypothesis (1, D, H, W): (1, C, D, H, W); 0 outside the image,
-/// behind the camera (z < 0.001) and where the projection is not finite.
+/// Source features (V, C, H, W) of V views sampled at the reference pixels'
+/// projections for every hypothesis (1, D, H, W) through the views' maps
+/// `ref_to_src` (V, 3, 4): (V, C, D, H, W) in the features' dtype; 0 outside
+/// the image, behind the camera (z < 0.001) and where the projection is not
+/// finite. The projection is computed in float32 (hypotheses' dtype).
 torch::Tensor WarpFeatures(const torch::Tensor& src_features, const torch::Tensor& hypotheses,
                            const torch::Tensor& ref_to_src);
 /// Softmax over the planes of (1, D, H, W) logits: the expected depth and the
@@ -228,7 +236,32 @@ std::vector<int> ViewOrder(const MvsWindow& window);
 /// Copies a (1, H, W) tensor into an image.
 ImageF TensorToImage(const torch::Tensor& t);
 
-/// Parses options.device.
+/// Window images on `device` as (V, 3, H, W) RGB in [0, 1] of `dtype`: the
+/// 8-bit pixels travel (pinned, asynchronously on CUDA) and are converted
+/// there.
+torch::Tensor UploadImages(const std::vector<const ImageRgb*>& images, torch::Device device,
+                           torch::ScalarType dtype);
+
+/// The window's geometry on `device` in one (pinned, asynchronous) copy.
+/// `T_world_cam[0]` is the reference.
+WindowGeometry UploadGeometry(const PinholeCamera& camera, const std::vector<SE3>& T_world_cam, double depth_min_m,
+                              double depth_max_m, torch::Device device);
+
+/// Depth and confidence (1, H, W) of a stage copied to the host in one
+/// transfer (the only wait for the device in a window).
+MvsOutput DownloadOutput(const StageResult& result);
+
+/// "2x3x4", or "scalar".
+std::string ShapeString(const torch::Tensor& t);
+/// Copies named weights into the module: every layer's tensors must be
+/// present with its shape (a layer with a bias and no batch-norm tensors
+/// takes folded weights) and no tensor may be left over; errors name the
+/// tensor.
+Status LoadWeights(CvaMvsNetModule& module, const MvsWeights::Impl& weights);
+/// The module's parameters and buffers as float32 CPU copies.
+MvsWeights ModuleWeights(const CvaMvsNetModule& module);
+
+/// Parses options.device ("cuda" becomes "cuda:0").
 StatusOr<torch::Device> ParseDevice(const std::string& device);
 
 }  // namespace internal

@@ -1,0 +1,110 @@
+#include "tandem/mvs/mvs_device.h"
+
+#include <torch/torch.h>
+#include <torch/version.h>
+#ifdef TANDEM_TORCH_CUDA
+#include <ATen/cuda/CUDAContext.h>
+#include <c10/cuda/CUDACachingAllocator.h>
+#include <c10/cuda/CUDAStream.h>
+#endif
+
+#include "tandem/mvs/internal/network.h"
+
+namespace tandem::mvs {
+namespace {
+
+StatusOr<torch::Device> CudaDevice(const std::string& device) {
+  TANDEM_ASSIGN_OR_RETURN(torch::Device d, internal::ParseDevice(device));
+  if (!d.is_cuda()) return FailedPrecondition("device '" + device + "' is not a CUDA device");
+#ifndef TANDEM_TORCH_CUDA
+  (void)d;
+  return FailedPrecondition("this build links a LibTorch without CUDA (" + TorchVersion() + ")");
+#else
+  return d;
+#endif
+}
+
+}  // namespace
+
+std::string TorchVersion() { return TORCH_VERSION; }
+
+bool BuiltWithCuda() {
+#ifdef TANDEM_TORCH_CUDA
+  return true;
+#else
+  return false;
+#endif
+}
+
+int CudaDeviceCount() { return torch::cuda::is_available() ? int(torch::cuda::device_count()) : 0; }
+
+StatusOr<std::string> DeviceDescription(const std::string& device) {
+  TANDEM_ASSIGN_OR_RETURN(torch::Device d, internal::ParseDevice(device));
+  if (d.is_cpu()) return std::string("cpu");
+  TANDEM_ASSIGN_OR_RETURN(d, CudaDevice(device));
+#ifdef TANDEM_TORCH_CUDA
+  return std::string(at::cuda::getDeviceProperties(d.index())->name);
+#else
+  return std::string("cuda");
+#endif
+}
+
+StatusOr<CudaStream> PoolStream(const std::string& device) {
+  TANDEM_ASSIGN_OR_RETURN(torch::Device d, internal::ParseDevice(device));
+  if (d.is_cpu()) return CudaStream(nullptr);
+  TANDEM_ASSIGN_OR_RETURN(d, CudaDevice(device));
+#ifdef TANDEM_TORCH_CUDA
+  return CudaStream(c10::cuda::getStreamFromPool(false, d.index()).stream());
+#else
+  return CudaStream(nullptr);
+#endif
+}
+
+Status SynchronizeStream(const std::string& device, CudaStream stream) {
+  TANDEM_ASSIGN_OR_RETURN(torch::Device d, internal::ParseDevice(device));
+  if (d.is_cpu()) return Status::Ok();
+  TANDEM_ASSIGN_OR_RETURN(d, CudaDevice(device));
+#ifdef TANDEM_TORCH_CUDA
+  try {
+    if (stream == nullptr) {
+      c10::cuda::getCurrentCUDAStream(d.index()).synchronize();
+    } else {
+      c10::cuda::getStreamFromExternal(stream, d.index()).synchronize();
+    }
+  } catch (const std::exception& e) {
+    return Internal(std::string("CUDA stream synchronisation failed: ") + e.what());
+  }
+#else
+  (void)stream;
+#endif
+  return Status::Ok();
+}
+
+Status ResetPeakMemory(const std::string& device) {
+  TANDEM_ASSIGN_OR_RETURN(torch::Device d, CudaDevice(device));
+#ifdef TANDEM_TORCH_MEMORY_STATS
+  c10::cuda::CUDACachingAllocator::resetPeakStats(d.index());
+  return Status::Ok();
+#else
+  (void)d;
+  return FailedPrecondition("this LibTorch's CUDA caching allocator statistics are not available to the build");
+#endif
+}
+
+StatusOr<DeviceMemoryStats> MemoryStats(const std::string& device) {
+  TANDEM_ASSIGN_OR_RETURN(torch::Device d, CudaDevice(device));
+#ifdef TANDEM_TORCH_MEMORY_STATS
+  const auto stats = c10::cuda::CUDACachingAllocator::getDeviceStats(d.index());
+  DeviceMemoryStats m;
+  // Index 0 is StatType::AGGREGATE (all pools) in every LibTorch version.
+  m.allocated_bytes = stats.allocated_bytes[0].current;
+  m.peak_allocated_bytes = stats.allocated_bytes[0].peak;
+  m.peak_reserved_bytes = stats.reserved_bytes[0].peak;
+  return m;
+#else
+  (void)d;
+  return FailedPrecondition("this LibTorch's CUDA caching allocator statistics are not available to the build");
+#endif
+}
+
+}  // namespace tandem::mvs

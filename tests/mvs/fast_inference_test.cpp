@@ -1,0 +1,171 @@
+// The server's inference path: CUDA device, caller's stream, FP16,
+// channels-last, cached features, memory counters. CUDA tests skip (saying
+// so) without a CUDA LibTorch and GPU; FP16 accuracy is checked with the
+// authors' weights where ../shared/data has them.
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <random>
+
+#include <gtest/gtest.h>
+
+#include "tandem/eval/depth_metrics.h"
+#include "tandem/mvs/cva_mvsnet.h"
+#include "tandem/mvs/mvs_device.h"
+#include "tandem/mvs/training_data.h"
+#include "test_utils.h"
+
+namespace tandem::mvs {
+namespace {
+
+#define REQUIRE_CUDA()                                                                                    \
+  if (CudaDeviceCount() == 0) {                                                                          \
+    GTEST_SKIP() << "no CUDA device for this build (LibTorch " << TorchVersion()                         \
+                 << (BuiltWithCuda() ? ", built with CUDA" : ", CPU-only") << ")";                        \
+  }
+
+MvsOptions SmallOptions(const std::string& device = "cpu") {
+  MvsOptions o;
+  o.planes_per_stage = {8, 4, 4};
+  o.num_views = 3;
+  o.device = device;
+  return o;
+}
+
+TrainingWindow Rendered(int width, int height, int views, uint64_t seed) {
+  TrainingDataOptions d;
+  d.width = width;
+  d.height = height;
+  d.num_views = views;
+  d.photometric_probability = 0.0;
+  auto w = TrainingWindowSource(d, seed).Window(0);
+  EXPECT_TRUE(w.ok()) << w.status().ToString();
+  return std::move(*w);
+}
+
+struct Agreement {
+  double max_rel = 0.0, median_rel = 0.0;  // |a - b| / depth range
+};
+Agreement Compare(const DepthMap& a, const DepthMap& b, double range) {
+  std::vector<double> d;
+  for (size_t i = 0; i < a.size(); ++i) d.push_back(std::abs(double(a.data()[i]) - double(b.data()[i])) / range);
+  std::sort(d.begin(), d.end());
+  return {d.back(), d[d.size() / 2]};
+}
+
+TEST(MvsFastInferenceTest, Fp16NeedsCuda) {
+  MvsOptions o = SmallOptions();
+  o.precision = MvsPrecision::kFloat16;
+  const Status s = o.Validate();
+  EXPECT_EQ(s.code(), StatusCode::kInvalidArgument);
+  EXPECT_NE(s.message().find("precision"), std::string::npos);
+  EXPECT_STREQ(MvsPrecisionName(MvsPrecision::kFloat16), "fp16");
+}
+
+TEST(MvsFastInferenceTest, CpuIgnoresStreamsAndHasNoCudaCounters) {
+  auto stream = PoolStream("cpu");
+  ASSERT_TRUE(stream.ok());
+  EXPECT_EQ(*stream, nullptr);
+  EXPECT_TRUE(SynchronizeStream("cpu", nullptr).ok());
+  EXPECT_EQ(MemoryStats("cpu").status().code(), StatusCode::kFailedPrecondition);
+  EXPECT_EQ(*DeviceDescription("cpu"), "cpu");
+  if (!BuiltWithCuda()) {
+    EXPECT_EQ(PoolStream("cuda").status().code(), StatusCode::kFailedPrecondition);
+  }
+}
+
+TEST(MvsFastInferenceTest, CudaMatchesCpuAndStreamsAgree) {
+  REQUIRE_CUDA();
+  auto cpu = CvaMvsNet::Create(SmallOptions());
+  ASSERT_TRUE(cpu.ok());
+  const MvsWeights weights = (*cpu)->weights();
+  auto cpu_folded = CvaMvsNet::Create(SmallOptions(), weights);
+  auto gpu = CvaMvsNet::Create(SmallOptions("cuda"), weights);
+  ASSERT_TRUE(cpu_folded.ok() && gpu.ok()) << gpu.status().ToString();
+  const TrainingWindow w = Rendered(128, 96, 3, 11);
+  const double range = w.window.depth_max_m - w.window.depth_min_m;
+  auto a = (*cpu_folded)->Predict(w.window);
+  auto b = (*gpu)->Predict(w.window);
+  ASSERT_TRUE(a.ok() && b.ok()) << b.status().ToString();
+  EXPECT_LT(Compare(a->depth, b->depth, range).max_rel, 1e-3);
+
+  // The caller's stream, cached features computed on it: the same depth.
+  auto stream = PoolStream("cuda");
+  ASSERT_TRUE(stream.ok()) << stream.status().ToString();
+  ASSERT_NE(*stream, nullptr);
+  std::vector<MvsFeatures> features;
+  for (const ImageRgb& image : w.window.images) {
+    auto f = (*gpu)->ComputeFeatures(image, *stream);
+    ASSERT_TRUE(f.ok()) << f.status().ToString();
+    features.push_back(*f);
+  }
+  MvsWindow geometry = w.window;
+  geometry.images.clear();
+  auto c = (*gpu)->PredictFromFeatures(geometry, features, *stream);
+  ASSERT_TRUE(c.ok()) << c.status().ToString();
+  EXPECT_LT(Compare(b->depth, c->depth, range).max_rel, 1e-5);
+  EXPECT_TRUE(SynchronizeStream("cuda", *stream).ok());
+
+  // Features of one device do not feed a network of another.
+  EXPECT_EQ((*cpu_folded)->PredictFromFeatures(geometry, features).status().code(), StatusCode::kInvalidArgument);
+}
+
+TEST(MvsFastInferenceTest, MemoryCountersSeeAWindow) {
+  REQUIRE_CUDA();
+  auto gpu = CvaMvsNet::Create(SmallOptions("cuda"));
+  ASSERT_TRUE(gpu.ok());
+  const TrainingWindow w = Rendered(128, 96, 3, 12);
+  auto reset = ResetPeakMemory("cuda");
+  if (!reset.ok()) GTEST_SKIP() << reset.ToString();
+  ASSERT_TRUE((*gpu)->Predict(w.window).ok());
+  auto stats = MemoryStats("cuda");
+  ASSERT_TRUE(stats.ok()) << stats.status().ToString();
+  EXPECT_GT(stats->peak_allocated_bytes, 1 << 20);
+  EXPECT_GE(stats->peak_reserved_bytes, stats->peak_allocated_bytes);
+  std::printf("peak %.1f MiB allocated, %.1f MiB reserved\n", stats->peak_allocated_bytes / 1048576.0,
+              stats->peak_reserved_bytes / 1048576.0);
+}
+
+// FP16 and channels-last against FP32 with the authors' weights on a
+// rendered 7-view window: the depth agrees and a1 against the ground truth
+// is the same.
+TEST(MvsFastInferenceTest, HalfPrecisionLosesNothingMeasurable) {
+  REQUIRE_CUDA();
+  TANDEM_REQUIRE_SHARED(model, "reference_cva_mvsnet/tandem_cva_mvsnet_640x480_7views_cpu.pt");
+  auto weights = ImportTorchScriptWeights(model);
+  ASSERT_TRUE(weights.ok()) << weights.status().ToString();
+  const TrainingWindow w = Rendered(320, 256, 7, 13);
+  const double range = w.window.depth_max_m - w.window.depth_min_m;
+  MvsOptions o;
+  o.device = "cuda";
+  auto fp32 = CvaMvsNet::Create(o, *weights);
+  ASSERT_TRUE(fp32.ok());
+  auto reference = (*fp32)->Predict(w.window);
+  ASSERT_TRUE(reference.ok());
+  auto a1_of = [&](const DepthMap& d) { return eval::ComputeDepthMetrics(w.depth, d)->a1; };
+  const double a1_fp32 = a1_of(reference->depth);
+  for (bool channels_last : {false, true}) {
+    o.precision = MvsPrecision::kFloat16;
+    o.channels_last = channels_last;
+    auto fp16 = CvaMvsNet::Create(o, *weights);
+    ASSERT_TRUE(fp16.ok()) << fp16.status().ToString();
+    auto out = (*fp16)->Predict(w.window);
+    ASSERT_TRUE(out.ok()) << out.status().ToString();
+    const Agreement g = Compare(reference->depth, out->depth, range);
+    const double a1 = a1_of(out->depth);
+    std::printf("fp16%s vs fp32: max |diff| %.2e, median %.2e of the range; a1 %.2f %% vs %.2f %%\n",
+                channels_last ? " channels-last" : "", g.max_rel, g.median_rel, 100 * a1, 100 * a1_fp32);
+    EXPECT_LT(g.median_rel, 1e-3);
+    EXPECT_NEAR(a1, a1_fp32, 0.01);
+  }
+  o.precision = MvsPrecision::kFloat32;
+  o.channels_last = true;
+  auto cl32 = CvaMvsNet::Create(o, *weights);
+  ASSERT_TRUE(cl32.ok());
+  auto out = (*cl32)->Predict(w.window);
+  ASSERT_TRUE(out.ok());
+  EXPECT_LT(Compare(reference->depth, out->depth, range).max_rel, 1e-3);
+}
+
+}  // namespace
+}  // namespace tandem::mvs
