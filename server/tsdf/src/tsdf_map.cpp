@@ -1,11 +1,11 @@
 #include "tandem/tsdf/tsdf_map.h"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstring>
 #include <fstream>
-#include <mutex>
-#include <unordered_set>
+#include <limits>
 
 #include "tandem/common/io.h"
 #include "tandem/common/parallel.h"
@@ -28,7 +28,59 @@ inline BlockIndex UnpackBlock(uint64_t k) {
           int32_t(int64_t(k & kMask) - kOff)};
 }
 
-inline int FloorDiv(int a, int b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
+// Superblocks group kSuperblockSize^3 blocks; the ray-cast leaves an empty
+// superblock in one step instead of crossing its blocks one by one.
+constexpr int kSuperblockShift = 2;
+constexpr int kSuperblockSize = 1 << kSuperblockShift;
+static_assert(kBlockSize == 8, "voxel <-> block shifts below assume 8^3 blocks");
+
+// (Arithmetic right shifts: floor division of negative indices too.)
+inline BlockIndex SuperblockOf(const BlockIndex& b) {
+  return {b.x >> kSuperblockShift, b.y >> kSuperblockShift, b.z >> kSuperblockShift};
+}
+
+// int(std::floor(v)) for |v| < 2^31, without floorf's slow generic path on
+// x86-64 baseline (no SSE4.1 round instruction).
+inline int FloorToInt(float v) {
+  const int i = int(v);  // truncates towards zero
+  return i - (float(i) > v);
+}
+
+// BlockOf, inlined for the hot loops (the same result).
+inline BlockIndex BlockAt(const Vec3f& p, float bs) {
+  return {FloorToInt(p.x() / bs), FloorToInt(p.y() / bs), FloorToInt(p.z() / bs)};
+}
+
+// std::lround for 0 <= a < 2^23 (halves away from zero), without the libm call.
+inline int RoundNonNegative(float a) {
+  int i = int(a);
+  if (a - float(i) >= 0.5f) ++i;  // exact: a - trunc(a) is representable
+  return i;
+}
+
+// int(std::lround(a)) when that lies in [0, n), else -1. lround(a) is in
+// [0, n) exactly when -0.5 < a < n - 0.5 (and a is not NaN).
+inline int PixelIndex(float a, int n) {
+  if (!(a > -0.5f && a < float(n) - 0.5f)) return -1;
+  return RoundNonNegative(a);  // a in (-0.5, 0) truncates to 0, like lround
+}
+
+// Runs fn(worker, begin, end) on chunks of `grain` items of [0, n), handed
+// out dynamically so that uneven work (rows, blocks) balances; worker is in
+// [0, workers) and each worker runs on one thread. Returns the worker count.
+template <typename Fn>
+size_t ParallelChunks(size_t n, int num_threads, size_t grain, Fn&& fn) {
+  if (n == 0) return 0;
+  const size_t workers =
+      std::max<size_t>(1, std::min<size_t>(size_t(ResolveThreads(num_threads)), (n + grain - 1) / grain));
+  std::atomic<size_t> next{0};
+  ParallelFor(workers, int(workers), [&](size_t w0, size_t w1) {
+    for (size_t w = w0; w < w1; ++w) {
+      for (size_t b = next.fetch_add(grain); b < n; b = next.fetch_add(grain)) fn(w, b, std::min(n, b + grain));
+    }
+  });
+  return workers;
+}
 
 bool FinitePose(const SE3& T) {
   return T.translation().allFinite() && T.quaternion().coeffs().allFinite();
@@ -65,19 +117,21 @@ StatusOr<std::unique_ptr<TsdfMap>> TsdfMap::Create(const TsdfOptions& options) {
 }
 
 const Voxel* TsdfMap::FindBlock(const BlockIndex& index) const {
-  auto it = blocks_.find(index);
-  return it == blocks_.end() ? nullptr : Slot(it->second.slot);
+  const int32_t slot = blocks_.Find(index);
+  return slot < 0 ? nullptr : Slot(slot);
 }
 
 std::vector<BlockIndex> TsdfMap::BlockIndices() const {
   std::vector<BlockIndex> out;
   out.reserve(blocks_.size());
-  for (const auto& kv : blocks_) out.push_back(kv.first);
+  for (size_t slot = 0; slot < slot_state_.size(); ++slot) {
+    if (slot_state_[slot] != kSlotFree) out.push_back(slot_block_[slot]);
+  }
   std::sort(out.begin(), out.end());
   return out;
 }
 
-int TsdfMap::AllocateSlot() {
+int TsdfMap::AllocateBlock(const BlockIndex& index) {
   int slot;
   if (!free_slots_.empty()) {
     slot = free_slots_.back();
@@ -85,9 +139,28 @@ int TsdfMap::AllocateSlot() {
   } else {
     slot = static_cast<int>(pool_.size() / kVoxelsPerBlock);
     pool_.resize(pool_.size() + kVoxelsPerBlock);
+    slot_block_.emplace_back();
+    slot_state_.push_back(kSlotFree);
   }
   std::fill(Slot(slot), Slot(slot) + kVoxelsPerBlock, Voxel{});
+  slot_block_[slot] = index;
+  slot_state_[slot] = kSlotClean;
+  blocks_.Insert(index, slot);
+  const BlockIndex super = SuperblockOf(index);
+  int32_t* count = superblocks_.FindMutable(super);
+  if (count) {
+    ++*count;
+  } else {
+    superblocks_.Insert(super, 1);
+  }
   return slot;
+}
+
+Voxel* TsdfMap::AddBlockForFill(const BlockIndex& index) {
+  if (blocks_.Find(index) >= 0) return nullptr;
+  const int slot = AllocateBlock(index);
+  slot_state_[slot] = kSlotMeshDirty;
+  return Slot(slot);
 }
 
 void TsdfMap::MarkMeshDirty(const BlockIndex& b) {
@@ -95,18 +168,22 @@ void TsdfMap::MarkMeshDirty(const BlockIndex& b) {
   for (int dz = 0; dz < 2; ++dz) {
     for (int dy = 0; dy < 2; ++dy) {
       for (int dx = 0; dx < 2; ++dx) {
-        auto it = blocks_.find({b.x - dx, b.y - dy, b.z - dz});
-        if (it != blocks_.end()) it->second.mesh_dirty = true;
+        const int32_t slot = blocks_.Find({b.x - dx, b.y - dy, b.z - dz});
+        if (slot >= 0) slot_state_[slot] = kSlotMeshDirty;
       }
     }
   }
 }
 
 void TsdfMap::RemoveBlock(const BlockIndex& index) {
-  auto it = blocks_.find(index);
-  if (it == blocks_.end()) return;
-  free_slots_.push_back(it->second.slot);
-  blocks_.erase(it);
+  const int32_t slot = blocks_.Find(index);
+  if (slot < 0) return;
+  free_slots_.push_back(slot);
+  slot_state_[slot] = kSlotFree;
+  blocks_.Erase(index);
+  const BlockIndex super = SuperblockOf(index);
+  int32_t* count = superblocks_.FindMutable(super);
+  if (count && --*count == 0) superblocks_.Erase(super);
   // Its mesh is cleared at the next UpdateMesh; neighbours lose border cubes.
   auto m = meshes_.find(index);
   if (m != meshes_.end()) m->second.version = UINT64_MAX;  // marks "removed, pending"
@@ -136,60 +213,52 @@ StatusOr<IntegrateStats> TsdfMap::Integrate(const DepthMap& depth, const ImageRg
   const int W = camera.width, H = camera.height;
   const int threads = ResolveThreads(options_.num_threads);
 
-  // 1. Blocks in the truncation band of every pixel's surface point.
+  // 1. Blocks in the truncation band of every pixel's surface point, in a
+  // hash set per worker (rows handed out dynamically), then merged.
   const int samples = int(std::ceil(2.0f * trunc / (0.5f * bs))) + 1;
-  std::vector<std::unordered_set<uint64_t>> touched_local(threads);
-  std::mutex thread_mutex;
-  int thread_counter = 0;
-  ParallelFor(
-      size_t(H), threads,
-      [&](size_t y0, size_t y1) {
-        int me;
-        {
-          std::lock_guard<std::mutex> lock(thread_mutex);
-          me = thread_counter++;
-        }
-        auto& set = touched_local[me];
-        uint64_t last = UINT64_MAX;
-        for (size_t y = y0; y < y1; ++y) {
-          const float* drow = depth.row(int(y));
-          for (int x = 0; x < W; ++x) {
-            const float d = drow[x];
-            if (!IsValidDepth(d) || d < dmin || d > dmax) continue;
-            const Vec3f ray = R_wc * Vec3f((x - cx) / fx, (float(y) - cy) / fy, 1.0f);
-            for (int s = 0; s < samples; ++s) {
-              const float z = std::max(dmin, d - trunc + 2.0f * trunc * s / float(samples - 1));
-              const Vec3f p = t_wc + ray * z;
-              const uint64_t key = PackBlock(int(std::floor(p.x() / bs)), int(std::floor(p.y() / bs)),
-                                             int(std::floor(p.z() / bs)));
-              if (key != last) {
-                set.insert(key);
-                last = key;
-              }
-            }
+  std::vector<internal::KeySet> touched_local(size_t(threads), internal::KeySet(blocks_.size() / 2 + 1024));
+  ParallelChunks(size_t(H), threads, 8, [&](size_t worker, size_t y0, size_t y1) {
+    internal::KeySet& set = touched_local[worker];
+    uint64_t last = UINT64_MAX;
+    for (size_t y = y0; y < y1; ++y) {
+      const float* drow = depth.row(int(y));
+      for (int x = 0; x < W; ++x) {
+        const float d = drow[x];
+        if (!IsValidDepth(d) || d < dmin || d > dmax) continue;
+        const Vec3f ray = R_wc * Vec3f((x - cx) / fx, (float(y) - cy) / fy, 1.0f);
+        for (int s = 0; s < samples; ++s) {
+          const float z = std::max(dmin, d - trunc + 2.0f * trunc * s / float(samples - 1));
+          const Vec3f p = t_wc + ray * z;
+          const uint64_t key = PackBlock(FloorToInt(p.x() / bs), FloorToInt(p.y() / bs), FloorToInt(p.z() / bs));
+          if (key != last) {
+            set.Insert(key);
+            last = key;
           }
         }
-      },
-      16);
-  std::unordered_set<uint64_t> touched_keys;
-  for (auto& s : touched_local) {
-    if (touched_keys.empty()) {
-      touched_keys.swap(s);
-    } else {
-      touched_keys.insert(s.begin(), s.end());
+      }
     }
+  });
+  internal::KeySet& touched_keys = touched_local[0];
+  for (size_t t = 1; t < touched_local.size(); ++t) {
+    touched_local[t].ForEach([&](uint64_t k) { touched_keys.Insert(k); });
   }
 
   IntegrateStats stats;
   stats.blocks_touched = touched_keys.size();
   std::vector<BlockIndex> fresh;
-  std::vector<BlockIndex> existing;
-  for (uint64_t k : touched_keys) {
+  std::vector<std::pair<BlockIndex, int>> existing;  // with their slots
+  touched_keys.ForEach([&](uint64_t k) {
     const BlockIndex b = UnpackBlock(k);
-    (blocks_.count(b) ? existing : fresh).push_back(b);
-  }
+    const int32_t slot = blocks_.Find(b);
+    if (slot >= 0) {
+      existing.emplace_back(b, slot);
+    } else {
+      fresh.push_back(b);
+    }
+  });
 
-  // 2. The memory budget.
+  // 2. The memory budget. Ties in distance go by block index, so the result
+  // does not depend on hash order.
   const Vec3f cam = t_wc;
   auto dist2 = [&](const BlockIndex& b) {
     const Vec3f c((b.x + 0.5f) * bs, (b.y + 0.5f) * bs, (b.z + 0.5f) * bs);
@@ -199,80 +268,84 @@ StatusOr<IntegrateStats> TsdfMap::Integrate(const DepthMap& depth, const ImageRg
     size_t need = blocks_.size() + fresh.size() - size_t(options_.max_blocks);
     if (options_.budget_policy == BudgetPolicy::kEvictFarthest) {
       std::vector<std::pair<float, BlockIndex>> candidates;
-      for (const auto& kv : blocks_) {
-        if (!touched_keys.count(PackBlock(kv.first.x, kv.first.y, kv.first.z))) {
-          candidates.emplace_back(dist2(kv.first), kv.first);
-        }
+      for (size_t slot = 0; slot < slot_state_.size(); ++slot) {
+        if (slot_state_[slot] == kSlotFree) continue;
+        const BlockIndex& b = slot_block_[slot];
+        if (!touched_keys.Contains(PackBlock(b.x, b.y, b.z))) candidates.emplace_back(dist2(b), b);
       }
       const size_t n = std::min(need, candidates.size());
-      std::partial_sort(candidates.begin(), candidates.begin() + n, candidates.end(),
-                        [](const auto& a, const auto& b) { return a.first > b.first; });
+      std::partial_sort(candidates.begin(), candidates.begin() + n, candidates.end(), [](const auto& a, const auto& b) {
+        return a.first != b.first ? a.first > b.first : a.second < b.second;
+      });
       for (size_t i = 0; i < n; ++i) RemoveBlock(candidates[i].second);
       stats.blocks_evicted = n;
       need -= n;
     }
     if (need > 0) {
       // Keep the blocks nearest the camera; refuse the farthest.
-      std::sort(fresh.begin(), fresh.end(), [&](const BlockIndex& a, const BlockIndex& b) { return dist2(a) < dist2(b); });
+      std::sort(fresh.begin(), fresh.end(), [&](const BlockIndex& a, const BlockIndex& b) {
+        const float da = dist2(a), db = dist2(b);
+        return da != db ? da < db : a < b;
+      });
       stats.blocks_refused = need;
       fresh.resize(fresh.size() - need);
     }
   }
-  for (const BlockIndex& b : fresh) blocks_[b] = BlockInfo{AllocateSlot(), false};
+  // Slots of existing blocks stay valid: eviction only removed untouched ones.
+  for (const BlockIndex& b : fresh) existing.emplace_back(b, AllocateBlock(b));
   stats.blocks_allocated = fresh.size();
 
-  // 3. Update every voxel of the band's blocks, one block per task.
-  std::vector<std::pair<BlockIndex, Voxel*>> work;
-  work.reserve(existing.size() + fresh.size());
-  for (const BlockIndex& b : existing) work.emplace_back(b, Slot(blocks_[b].slot));
-  for (const BlockIndex& b : fresh) work.emplace_back(b, Slot(blocks_[b].slot));
+  // 3. Update every voxel of the band's blocks, blocks handed out in chunks.
+  // (Pointers into the pool are taken after every allocation.)
+  const std::vector<std::pair<BlockIndex, int>>& work = existing;
   const Eigen::Matrix3f R_cw = R_wc.transpose();
   const Vec3f t_cw = -(R_cw * t_wc);
   const float max_w = options_.max_weight;
+  const float* depth_data = depth.data();
+  const Rgb8* color_data = color ? color->data() : nullptr;
   std::vector<uint8_t> updated(work.size(), 0);
-  ParallelFor(
-      work.size(), threads,
-      [&](size_t i0, size_t i1) {
-        for (size_t i = i0; i < i1; ++i) {
-          const BlockIndex& b = work[i].first;
-          Voxel* vox = work[i].second;
-          const Vec3f origin(b.x * bs + 0.5f * vs, b.y * bs + 0.5f * vs, b.z * bs + 0.5f * vs);
-          bool any = false;
-          for (int z = 0; z < kBlockSize; ++z) {
-            for (int y = 0; y < kBlockSize; ++y) {
-              const Vec3f row_w = origin + Vec3f(0, y * vs, z * vs);
-              Vec3f pc = R_cw * row_w + t_cw;
-              const Vec3f step = R_cw.col(0) * vs;
-              for (int x = 0; x < kBlockSize; ++x, pc += step) {
-                if (pc.z() < dmin) continue;
-                const float inv_z = 1.0f / pc.z();
-                const int u = int(std::lround(fx * pc.x() * inv_z + cx));
-                const int v = int(std::lround(fy * pc.y() * inv_z + cy));
-                if (u < 0 || v < 0 || u >= W || v >= H) continue;
-                const float d = depth(u, v);
-                if (!IsValidDepth(d) || d < dmin || d > dmax) continue;
-                const float sdf = d - pc.z();
-                if (sdf < -trunc) continue;
-                const float tsdf = std::min(sdf, trunc);
-                Voxel& vx = vox[VoxelLinearIndex(x, y, z)];
-                const float w = vx.weight;
-                const float inv = 1.0f / (w + 1.0f);
-                vx.sdf = (w * vx.sdf + tsdf) * inv;
-                if (color) {
-                  const Rgb8 c = (*color)(u, v);
-                  vx.r = uint8_t(std::lround((w * vx.r + c.r) * inv));
-                  vx.g = uint8_t(std::lround((w * vx.g + c.g) * inv));
-                  vx.b = uint8_t(std::lround((w * vx.b + c.b) * inv));
-                }
-                vx.weight = std::min(w + 1.0f, max_w);
-                any = true;
-              }
+  ParallelChunks(work.size(), threads, 16, [&](size_t, size_t i0, size_t i1) {
+    for (size_t i = i0; i < i1; ++i) {
+      const BlockIndex& b = work[i].first;
+      Voxel* vox = Slot(work[i].second);
+      const Vec3f origin(b.x * bs + 0.5f * vs, b.y * bs + 0.5f * vs, b.z * bs + 0.5f * vs);
+      bool any = false;
+      for (int z = 0; z < kBlockSize; ++z) {
+        for (int y = 0; y < kBlockSize; ++y) {
+          const Vec3f row_w = origin + Vec3f(0, y * vs, z * vs);
+          Vec3f pc = R_cw * row_w + t_cw;
+          const Vec3f step = R_cw.col(0) * vs;
+          for (int x = 0; x < kBlockSize; ++x, pc += step) {
+            if (pc.z() < dmin) continue;
+            const float inv_z = 1.0f / pc.z();
+            const int u = PixelIndex(fx * pc.x() * inv_z + cx, W);
+            if (u < 0) continue;
+            const int v = PixelIndex(fy * pc.y() * inv_z + cy, H);
+            if (v < 0) continue;
+            const size_t pixel = size_t(v) * size_t(W) + size_t(u);
+            const float d = depth_data[pixel];
+            if (!IsValidDepth(d) || d < dmin || d > dmax) continue;
+            const float sdf = d - pc.z();
+            if (sdf < -trunc) continue;
+            const float tsdf = std::min(sdf, trunc);
+            Voxel& vx = vox[VoxelLinearIndex(x, y, z)];
+            const float w = vx.weight;
+            const float inv = 1.0f / (w + 1.0f);
+            vx.sdf = (w * vx.sdf + tsdf) * inv;
+            if (color_data) {
+              const Rgb8 c = color_data[pixel];
+              vx.r = uint8_t(RoundNonNegative((w * vx.r + c.r) * inv));
+              vx.g = uint8_t(RoundNonNegative((w * vx.g + c.g) * inv));
+              vx.b = uint8_t(RoundNonNegative((w * vx.b + c.b) * inv));
             }
+            vx.weight = std::min(w + 1.0f, max_w);
+            any = true;
           }
-          updated[i] = any;
         }
-      },
-      4);
+      }
+      updated[i] = any;
+    }
+  });
   for (size_t i = 0; i < work.size(); ++i) {
     if (updated[i]) MarkMeshDirty(work[i].first);
   }
@@ -281,39 +354,63 @@ StatusOr<IntegrateStats> TsdfMap::Integrate(const DepthMap& depth, const ImageRg
 
 namespace {
 
-// Voxel lookups with a one-block cache, for ray-casting and sampling.
+// Voxel lookups for ray-casting and sampling, with small caches of blocks
+// and superblocks looked up (neighbouring rays cross the same blocks). The
+// caches are direct-mapped by the low two bits of the index on each axis, so
+// the 2x2x2 blocks a trilinear sample can touch never evict each other.
 class VoxelReader {
  public:
-  VoxelReader(const TsdfMap& map) : map_(map) {}
+  VoxelReader(const internal::BlockHashMap& blocks, const internal::BlockHashMap& superblocks, const Voxel* pool)
+      : blocks_(blocks), superblocks_(superblocks), pool_(pool) {}
+
+  const Voxel* Block(const BlockIndex& b) {
+    Entry& e = block_cache_[CacheSlot(b)];
+    if (!(e.valid && e.index == b)) {
+      const int32_t slot = blocks_.Find(b);
+      e.voxels = slot < 0 ? nullptr : pool_ + size_t(slot) * kVoxelsPerBlock;
+      e.index = b;
+      e.valid = true;
+    }
+    return e.voxels;
+  }
+  bool BlockAllocated(const BlockIndex& b) { return Block(b) != nullptr; }
+  bool SuperblockEmpty(const BlockIndex& s) {
+    Entry& e = super_cache_[CacheSlot(s)];
+    if (!(e.valid && e.index == s)) {
+      e.empty = superblocks_.Find(s) < 0;
+      e.index = s;
+      e.valid = true;
+    }
+    return e.empty;
+  }
   // Global voxel coordinates.
   const Voxel* At(int gx, int gy, int gz) {
-    const BlockIndex b{FloorDiv(gx, kBlockSize), FloorDiv(gy, kBlockSize), FloorDiv(gz, kBlockSize)};
-    if (!(has_ && b == cached_index_)) {
-      cached_ = map_.FindBlock(b);
-      cached_index_ = b;
-      has_ = true;
-    }
-    if (!cached_) return nullptr;
-    return &cached_[VoxelLinearIndex(gx - b.x * kBlockSize, gy - b.y * kBlockSize, gz - b.z * kBlockSize)];
-  }
-  bool BlockAllocated(const BlockIndex& b) {
-    if (!(has_ && b == cached_index_)) {
-      cached_ = map_.FindBlock(b);
-      cached_index_ = b;
-      has_ = true;
-    }
-    return cached_ != nullptr;
+    const Voxel* blk = Block({gx >> 3, gy >> 3, gz >> 3});
+    return blk ? &blk[VoxelLinearIndex(gx & 7, gy & 7, gz & 7)] : nullptr;
   }
   // Trilinear sdf (and colour) at grid coordinates g = p / voxel - 0.5.
   bool Sample(const Vec3f& g, float* sdf, Vec3f* rgb) {
-    const int x0 = int(std::floor(g.x())), y0 = int(std::floor(g.y())), z0 = int(std::floor(g.z()));
+    const int x0 = FloorToInt(g.x()), y0 = FloorToInt(g.y()), z0 = FloorToInt(g.z());
     const float ax = g.x() - x0, ay = g.y() - y0, az = g.z() - z0;
+    const Voxel* corner[8];
+    const int lx = x0 & 7, ly = y0 & 7, lz = z0 & 7;
+    if (lx < 7 && ly < 7 && lz < 7) {  // all 8 voxels in one block
+      const Voxel* blk = Block({x0 >> 3, y0 >> 3, z0 >> 3});
+      if (!blk) return false;
+      const Voxel* base = blk + VoxelLinearIndex(lx, ly, lz);
+      for (int k = 0; k < 8; ++k) corner[k] = base + VoxelLinearIndex(k & 1, (k >> 1) & 1, (k >> 2) & 1);
+    } else {
+      for (int k = 0; k < 8; ++k) {
+        corner[k] = At(x0 + (k & 1), y0 + ((k >> 1) & 1), z0 + ((k >> 2) & 1));
+        if (!corner[k]) return false;
+      }
+    }
     float s = 0;
     Vec3f c = Vec3f::Zero();
     for (int k = 0; k < 8; ++k) {
       const int dx = k & 1, dy = (k >> 1) & 1, dz = (k >> 2) & 1;
-      const Voxel* v = At(x0 + dx, y0 + dy, z0 + dz);
-      if (!v || v->weight <= 0) return false;
+      const Voxel* v = corner[k];
+      if (v->weight <= 0) return false;
       const float w = (dx ? ax : 1 - ax) * (dy ? ay : 1 - ay) * (dz ? az : 1 - az);
       s += w * v->sdf;
       if (rgb) c += w * Vec3f(v->r, v->g, v->b);
@@ -324,16 +421,23 @@ class VoxelReader {
   }
 
  private:
-  const TsdfMap& map_;
-  const Voxel* cached_ = nullptr;
-  BlockIndex cached_index_;
-  bool has_ = false;
+  struct Entry {
+    BlockIndex index;
+    const Voxel* voxels = nullptr;
+    bool valid = false, empty = false;
+  };
+  static int CacheSlot(const BlockIndex& b) { return (b.x & 3) | ((b.y & 3) << 2) | ((b.z & 3) << 4); }
+
+  const internal::BlockHashMap& blocks_;
+  const internal::BlockHashMap& superblocks_;
+  const Voxel* pool_;
+  Entry block_cache_[64], super_cache_[64];
 };
 
 }  // namespace
 
 bool TsdfMap::InterpolateSdf(const Eigen::Vector3f& p, float* sdf) const {
-  VoxelReader reader(*this);
+  VoxelReader reader(blocks_, superblocks_, pool_.data());
   return reader.Sample(p / options_.voxel_size_m - Vec3f::Constant(0.5f), sdf, nullptr);
 }
 
@@ -349,87 +453,162 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
   out.depth = DepthMap(W, H, 0.0f);
   if (ro.compute_color) out.color = ImageRgb(W, H);
   if (ro.compute_normals) out.normals_world = Image<Vec3f>(W, H, Vec3f::Zero());
+  if (blocks_.empty()) return out;
   const float vs = options_.voxel_size_m, inv_vs = 1.0f / vs, bs = options_.block_size_m();
   const float trunc = options_.truncation_m;
   const Eigen::Matrix3f R = T_world_cam.rotation().cast<float>();
   const Vec3f o = T_world_cam.translation().cast<float>();
   const float fx = float(camera.fx), fy = float(camera.fy), cx = float(camera.cx), cy = float(camera.cy);
+  std::vector<float> ray_x(static_cast<size_t>(W));
+  for (int x = 0; x < W; ++x) ray_x[size_t(x)] = (x - cx) / fx;
 
-  ParallelFor(
-      size_t(H), options_.num_threads,
-      [&](size_t y0, size_t y1) {
-        VoxelReader reader(*this);
-        for (size_t y = y0; y < y1; ++y) {
-          for (int x = 0; x < W; ++x) {
-            const Vec3f ray_c((x - cx) / fx, (float(y) - cy) / fy, 1.0f);
-            const float len = ray_c.norm();
-            const Vec3f dir = R * ray_c;  // world direction per unit of z-depth
-            float t = ro.min_depth_m;
-            float prev_t = 0, prev_sdf = 0;
-            bool has_prev = false;
-            float hit = 0;
-            int guard = 0;
-            while (t < ro.max_depth_m && ++guard < 100000) {
-              const Vec3f p = o + dir * t;
-              const BlockIndex b = BlockOf(p, bs);
-              if (!reader.BlockAllocated(b)) {
-                // Jump to where the ray leaves this empty block.
-                float t_exit = ro.max_depth_m;
-                for (int a = 0; a < 3; ++a) {
-                  if (std::abs(dir[a]) < 1e-12f) continue;
-                  const float face = (dir[a] > 0 ? ((&b.x)[a] + 1) : (&b.x)[a]) * bs;
-                  t_exit = std::min(t_exit, (face - o[a]) / dir[a]);
-                }
-                t = std::max(t_exit, t) + 1e-4f / len;
-                has_prev = false;
-                continue;
-              }
-              float sdf;
-              if (!reader.Sample(p * inv_vs - Vec3f::Constant(0.5f), &sdf, nullptr)) {
-                has_prev = false;
-                t += 0.5f * vs / len;
-                continue;
-              }
-              if (has_prev && prev_sdf > 0 && sdf <= 0) {
-                hit = prev_t + (t - prev_t) * prev_sdf / (prev_sdf - sdf);
-                break;
-              }
-              prev_t = t;
-              prev_sdf = sdf;
-              has_prev = true;
-              // Step by most of the distance to the surface, at least half a voxel.
-              const float step_m = sdf > 0 ? std::max(0.8f * std::min(sdf, trunc), 0.5f * vs) : 0.5f * vs;
-              t += step_m / len;
+  // Where rays can first meet an allocated block: per tile of pixels, the
+  // nearest camera z of the blocks whose projection may cover it (t along
+  // these rays is z-depth). A ray starts a little before that, in empty
+  // space: marching from min_depth_m would cross only empty blocks up to
+  // there and enter the first block at the same face, so the result is the
+  // same; rays of tiles no block covers are skipped.
+  constexpr int kTile = 4;
+  const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
+  const float kNone = std::numeric_limits<float>::infinity();
+  const int threads = ResolveThreads(options_.num_threads);
+  std::vector<std::vector<float>> tile_z(static_cast<size_t>(threads));
+  const Eigen::Matrix3f R_cw = R.transpose();
+  const size_t workers = ParallelChunks(slot_state_.size(), threads, 256, [&](size_t worker, size_t s0, size_t s1) {
+    std::vector<float>& tz = tile_z[worker];
+    if (tz.empty()) tz.assign(size_t(tiles_x) * size_t(tiles_y), kNone);
+    for (size_t slot = s0; slot < s1; ++slot) {
+      if (slot_state_[slot] == kSlotFree) continue;
+      const BlockIndex& b = slot_block_[slot];
+      const Vec3f corner0 = R_cw * (Vec3f(b.x * bs, b.y * bs, b.z * bs) - o);
+      float z_min = kNone, z_max = -kNone, u_min = kNone, u_max = -kNone, v_min = kNone, v_max = -kNone;
+      for (int k = 0; k < 8; ++k) {
+        const Vec3f pc = corner0 + R_cw.col(0) * ((k & 1) * bs) + R_cw.col(1) * (((k >> 1) & 1) * bs) +
+                         R_cw.col(2) * (((k >> 2) & 1) * bs);
+        z_min = std::min(z_min, pc.z());
+        z_max = std::max(z_max, pc.z());
+        if (pc.z() > 1e-4f) {
+          const float u = fx * pc.x() / pc.z() + cx, v = fy * pc.y() / pc.z() + cy;
+          u_min = std::min(u_min, u);
+          u_max = std::max(u_max, u);
+          v_min = std::min(v_min, v);
+          v_max = std::max(v_max, v);
+        }
+      }
+      if (z_max < ro.min_depth_m || z_min >= ro.max_depth_m) continue;  // never reached by the march
+      int tx0 = 0, tx1 = tiles_x - 1, ty0 = 0, ty1 = tiles_y - 1;
+      if (z_min > 1e-3f) {  // wholly in front: the corners' bounding box holds its projection
+        if (u_max < -1.0f || v_max < -1.0f || u_min > float(W) || v_min > float(H)) continue;
+        tx0 = std::max(0, int(std::floor(u_min)) - 1) / kTile;
+        tx1 = std::min(W - 1, int(std::ceil(u_max)) + 1) / kTile;
+        ty0 = std::max(0, int(std::floor(v_min)) - 1) / kTile;
+        ty1 = std::min(H - 1, int(std::ceil(v_max)) + 1) / kTile;
+      }
+      for (int ty = ty0; ty <= ty1; ++ty) {
+        for (int tx = tx0; tx <= tx1; ++tx) {
+          float& t = tz[size_t(ty) * size_t(tiles_x) + size_t(tx)];
+          t = std::min(t, z_min);
+        }
+      }
+    }
+  });
+  std::vector<float> tile_start(size_t(tiles_x) * size_t(tiles_y), kNone);
+  for (size_t w = 0; w < workers; ++w) {
+    if (tile_z[w].empty()) continue;
+    for (size_t i = 0; i < tile_start.size(); ++i) tile_start[i] = std::min(tile_start[i], tile_z[w][i]);
+  }
+  // Half a block before the nearest corner: well clear of rounding.
+  for (float& t : tile_start) t = t == kNone ? kNone : std::max(ro.min_depth_m, t - 0.5f * bs);
+
+  // Tile by tile: neighbouring rays read the same voxels, which then stay
+  // in the nearest cache.
+  ParallelChunks(size_t(tiles_y), threads, 1, [&](size_t, size_t ty0, size_t ty1) {
+    VoxelReader reader(blocks_, superblocks_, pool_.data());
+    for (size_t ty = ty0; ty < ty1; ++ty) {
+      const float* start_row = tile_start.data() + ty * size_t(tiles_x);
+      const int y_end = std::min(H, int(ty + 1) * kTile);
+      for (int tx = 0; tx < tiles_x; ++tx) {
+      const float t_start = start_row[tx];
+      if (t_start == kNone) continue;
+      const int x_end = std::min(W, (tx + 1) * kTile);
+      for (size_t y = ty * kTile; y < size_t(y_end); ++y) {
+      const float ray_y = (float(y) - cy) / fy;
+      for (int x = tx * kTile; x < x_end; ++x) {
+        const Vec3f ray_c(ray_x[size_t(x)], ray_y, 1.0f);
+        const float len = ray_c.norm();
+        const Vec3f dir = R * ray_c;  // world direction per unit of z-depth
+        const float skip_past = 1e-4f / len, unobserved_step = 0.5f * vs / len;
+        float t = t_start;
+        float prev_t = 0, prev_sdf = 0;
+        bool has_prev = false;
+        float hit = 0;
+        int guard = 0;
+        while (t < ro.max_depth_m && ++guard < 100000) {
+          const Vec3f p = o + dir * t;
+          const BlockIndex b = BlockAt(p, bs);
+          const BlockIndex super = SuperblockOf(b);
+          const bool super_empty = reader.SuperblockEmpty(super);
+          if (super_empty || !reader.BlockAllocated(b)) {
+            // Jump to where the ray leaves this empty block (or superblock).
+            const int scale = super_empty ? kSuperblockSize : 1;
+            const BlockIndex lo = super_empty ? BlockIndex{super.x * scale, super.y * scale, super.z * scale} : b;
+            float t_exit = ro.max_depth_m;
+            for (int a = 0; a < 3; ++a) {
+              if (std::abs(dir[a]) < 1e-12f) continue;
+              const float face = (dir[a] > 0 ? ((&lo.x)[a] + scale) : (&lo.x)[a]) * bs;
+              t_exit = std::min(t_exit, (face - o[a]) / dir[a]);
             }
-            if (hit <= 0) continue;
-            out.depth(x, int(y)) = hit;
-            const Vec3f p = o + dir * hit;
-            const Vec3f g = p * inv_vs - Vec3f::Constant(0.5f);
-            if (ro.compute_color) {
-              float s;
-              Vec3f rgb;
-              if (reader.Sample(g, &s, &rgb)) {
-                out.color(x, int(y)) = Rgb8{uint8_t(std::lround(std::clamp(rgb.x(), 0.f, 255.f))),
-                                            uint8_t(std::lround(std::clamp(rgb.y(), 0.f, 255.f))),
-                                            uint8_t(std::lround(std::clamp(rgb.z(), 0.f, 255.f)))};
-              }
-            }
-            if (ro.compute_normals) {
-              Vec3f n;
-              bool ok = true;
-              for (int a = 0; a < 3 && ok; ++a) {
-                Vec3f e = Vec3f::Zero();
-                e[a] = 0.5f;
-                float sp = 0, sm = 0;
-                ok = reader.Sample(g + e, &sp, nullptr) && reader.Sample(g - e, &sm, nullptr);
-                n[a] = sp - sm;
-              }
-              if (ok && n.norm() > 0) out.normals_world(x, int(y)) = n.normalized();
-            }
+            t = std::max(t_exit, t) + skip_past;
+            has_prev = false;
+            continue;
+          }
+          float sdf;
+          if (!reader.Sample(p * inv_vs - Vec3f::Constant(0.5f), &sdf, nullptr)) {
+            has_prev = false;
+            t += unobserved_step;
+            continue;
+          }
+          if (has_prev && prev_sdf > 0 && sdf <= 0) {
+            hit = prev_t + (t - prev_t) * prev_sdf / (prev_sdf - sdf);
+            break;
+          }
+          prev_t = t;
+          prev_sdf = sdf;
+          has_prev = true;
+          // Step by most of the distance to the surface, at least half a voxel.
+          const float step_m = sdf > 0 ? std::max(0.8f * std::min(sdf, trunc), 0.5f * vs) : 0.5f * vs;
+          t += step_m / len;
+        }
+        if (hit <= 0) continue;
+        out.depth(x, int(y)) = hit;
+        const Vec3f p = o + dir * hit;
+        const Vec3f g = p * inv_vs - Vec3f::Constant(0.5f);
+        if (ro.compute_color) {
+          float s;
+          Vec3f rgb;
+          if (reader.Sample(g, &s, &rgb)) {
+            out.color(x, int(y)) = Rgb8{uint8_t(std::lround(std::clamp(rgb.x(), 0.f, 255.f))),
+                                        uint8_t(std::lround(std::clamp(rgb.y(), 0.f, 255.f))),
+                                        uint8_t(std::lround(std::clamp(rgb.z(), 0.f, 255.f)))};
           }
         }
-      },
-      8);
+        if (ro.compute_normals) {
+          Vec3f n;
+          bool ok = true;
+          for (int a = 0; a < 3 && ok; ++a) {
+            Vec3f e = Vec3f::Zero();
+            e[a] = 0.5f;
+            float sp = 0, sm = 0;
+            ok = reader.Sample(g + e, &sp, nullptr) && reader.Sample(g - e, &sm, nullptr);
+            n[a] = sp - sm;
+          }
+          if (ok && n.norm() > 0) out.normals_world(x, int(y)) = n.normalized();
+        }
+      }
+      }
+      }
+    }
+  });
   return out;
 }
 
@@ -439,17 +618,29 @@ TriangleMesh TsdfMap::MeshBlock(const BlockIndex& b) const {
   const Voxel* nb[8];
   for (int k = 0; k < 8; ++k) nb[k] = FindBlock({b.x + (k & 1), b.y + ((k >> 1) & 1), b.z + ((k >> 2) & 1)});
   if (!nb[0]) return mesh;
-  auto voxel = [&](int x, int y, int z) -> const Voxel* {
-    const int k = (x >= kBlockSize) | ((y >= kBlockSize) << 1) | ((z >= kBlockSize) << 2);
-    const Voxel* blk = nb[k];
-    if (!blk) return nullptr;
-    return &blk[VoxelLinearIndex(x & (kBlockSize - 1), y & (kBlockSize - 1), z & (kBlockSize - 1))];
-  };
+  // The (kBlockSize + 1)^3 corner voxels this block's cubes read, gathered
+  // once; nullptr where unallocated or unobserved.
+  constexpr int kE = kBlockSize + 1;
+  const Voxel* corner_voxel[kE * kE * kE];
+  bool any_inside = false, any_outside = false;
+  for (int z = 0, i = 0; z < kE; ++z) {
+    for (int y = 0; y < kE; ++y) {
+      for (int x = 0; x < kE; ++x, ++i) {
+        const int k = (x >= kBlockSize) | ((y >= kBlockSize) << 1) | ((z >= kBlockSize) << 2);
+        const Voxel* v = nb[k] ? &nb[k][VoxelLinearIndex(x & (kBlockSize - 1), y & (kBlockSize - 1), z & (kBlockSize - 1))]
+                               : nullptr;
+        if (v && !(v->weight > 0)) v = nullptr;
+        if (v) (v->sdf < 0 ? any_inside : any_outside) = true;
+        corner_voxel[i] = v;
+      }
+    }
+  }
+  if (!any_inside || !any_outside) return mesh;  // every cube's mask is 0 or 255
   const float vs = options_.voxel_size_m;
   const int gx0 = b.x * kBlockSize, gy0 = b.y * kBlockSize, gz0 = b.z * kBlockSize;
   // Vertex per (edge start voxel, axis), shared by the cubes of this block.
-  constexpr int kE = kBlockSize + 1;
-  std::vector<int> edge_vertex(size_t(kE) * kE * kE * 3, -1);
+  int edge_vertex[kE * kE * kE * 3];
+  std::fill(std::begin(edge_vertex), std::end(edge_vertex), -1);
   const auto& cases = CubeCases();
   for (int z = 0; z < kBlockSize; ++z) {
     for (int y = 0; y < kBlockSize; ++y) {
@@ -458,8 +649,8 @@ TriangleMesh TsdfMap::MeshBlock(const BlockIndex& b) const {
         int mask = 0;
         bool ok = true;
         for (int k = 0; k < 8 && ok; ++k) {
-          c[k] = voxel(x + (k & 1), y + ((k >> 1) & 1), z + ((k >> 2) & 1));
-          ok = c[k] && c[k]->weight > 0;
+          c[k] = corner_voxel[((z + ((k >> 2) & 1)) * kE + y + ((k >> 1) & 1)) * kE + x + (k & 1)];
+          ok = c[k] != nullptr;
           if (ok && c[k]->sdf < 0) mask |= 1 << k;
         }
         if (!ok || mask == 0 || mask == 255) continue;
@@ -496,8 +687,12 @@ TriangleMesh TsdfMap::MeshBlock(const BlockIndex& b) const {
 
 size_t TsdfMap::UpdateMesh() {
   std::vector<BlockIndex> dirty;
-  for (auto& kv : blocks_) {
-    if (kv.second.mesh_dirty) dirty.push_back(kv.first);
+  std::vector<int> dirty_slots;
+  for (size_t slot = 0; slot < slot_state_.size(); ++slot) {
+    if (slot_state_[slot] == kSlotMeshDirty) {
+      dirty.push_back(slot_block_[slot]);
+      dirty_slots.push_back(int(slot));
+    }
   }
   std::vector<BlockIndex> removed;
   for (const auto& kv : meshes_) {
@@ -506,16 +701,21 @@ size_t TsdfMap::UpdateMesh() {
   if (dirty.empty() && removed.empty()) return 0;
   ++generation_;
   std::vector<TriangleMesh> results(dirty.size());
-  ParallelFor(dirty.size(), options_.num_threads, [&](size_t i0, size_t i1) {
+  ParallelChunks(dirty.size(), options_.num_threads, 16, [&](size_t, size_t i0, size_t i1) {
     for (size_t i = i0; i < i1; ++i) results[i] = MeshBlock(dirty[i]);
   });
   for (const BlockIndex& b : removed) meshes_[b] = BlockMesh{b, generation_, {}};
   for (size_t i = 0; i < dirty.size(); ++i) {
-    blocks_[dirty[i]].mesh_dirty = false;
+    slot_state_[dirty_slots[i]] = kSlotClean;
     auto it = meshes_.find(dirty[i]);
     // A block that never had a surface and still has none is not news.
     if (results[i].empty() && (it == meshes_.end() || it->second.mesh.empty())) continue;
-    meshes_[dirty[i]] = BlockMesh{dirty[i], generation_, std::move(results[i])};
+    BlockMesh fresh{dirty[i], generation_, std::move(results[i])};
+    if (it == meshes_.end()) {
+      meshes_.emplace(dirty[i], std::move(fresh));
+    } else {
+      it->second = std::move(fresh);
+    }
   }
   return dirty.size() + removed.size();
 }
@@ -631,11 +831,10 @@ StatusOr<std::unique_ptr<TsdfMap>> TsdfMap::Load(const std::string& path) {
     Take(buf, &pos, &b.x);
     Take(buf, &pos, &b.y);
     Take(buf, &pos, &b.z);
-    if (map->blocks_.count(b)) return DataLoss(where + " lists a block twice");
-    const int slot = map->AllocateSlot();
-    std::memcpy(map->Slot(slot), buf.data() + pos, kVoxelsPerBlock * sizeof(Voxel));
+    Voxel* voxels = map->AddBlockForFill(b);
+    if (!voxels) return DataLoss(where + " lists a block twice");
+    std::memcpy(voxels, buf.data() + pos, kVoxelsPerBlock * sizeof(Voxel));
     pos += kVoxelsPerBlock * sizeof(Voxel);
-    map->blocks_[b] = BlockInfo{slot, true};
   }
   return map;
 }

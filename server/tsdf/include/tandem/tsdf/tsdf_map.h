@@ -17,6 +17,7 @@
 #include "tandem/common/image.h"
 #include "tandem/common/mesh.h"
 #include "tandem/common/status.h"
+#include "tandem/tsdf/internal/block_hash.h"
 #include "tandem/tsdf/types.h"
 
 namespace tandem::tsdf {
@@ -55,6 +56,8 @@ struct MeshDelta {
   uint64_t generation = 0;  // the map's generation now: ask for changes since it next time
   std::vector<BlockMesh> blocks;
 };
+
+class CudaTsdfMap;
 
 class TsdfMap {
  public:
@@ -98,22 +101,28 @@ class TsdfMap {
   static StatusOr<std::unique_ptr<TsdfMap>> Load(const std::string& path);
 
  private:
+  friend class CudaTsdfMap;  // ToCpu fills a map directly (no file round trip)
   explicit TsdfMap(const TsdfOptions& options) : options_(options) {}
-  struct BlockInfo {
-    int slot = 0;           // block number in the pool
-    bool mesh_dirty = false;
-  };
+  enum SlotState : uint8_t { kSlotFree, kSlotClean, kSlotMeshDirty };
 
   Voxel* Slot(int slot) { return pool_.data() + size_t(slot) * kVoxelsPerBlock; }
   const Voxel* Slot(int slot) const { return pool_.data() + size_t(slot) * kVoxelsPerBlock; }
-  int AllocateSlot();
+  /// Gives a new block a cleared pool slot and registers it; returns the slot.
+  int AllocateBlock(const BlockIndex& index);
+  /// For filling a map from outside (Load, CudaTsdfMap::ToCpu): adds a block
+  /// with cleared voxels, to be meshed at the next UpdateMesh, and returns its
+  /// voxels to write; nullptr when the block exists already.
+  Voxel* AddBlockForFill(const BlockIndex& index);
   void RemoveBlock(const BlockIndex& index);
   void MarkMeshDirty(const BlockIndex& index);
   TriangleMesh MeshBlock(const BlockIndex& index) const;
 
   TsdfOptions options_;
-  std::unordered_map<BlockIndex, BlockInfo, BlockIndexHash> blocks_;
+  internal::BlockHashMap blocks_;       // block -> pool slot
+  internal::BlockHashMap superblocks_;  // superblock (4^3 blocks) -> how many of its blocks are allocated
   std::vector<Voxel> pool_;
+  std::vector<BlockIndex> slot_block_;  // pool slot -> its block
+  std::vector<uint8_t> slot_state_;     // pool slot -> SlotState
   std::vector<int> free_slots_;
   std::unordered_map<BlockIndex, BlockMesh, BlockIndexHash> meshes_;
   uint64_t generation_ = 0;
