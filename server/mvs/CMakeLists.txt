@@ -89,6 +89,7 @@ if(TARGET tandem_render AND TARGET tandem_eval)
   endif()
 endif()
 
+tandem_executable(tandem_mvs_convert SOURCES apps/mvs_convert.cpp DEPS tandem_mvs)
 if(TARGET tandem_dataset AND TARGET tandem_eval)
   tandem_executable(tandem_mvs_run SOURCES apps/mvs_run.cpp DEPS tandem_mvs tandem_dataset tandem_eval)
 endif()

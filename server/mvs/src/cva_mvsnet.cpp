@@ -161,7 +161,7 @@ StatusOr<MvsFeatures> CvaMvsNet::ComputeFeatures(const ImageRgb& image, CudaStre
   }
   try {
     internal::StreamScope scope(impl_->device, stream);
-    torch::NoGradGuard no_grad;
+    c10::InferenceMode inference;  // no autograd bookkeeping per operation
     const torch::Tensor x = internal::UploadImages({&image}, impl_->device, impl_->dtype);
     auto f = std::make_shared<MvsFeatures::Impl>();
     f->stages = impl_->module->feature(x);
@@ -192,7 +192,7 @@ StatusOr<MvsOutput> CvaMvsNet::PredictFromFeatures(const MvsWindow& window, cons
   }
   try {
     internal::StreamScope scope(impl_->device, stream);
-    torch::NoGradGuard no_grad;
+    c10::InferenceMode inference;  // no autograd bookkeeping per operation
     const std::vector<int> order = internal::ViewOrder(window);
     std::vector<std::array<torch::Tensor, kNumStages>> ordered;
     std::vector<SE3> poses;
@@ -220,7 +220,7 @@ StatusOr<MvsOutput> CvaMvsNet::Predict(const MvsWindow& window, CudaStream strea
   std::vector<MvsFeatures> features;
   try {
     internal::StreamScope scope(impl_->device, stream);
-    torch::NoGradGuard no_grad;
+    c10::InferenceMode inference;  // no autograd bookkeeping per operation
     // One batched pass of the feature network over all views.
     std::vector<const ImageRgb*> images;
     for (const ImageRgb& image : window.images) images.push_back(&image);

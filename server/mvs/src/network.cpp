@@ -137,7 +137,7 @@ torch::Tensor ConvUnitImpl::forward(torch::Tensor x) {
     x = torch::batch_norm(x, bn_->weight, bn_->bias, bn_->running_mean, bn_->running_var, is_training(),
                           bn_->momentum, bn_->eps, /*cudnn_enabled=*/true);
   }
-  if (spec_.relu) x = torch::relu(x);
+  if (spec_.relu) x = torch::relu_(x);  // in place: neither conv nor batch norm backward needs x
   return x;
 }
 

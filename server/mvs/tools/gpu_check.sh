@@ -1,0 +1,88 @@
+#!/usr/bin/env bash
+# GPU check of server/mvs in one command (< 10 minutes): builds the mvs
+# targets and tests against PyTorch's LibTorch, runs the mvs tests on the
+# GPU, runs tandem_bench_mvs (640x480, 7 views, the authors' CUDA TorchScript
+# module timed in the same run), then trains on the GPU for the rest of the
+# time budget, checkpointing into CHECKPOINT_DIR (the first run of the
+# training documented in server/mvs/README.md; run the script again with the
+# same folder to continue it).
+#
+#   server/mvs/tools/gpu_check.sh OUT_DIR [CHECKPOINT_DIR] [BUDGET_S]
+#
+# OUT_DIR gets build.log, tests.log, bench.log, train.log and summary.txt;
+# CHECKPOINT_DIR (default OUT_DIR/checkpoints) gets checkpoint.safetensors
+# and weights.safetensors. BUDGET_S (default 560) bounds the whole script:
+# training gets what build, tests and benchmark leave, less a margin.
+#
+# The authors' modules live in ../shared/data, which does not travel to the
+# GPU host: copy them into the checkout first (ignored by git),
+#   mkdir -p .mvs-shared/reference_cva_mvsnet
+#   cp ../shared/data/reference_cva_mvsnet/*.pt .mvs-shared/reference_cva_mvsnet/
+#   grep -qx /.mvs-shared/ .git/info/exclude || echo /.mvs-shared/ >> .git/info/exclude
+# and carry ".mvs-shared"; without them the reference tests skip and the
+# benchmark runs without the reference module and with random weights.
+set -uo pipefail
+cd "$(dirname "$0")/../../.."
+out=${1:?usage: gpu_check.sh OUT_DIR [CHECKPOINT_DIR] [BUDGET_S]}
+checkpoints=${2:-$out/checkpoints}
+budget=${3:-560}
+mkdir -p "$out" "$checkpoints"
+SECONDS=0
+summary="$out/summary.txt"
+: > "$summary"
+note() { echo "[gpu_check ${SECONDS}s] $*" | tee -a "$summary"; }
+
+if [ -z "${TANDEM_SHARED_DATA:-}" ]; then
+  if [ -d .mvs-shared ]; then export TANDEM_SHARED_DATA=$PWD/.mvs-shared
+  elif [ -d ../shared/data ]; then export TANDEM_SHARED_DATA=$(cd ../shared/data && pwd)
+  fi
+fi
+reference=${TANDEM_SHARED_DATA:-/nonexistent}/reference_cva_mvsnet/tandem_cva_mvsnet_640x480_7views.pt
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>&1 | tee -a "$summary"
+
+# ---- build -------------------------------------------------------------------
+build=build-mvs-gpu
+if [ -f .device/env.sh ]; then
+  # shellcheck disable=SC1091
+  source .device/env.sh
+  cmake_args=$TANDEM_DEVICE_CMAKE_ARGS
+else
+  cmake_args="-DCMAKE_PREFIX_PATH=$(python3 -c 'import torch;print(torch.utils.cmake_prefix_path)')"
+fi
+note "configure + build ($build, $(nproc) jobs)"
+# shellcheck disable=SC2086
+{ cmake -S . -B "$build" -G Ninja -DCMAKE_BUILD_TYPE=Release -DTANDEM_BUILD_CLIENT=OFF -DTANDEM_BUILD_SERVICE=OFF \
+    -DTANDEM_CUDA=OFF -DTANDEM_WERROR=OFF $cmake_args &&
+  ninja -C "$build" -j"$(nproc)" tandem_mvs_test tandem_mvs_train tandem_bench_mvs; } > "$out/build.log" 2>&1
+rc=$?
+grep -E "server/mvs: LibTorch" "$out/build.log" | tee -a "$summary"
+note "build rc=$rc"
+if [ $rc -ne 0 ]; then tail -40 "$out/build.log"; exit $rc; fi
+
+# ---- tests ---------------------------------------------------------------------
+note "mvs tests"
+"$build/tests/mvs/tandem_mvs_test" > "$out/tests.log" 2>&1
+note "tests rc=$?: $(grep -E '^\[  (PASSED|FAILED|SKIPPED) \]' "$out/tests.log" | head -3 | tr '\n' ' ')"
+grep -E "FAILED|SKIPPED \] Mvs|fp16|peak|CUDA training" "$out/tests.log" | head -20 | tee -a "$summary"
+
+# ---- benchmark -----------------------------------------------------------------
+note "benchmark"
+bench_args=(--device cuda --width 640 --height 480 --views 7)
+[ -f "$reference" ] && bench_args+=(--reference "$reference")
+timeout $((budget - SECONDS - 200 > 60 ? budget - SECONDS - 200 : 60)) \
+  "$build/server/mvs/tandem_bench_mvs" "${bench_args[@]}" > "$out/bench.log" 2>&1
+note "bench rc=$?"
+sed -n '/^engine/,$p' "$out/bench.log" | tee -a "$summary"
+
+# ---- training ------------------------------------------------------------------
+minutes=$(python3 -c "print(max(0.5, ($budget - $SECONDS - 75) / 60.0))")
+note "training for ${minutes} min into $checkpoints"
+"$build/server/mvs/tandem_mvs_train" --checkpoint-dir "$checkpoints" --device cuda \
+  --width 640 --height 480 --views 7 --steps 60000 --data-seed 1 --validation-seed 1000001 \
+  --validation-windows 4 --log-every 20 --validate-every 500 --checkpoint-every 250 \
+  --max-minutes "$minutes" > "$out/train.log" 2>&1
+note "train rc=$?"
+grep -E "^tandem_mvs_train|^validation|complete|reached" "$out/train.log" | tee -a "$summary"
+grep -E "^step" "$out/train.log" | sed -n '1p;$p' | tee -a "$summary"
+ls -la "$checkpoints" | tee -a "$summary"
+note "done"
