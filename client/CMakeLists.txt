@@ -16,4 +16,4 @@ tandem_library(tandem_vo
   PRIVATE_DEPS Ceres::ceres ${OpenCV_LIBS})
 target_include_directories(tandem_vo SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 
-tandem_add_parts(apps)
+tandem_add_parts(net apps)

@@ -29,3 +29,9 @@ map:                              # defaults for MapParameters fields the client
   map_threads: 1                  # CPU threads per map job
   mesh_steps_per_voxel: 256       # Draco lattice: step = voxel / this
   min_confidence: 0.5             # predicted depth below this confidence is not fused
+
+dds:                              # mesh blocks over DDS (server/dds; Cyclone DDS)
+  enabled: false                  # true: publish every session's blocks (keyed per session + block, reliable, transient-local)
+  domain_id: 0                    # DDS domain, 0..230
+  topic: tandem/mesh_blocks       # topic name; viewers: tandem_viewer --dds
+  network_interface: ""           # "" = Cyclone's own config (CYCLONEDDS_URI); "127.0.0.1" = this host only

@@ -3,14 +3,20 @@
 //   tandem_server --listen 127.0.0.1:50051 --store DIR [--config configs/server/server.yaml]
 //
 // Serves tandem.v1.Mapping (plus gRPC health and reflection) until SIGTERM or
-// SIGINT, then saves every open session to DIR and exits 0.
+// SIGINT, then saves every open session to DIR and exits 0. With dds.enabled
+// in the config, every session's mesh blocks are also published on a DDS
+// topic (server/dds).
 #include <csignal>
 #include <cstdio>
 #include <cstring>
+#include <memory>
 #include <string>
 
 #include "tandem/common/config.h"
 #include "tandem/service/mapping_server.h"
+#ifdef TANDEM_HAVE_DDS
+#include "tandem/dds/mesh_dds.h"
+#endif
 
 using namespace tandem;
 
@@ -24,8 +30,21 @@ void Usage() {
                "  --config  YAML preset (see configs/server/server.yaml)\n");
 }
 
-Status ReadConfig(const std::string& path, service::ServerOptions* o) {
+// The dds: section of the config.
+struct DdsConfig {
+  bool enabled = false;
+  int domain_id = 0;
+  std::string topic = "tandem/mesh_blocks";
+  std::string network_interface;
+};
+
+Status ReadConfig(const std::string& path, service::ServerOptions* o, DdsConfig* dds) {
   TANDEM_ASSIGN_OR_RETURN(ConfigReader cfg, ConfigReader::FromFile(path));
+  ConfigReader d = cfg.Section("dds");
+  TANDEM_RETURN_IF_ERROR(d.Get("enabled", &dds->enabled));
+  TANDEM_RETURN_IF_ERROR(d.Get("domain_id", &dds->domain_id, 0, 230));
+  TANDEM_RETURN_IF_ERROR(d.Get("topic", &dds->topic));
+  TANDEM_RETURN_IF_ERROR(d.Get("network_interface", &dds->network_interface));
   TANDEM_RETURN_IF_ERROR(cfg.Get("max_sessions", &o->max_sessions, 1, 100000));
   TANDEM_RETURN_IF_ERROR(cfg.Get("idle_timeout_s", &o->idle_timeout_s, 0.01, 1e9));
   TANDEM_RETURN_IF_ERROR(cfg.Get("max_receive_message_bytes", &o->max_receive_message_bytes, 1024, 1 << 30));
@@ -95,13 +114,46 @@ int main(int argc, char** argv) {
   }
   service::ServerOptions options;
   options.store_dir = store;
+  DdsConfig dds;
   if (!config.empty()) {
-    Status s = ReadConfig(config, &options);
+    Status s = ReadConfig(config, &options, &dds);
     if (!s.ok()) {
       std::fprintf(stderr, "tandem_server: %s\n", s.ToString().c_str());
       return 2;
     }
   }
+#ifdef TANDEM_HAVE_DDS
+  std::shared_ptr<dds::MeshPublisher> publisher;
+  if (dds.enabled) {
+    dds::DdsOptions d;
+    d.domain_id = dds.domain_id;
+    d.topic = dds.topic;
+    d.network_interface = dds.network_interface;
+    auto created = dds::MeshPublisher::Create(d);
+    if (!created.ok()) {
+      std::fprintf(stderr, "tandem_server: dds: %s\n", created.status().ToString().c_str());
+      return 2;
+    }
+    publisher = std::move(*created);
+    options.mesh_observer.on_blocks = [publisher](const std::string& id, double step, uint64_t generation,
+                                                  const std::vector<service::EncodedBlock>& blocks) {
+      std::vector<dds::MeshPublisher::Block> out(blocks.size());
+      for (size_t i = 0; i < blocks.size(); ++i) {
+        out[i] = {blocks[i].index.x, blocks[i].index.y, blocks[i].index.z, blocks[i].version, blocks[i].draco};
+      }
+      Status st = publisher->Publish(id, step, generation, out);
+      if (!st.ok()) std::fprintf(stderr, "tandem_server: dds: session %s: %s\n", id.c_str(), st.ToString().c_str());
+    };
+    options.mesh_observer.on_closed = [publisher](const std::string& id) { (void)publisher->ForgetSession(id); };
+    std::fprintf(stderr, "tandem_server: publishing mesh blocks on DDS domain %d, topic \"%s\"%s%s\n", d.domain_id,
+                 d.topic.c_str(), d.network_interface.empty() ? "" : ", interface ", d.network_interface.c_str());
+  }
+#else
+  if (dds.enabled) {
+    std::fprintf(stderr, "tandem_server: dds.enabled, but this build has no DDS (install cyclonedds-dev)\n");
+    return 2;
+  }
+#endif
   // Block the stop signals in every thread; main waits for them below.
   sigset_t stop;
   sigemptyset(&stop);

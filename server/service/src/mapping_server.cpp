@@ -129,6 +129,8 @@ class MappingServer::Impl final : public v1::Mapping::CallbackService {
   // of sessions_; runs on its lane. Returns the saved path or "".
   StatusOr<std::string> SaveAndRetire(const std::shared_ptr<Session>& s, bool save, const char* why);
   StatusOr<uint64_t> SaveNow(const std::shared_ptr<Session>& s);
+  // Connects opt_.mesh_observer to a new or loaded session (before it runs work).
+  void ObserveMesh(const std::shared_ptr<Session>& s);
   void HousekeepingLoop();
   void ScanStore();
   size_t num_open() const {
@@ -616,6 +618,7 @@ grpc::ServerUnaryReactor* MappingServer::Impl::OpenSession(grpc::CallbackServerC
     return reactor;
   }
   std::shared_ptr<Session> s = std::move(*created);
+  ObserveMesh(s);
   s->lane = scheduler_->AddLane();
   {
     std::lock_guard<std::mutex> lock(mutex_);
@@ -699,6 +702,8 @@ StatusOr<std::string> MappingServer::Impl::SaveAndRetire(const std::shared_ptr<S
   }
   s->closed.store(true);
   s->mesh_cache().Publish(s->mesh_cache().generation(), {});  // wakes viewers so their streams end
+  s->mesh_cache().SetPublishHook(nullptr);
+  if (opt_.mesh_observer.on_closed) opt_.mesh_observer.on_closed(s->id());
   scheduler_->RemoveLane(s->lane);
   {
     std::lock_guard<std::mutex> lock(mutex_);
@@ -828,6 +833,7 @@ grpc::ServerUnaryReactor* MappingServer::Impl::LoadSession(grpc::CallbackServerC
               return;
             }
             s->ReplaceTokens(RandomHex128(), RandomHex128());
+            ObserveMesh(s);
             s->lane = scheduler_->AddLane();
             resp->set_session_id(id);
             resp->set_token(s->identity().token);
@@ -916,6 +922,18 @@ grpc::ServerWriteReactor<v1::MeshUpdate>* MappingServer::Impl::SubscribeMesh(grp
 }
 
 // ================================================== Impl: the lifecycle ===
+
+void MappingServer::Impl::ObserveMesh(const std::shared_ptr<Session>& s) {
+  if (!opt_.mesh_observer.on_blocks) return;
+  auto on_blocks = opt_.mesh_observer.on_blocks;
+  const std::string id = s->id();
+  const double step = s->codec().step;
+  s->mesh_cache().SetPublishHook([on_blocks, id, step](uint64_t generation, const std::vector<EncodedBlock>& blocks) {
+    on_blocks(id, step, generation, blocks);
+  });
+  const std::vector<EncodedBlock> all = s->mesh_cache().All();
+  if (!all.empty()) on_blocks(id, step, s->mesh_cache().generation(), all);
+}
 
 void MappingServer::Impl::ScanStore() {
   std::error_code ec;

@@ -4,8 +4,12 @@ namespace tandem::service {
 
 void MeshCache::Publish(uint64_t generation, std::vector<EncodedBlock> blocks) {
   std::vector<Listener> wake;
+  std::shared_ptr<const PublishHook> hook;
+  std::vector<EncodedBlock> hooked;  // shares the bytes; Publish calls of a session never overlap
   {
     std::lock_guard<std::mutex> lock(mutex_);
+    hook = hook_;
+    if (hook) hooked = blocks;
     for (EncodedBlock& b : blocks) {
       auto old = version_of_.find(b.index);
       if (old != version_of_.end()) {
@@ -31,6 +35,12 @@ void MeshCache::Publish(uint64_t generation, std::vector<EncodedBlock> blocks) {
     for (auto& [id, l] : listeners_) wake.push_back(l);
   }
   for (Listener& l : wake) l();
+  if (hook && !hooked.empty()) (*hook)(generation, hooked);
+}
+
+void MeshCache::SetPublishHook(PublishHook hook) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  hook_ = hook ? std::make_shared<const PublishHook>(std::move(hook)) : nullptr;
 }
 
 uint64_t MeshCache::generation() const {

@@ -13,14 +13,30 @@
 //   server.Shutdown();   // saves every session
 #pragma once
 
+#include <functional>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "tandem/common/status.h"
 #include "tandem/service/scheduler.h"
 #include "tandem/service/session.h"
 
 namespace tandem::service {
+
+/// Optional observer of every session's mesh (the DDS publisher of the
+/// tandem_server command). Both functions run on scheduler workers and must
+/// not block for long.
+struct MeshObserver {
+  /// Changed blocks of a session (empty draco = deleted), after each map job;
+  /// every block once when a session is opened or loaded. `lattice_step` is
+  /// the session's Draco lattice step (MeshCodecOptions::step).
+  std::function<void(const std::string& session_id, double lattice_step, uint64_t generation,
+                     const std::vector<EncodedBlock>& blocks)>
+      on_blocks;
+  /// The session was closed or expired (its blocks stay as they were).
+  std::function<void(const std::string& session_id)> on_closed;
+};
 
 struct ServerOptions {
   std::string store_dir;            ///< saved sessions live in store_dir/<session id>/ (required)
@@ -32,6 +48,7 @@ struct ServerOptions {
   SchedulerOptions scheduler;
   SessionLimits session;
   MapDefaults map;
+  MeshObserver mesh_observer;  ///< empty functions: no observer
   /// Logs one line per session event to stderr.
   bool log_events = true;
   Status Validate() const;

@@ -44,6 +44,9 @@ class MeshCache {
  public:
   /// A subscriber's wake-up; called (outside the cache's lock) after Publish.
   using Listener = std::function<void()>;
+  /// An external publisher (DDS): called (outside the lock, on the thread
+  /// that calls Publish) with each Publish's generation and changed blocks.
+  using PublishHook = std::function<void(uint64_t generation, const std::vector<EncodedBlock>& blocks)>;
 
   /// Replaces the given blocks' entries and sets the generation.
   void Publish(uint64_t generation, std::vector<EncodedBlock> blocks);
@@ -64,6 +67,9 @@ class MeshCache {
   void RemoveListener(uint64_t id);
   size_t num_listeners() const;
 
+  /// Sets (or clears, with an empty function) the publish hook.
+  void SetPublishHook(PublishHook hook);
+
  private:
   struct Key {
     uint64_t version;
@@ -78,6 +84,7 @@ class MeshCache {
   size_t total_bytes_ = 0;
   std::map<uint64_t, Listener> listeners_;
   uint64_t next_listener_ = 1;
+  std::shared_ptr<const PublishHook> hook_;
 };
 
 }  // namespace tandem::service

@@ -1,0 +1,297 @@
+// tandem_client: runs the client VO over a dataset and streams it to a
+// tandem_server session (keyframes, window poses, marginalisation notices;
+// rendered depth comes back into the VO). Writes the frame trajectory.
+#include <atomic>
+#include <chrono>
+#include <csignal>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <mutex>
+#include <sstream>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "tandem/common/io.h"
+#include "tandem/net/mapping_client.h"
+#include "tandem/net/vo_link.h"
+#include "vo_app_common.h"
+
+using namespace tandem;
+
+namespace {
+
+void Usage() {
+  std::fprintf(
+      stderr,
+      "usage: tandem_client --server HOST:PORT --dataset DIR [--config configs/client/vo.yaml] [--send-depth]\n"
+      "                     [--out traj.txt] [--session-file FILE] [--keyframes-out FILE] [--depth-mode M]\n"
+      "                     [--voxel-size V] [--real-time] [--first N] [--last N] [--rates-every S]\n"
+      "                     [--finish-timeout S] [--quiet]\n"
+      "  --server         the tandem_server to stream to\n"
+      "  --dataset        EuRoC / TUM RGB-D / synthetic folder\n"
+      "  --send-depth     send the dataset's depth with every keyframe (rescaled to VO scale). Until the\n"
+      "                   server's MVS depth (CVA-MVSNet) lands this is the ONLY depth the server fuses:\n"
+      "                   without it the session stores keyframes and poses but builds no map or mesh.\n"
+      "  --out            frame trajectory (TUM format, VO scale)\n"
+      "  --session-file   keeps the session id and tokens: created on first run, resumed when it exists\n"
+      "                   (a restarted client replays the dataset and sends only what the server lacks)\n"
+      "  --keyframes-out  the keyframe ids of this run, one per line\n"
+      "  --depth-mode     sparse | combined | dense: how the tracker uses the rendered depth coming back\n"
+      "  --voxel-size     the session's TSDF voxel in VO units (0 = server default)\n"
+      "  --rates-every    seconds between rate lines on stderr (0 = none; default 1)\n");
+}
+
+std::atomic<bool> g_stop{false};
+void OnSignal(int) { g_stop = true; }
+
+StatusOr<net::SessionCredentials> ReadSessionFile(const std::string& path) {
+  TANDEM_ASSIGN_OR_RETURN(std::string text, ReadFile(path));
+  std::istringstream in(text);
+  net::SessionCredentials c;
+  std::string key, value;
+  while (in >> key >> value) {
+    if (key == "session_id") c.session_id = value;
+    else if (key == "token") c.token = value;
+    else if (key == "viewer_token") c.viewer_token = value;
+  }
+  if (c.session_id.empty() || c.token.empty()) return DataLoss(path + ": needs session_id and token lines");
+  return c;
+}
+
+Status WriteSessionFile(const std::string& path, const net::SessionCredentials& c) {
+  const std::string tmp = path + ".tmp";
+  TANDEM_RETURN_IF_ERROR(WriteFile(tmp, "session_id " + c.session_id + "\ntoken " + c.token + "\nviewer_token " +
+                                            c.viewer_token + "\n"));
+  std::error_code ec;
+  std::filesystem::rename(tmp, path, ec);
+  if (ec) return InvalidArgument("cannot write " + path + ": " + ec.message());
+  return Status::Ok();
+}
+
+void PrintRates(const net::ClientStats& s, const net::ClientStats& prev, size_t frames, size_t prev_frames,
+                double dt, double t) {
+  std::fprintf(stderr,
+               "[%6.1fs] %5.1f frames/s  %4.1f keyframes/s  depth rtt %5.0f ms (mean %5.0f)  up %s/s  down %s/s  "
+               "acked %llu/%llu  fused %llu  %s%s\n",
+               t, double(frames - prev_frames) / dt, double(s.keyframes_added - prev.keyframes_added) / dt,
+               s.depth_rtt_ms_last, s.depth_rtt_ms_mean, net::HumanBytes(double(s.bytes_up - prev.bytes_up) / dt).c_str(),
+               net::HumanBytes(double(s.bytes_down - prev.bytes_down) / dt).c_str(),
+               static_cast<unsigned long long>(s.keyframes_acknowledged + s.keyframes_already_stored),
+               static_cast<unsigned long long>(s.keyframes_added + s.keyframes_already_stored),
+               static_cast<unsigned long long>(s.fused), s.connected ? "connected" : "DISCONNECTED",
+               s.reconnects ? (" (reconnects " + std::to_string(s.reconnects) + ")").c_str() : "");
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string server, dataset_dir, config, out, session_file, kf_out, depth_mode;
+  bool send_depth = false, real_time = false, quiet = false;
+  double voxel = 0, rates_every = 1.0, finish_timeout = 60;
+  size_t first = 0, last = SIZE_MAX;
+  for (int i = 1; i < argc; ++i) {
+    const std::string a = argv[i];
+    auto next = [&]() -> std::string {
+      if (i + 1 >= argc) {
+        std::fprintf(stderr, "tandem_client: %s needs a value\n", a.c_str());
+        std::exit(2);
+      }
+      return argv[++i];
+    };
+    try {
+      if (a == "--server") server = next();
+      else if (a == "--dataset") dataset_dir = next();
+      else if (a == "--config") config = next();
+      else if (a == "--out") out = next();
+      else if (a == "--session-file") session_file = next();
+      else if (a == "--keyframes-out") kf_out = next();
+      else if (a == "--depth-mode") depth_mode = next();
+      else if (a == "--send-depth") send_depth = true;
+      else if (a == "--real-time") real_time = true;
+      else if (a == "--quiet") quiet = true;
+      else if (a == "--voxel-size") voxel = std::stod(next());
+      else if (a == "--rates-every") rates_every = std::stod(next());
+      else if (a == "--finish-timeout") finish_timeout = std::stod(next());
+      else if (a == "--first") first = std::stoul(next());
+      else if (a == "--last") last = std::stoul(next());
+      else if (a == "--help" || a == "-h") {
+        Usage();
+        return 0;
+      } else {
+        std::fprintf(stderr, "tandem_client: unknown argument %s\n", a.c_str());
+        Usage();
+        return 2;
+      }
+    } catch (const std::exception&) {
+      std::fprintf(stderr, "tandem_client: bad value for %s\n", a.c_str());
+      return 2;
+    }
+  }
+  if (server.empty() || dataset_dir.empty()) {
+    Usage();
+    return 2;
+  }
+  auto cfg = vo::app::LoadRunConfig(config);
+  if (!cfg.ok()) {
+    std::fprintf(stderr, "tandem_client: %s\n", cfg.status().ToString().c_str());
+    return 2;
+  }
+  if (!depth_mode.empty()) {
+    auto m = vo::ParseDepthMode(depth_mode);
+    if (!m.ok()) {
+      std::fprintf(stderr, "tandem_client: --depth-mode: %s\n", m.status().message().c_str());
+      return 2;
+    }
+    cfg->vo.depth_mode = *m;
+  }
+  if (real_time) cfg->vo.real_time = true;
+  if (quiet) cfg->vo.verbose = false;
+  auto ds = OpenDataset(dataset_dir);
+  if (!ds.ok()) {
+    std::fprintf(stderr, "tandem_client: %s\n", ds.status().ToString().c_str());
+    return 2;
+  }
+  std::shared_ptr<const Dataset> dataset(std::move(*ds));
+  const PinholeCamera& K = dataset->camera();
+  auto calib = vo::app::MakeCalibration(*cfg, K);
+  if (!calib.ok()) {
+    std::fprintf(stderr, "tandem_client: %s\n", calib.status().ToString().c_str());
+    return 2;
+  }
+  auto vo_or = vo::VisualOdometry::Create(K, cfg->vo, *calib);
+  if (!vo_or.ok()) {
+    std::fprintf(stderr, "tandem_client: %s\n", vo_or.status().ToString().c_str());
+    return 2;
+  }
+  std::unique_ptr<vo::VisualOdometry> vo = std::move(*vo_or);
+
+  net::ClientOptions co;
+  co.server_address = server;
+  co.voxel_size = voxel;
+  co.client_name = "tandem_client " + std::filesystem::path(dataset_dir).filename().string();
+  auto client_or = net::MappingClient::Create(co, K);
+  if (!client_or.ok()) {
+    std::fprintf(stderr, "tandem_client: %s\n", client_or.status().ToString().c_str());
+    return 2;
+  }
+  std::unique_ptr<net::MappingClient> client = std::move(*client_or);
+  Status opened;
+  bool resumed = false;
+  if (!session_file.empty() && std::filesystem::exists(session_file)) {
+    auto saved = ReadSessionFile(session_file);
+    if (!saved.ok()) {
+      std::fprintf(stderr, "tandem_client: %s\n", saved.status().ToString().c_str());
+      return 2;
+    }
+    opened = client->Open(&*saved);
+    resumed = true;
+  } else {
+    opened = client->Open();
+  }
+  if (!opened.ok()) {
+    std::fprintf(stderr, "tandem_client: %s\n", opened.ToString().c_str());
+    return 1;
+  }
+  const net::SessionCredentials creds = client->credentials();
+  if (!session_file.empty()) {
+    Status w = WriteSessionFile(session_file, creds);
+    if (!w.ok()) std::fprintf(stderr, "tandem_client: %s\n", w.ToString().c_str());
+    client->SetCredentialsCallback([session_file](const net::SessionCredentials& c) {
+      (void)WriteSessionFile(session_file, c);
+    });
+  }
+  std::printf("session %s %s (viewer token %s)%s\n", creds.session_id.c_str(), resumed ? "resumed" : "opened",
+              creds.viewer_token.c_str(),
+              resumed ? (", server holds " + std::to_string(client->acknowledged_at_open().size()) + " keyframes").c_str()
+                      : "");
+  std::fflush(stdout);
+
+  auto frames = std::make_shared<net::RecentFrames>(64);
+  std::mutex ids_mutex;
+  std::vector<uint64_t> kf_ids;
+  net::VoLinkOptions link;
+  link.send_sensor_depth = send_depth;
+  link.on_keyframe = [&](uint64_t id) {
+    std::lock_guard<std::mutex> lock(ids_mutex);
+    kf_ids.push_back(id);
+  };
+  net::LinkVisualOdometry(vo.get(), client.get(), frames, link);
+  client->Start();
+
+  std::signal(SIGINT, OnSignal);
+  std::signal(SIGTERM, OnSignal);
+  const auto t0 = std::chrono::steady_clock::now();
+  auto last_print = t0;
+  net::ClientStats prev = client->stats();
+  size_t fed = 0, prev_fed = 0;
+  const size_t end = std::min(last, dataset->size());
+  bool missing_depth_warned = false;
+  for (size_t i = first; i < end && !g_stop; ++i) {
+    auto f = dataset->Load(i);
+    if (!f.ok()) {
+      std::fprintf(stderr, "tandem_client: %s\n", f.status().ToString().c_str());
+      return 1;
+    }
+    if (send_depth && f->depth.empty() && !missing_depth_warned) {
+      std::fprintf(stderr, "tandem_client: --send-depth, but frame %zu has no depth\n", i);
+      missing_depth_warned = true;
+    }
+    frames->Put(i, std::make_shared<const ImageRgb>(std::move(f->rgb)),
+                f->depth.empty() ? nullptr : std::make_shared<const DepthMap>(std::move(f->depth)));
+    vo->AddFrame(f->gray, f->timestamp, cfg->use_exposure ? f->exposure : 0.0, i);
+    ++fed;
+    const auto now = std::chrono::steady_clock::now();
+    const double dt = std::chrono::duration<double>(now - last_print).count();
+    if (rates_every > 0 && dt >= rates_every) {
+      const net::ClientStats s = client->stats();
+      PrintRates(s, prev, fed, prev_fed, dt, std::chrono::duration<double>(now - t0).count());
+      prev = s;
+      prev_fed = fed;
+      last_print = now;
+    }
+  }
+  vo->Finish();
+  const double vo_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  Status finished = client->Finish(finish_timeout);
+  const double total_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  const net::ClientStats s = client->stats();
+  int rc = 0;
+  if (!out.empty()) {
+    Status w = WriteTumTrajectory(out, vo->FrameTrajectory());
+    if (!w.ok()) {
+      std::fprintf(stderr, "tandem_client: %s\n", w.ToString().c_str());
+      rc = 1;
+    }
+  }
+  if (!kf_out.empty()) {
+    std::ostringstream text;
+    for (uint64_t id : kf_ids) text << id << "\n";
+    Status w = WriteFile(kf_out, text.str());
+    if (!w.ok()) rc = 1;
+  }
+  std::printf("frames %zu in %.1f s (%.1f frames/s); keyframes %llu new + %llu already stored, acknowledged %llu, "
+              "resent %llu, rejected %llu, dropped %llu; windows %llu (coalesced %llu), fused %llu, skipped %llu; "
+              "depths %llu, rtt mean %.0f ms; up %s (%s/s), down %s (%s/s); reconnects %llu\n",
+              fed, vo_s, double(fed) / vo_s, static_cast<unsigned long long>(s.keyframes_added),
+              static_cast<unsigned long long>(s.keyframes_already_stored),
+              static_cast<unsigned long long>(s.keyframes_acknowledged),
+              static_cast<unsigned long long>(s.keyframes_resent), static_cast<unsigned long long>(s.keyframes_rejected),
+              static_cast<unsigned long long>(s.keyframes_dropped), static_cast<unsigned long long>(s.windows_added),
+              static_cast<unsigned long long>(s.windows_coalesced), static_cast<unsigned long long>(s.fused),
+              static_cast<unsigned long long>(s.skipped), static_cast<unsigned long long>(s.depths_received),
+              s.depth_rtt_ms_mean, net::HumanBytes(double(s.bytes_up)).c_str(),
+              net::HumanBytes(double(s.bytes_up) / total_s).c_str(), net::HumanBytes(double(s.bytes_down)).c_str(),
+              net::HumanBytes(double(s.bytes_down) / total_s).c_str(), static_cast<unsigned long long>(s.reconnects));
+  if (!finished.ok()) {
+    std::fprintf(stderr, "tandem_client: %s\n", finished.ToString().c_str());
+    return 1;
+  }
+  if (!send_depth) {
+    std::fprintf(stderr, "tandem_client: note: no --send-depth, so the server had no depth to fuse (no mesh) "
+                         "until its MVS depth lands\n");
+  }
+  return g_stop ? 130 : rc;
+}

@@ -1,0 +1,148 @@
+// The tracking client's side of the tandem.v1.Mapping service.
+//
+// MappingClient opens (or resumes) a session and runs its Track stream on
+// its own threads, so the caller (the VO's keyframe callback) never waits
+// for the network:
+//   - AddKeyframe / UpdateWindow / Marginalize only queue and return.
+//     Keyframes stay in a bounded store until the server acknowledges them
+//     (KeyframeStatus CODE_RECEIVED, or acknowledged_keyframes when the
+//     session is resumed); the newest window replaces one not yet sent
+//     (latest wins, as on the server); marginalised ids accumulate.
+//   - A sender thread encodes keyframes (JPEG image, 16-bit PNG sensor
+//     depth) once and writes, keyframes first in id order, then
+//     marginalisation notices, then the newest window; one write at a time.
+//   - A reader thread turns RenderedDepth into the depth callback (z-depth,
+//     keyframe frame, VO scale) and statuses into acknowledgements.
+//   - When the stream or the server goes away the client reconnects with
+//     exponential back-off, calls LoadSession to resume the same session
+//     (the server may have restarted: tokens can change, see
+//     SetCredentialsCallback), drops what the server already holds and
+//     resends the rest.
+//
+// Typical use (tandem_client):
+//   auto client = MappingClient::Create(options, camera).value();
+//   client->Open();                 // or Open(&saved_credentials)
+//   client->SetDepthCallback(...);  client->Start();
+//   ... AddKeyframe / UpdateWindow / Marginalize from the VO ...
+//   client->Finish(30.0);           // everything acknowledged and answered
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "tandem/common/camera.h"
+#include "tandem/common/geometry.h"
+#include "tandem/common/image.h"
+#include "tandem/common/status.h"
+
+namespace tandem::net {
+
+struct ClientOptions {
+  std::string server_address;              ///< "host:port" (required)
+  std::string client_name = "tandem_client";
+  double voxel_size = 0;                   ///< map voxel in VO units; 0 = server default
+  int jpeg_quality = 90;                   ///< keyframe images, [1, 100]
+  double depth_png_scale = 5000;           ///< sensor depth on the wire: value = depth * scale (VO units)
+  size_t max_pending_keyframes = 512;      ///< unacknowledged keyframes kept for resending; the oldest is dropped beyond
+  double initial_backoff_s = 0.1;          ///< first reconnect delay; doubles up to max_backoff_s
+  double max_backoff_s = 4.0;
+  double rpc_timeout_s = 5.0;              ///< OpenSession / LoadSession deadline
+  int max_receive_message_bytes = 64 << 20;
+  Status Validate() const;
+};
+
+/// What identifies a session to the server (persist it to resume after a restart).
+struct SessionCredentials {
+  std::string session_id, token, viewer_token;
+};
+
+/// A new keyframe. Images are shared, never copied.
+struct KeyframeUpload {
+  uint64_t id = 0;          ///< strictly increasing
+  double timestamp = 0;     ///< seconds
+  std::shared_ptr<const ImageRgb> image;         ///< the camera's size (required)
+  SE3 T_world_cam;          ///< VO scale
+  double affine_a = 0, affine_b = 0;
+  std::shared_ptr<const DepthMap> sensor_depth;  ///< z-depth in VO units, or null
+};
+
+struct WindowMemberPose {
+  uint64_t keyframe_id = 0;
+  SE3 T_world_cam;
+  double affine_a = 0, affine_b = 0;
+};
+
+struct ClientStats {
+  uint64_t keyframes_added = 0;        ///< handed to AddKeyframe (new ids)
+  uint64_t keyframes_already_stored = 0;  ///< skipped: the resumed session holds them
+  uint64_t keyframes_written = 0;      ///< writes, resends included
+  uint64_t keyframes_resent = 0;
+  uint64_t keyframes_acknowledged = 0;
+  uint64_t keyframes_rejected = 0;     ///< CODE_ERROR for the keyframe itself (not resent)
+  uint64_t keyframes_dropped = 0;      ///< pending store full
+  uint64_t windows_added = 0, windows_written = 0, windows_coalesced = 0;
+  uint64_t fused = 0, skipped = 0, errors = 0;  ///< statuses of window references
+  uint64_t depths_received = 0;
+  double depth_rtt_ms_last = 0, depth_rtt_ms_mean = 0;  ///< UpdateWindow -> RenderedDepth of its newest member
+  uint64_t bytes_up = 0, bytes_down = 0;  ///< protobuf payload bytes on the Track stream
+  uint64_t reconnects = 0;
+  bool connected = false;
+  size_t pending_keyframes = 0;
+  std::string last_error;
+};
+
+class MappingClient {
+ public:
+  /// Rendered depth of a keyframe: z-depth (0 = none) in its camera, VO scale.
+  using DepthCallback = std::function<void(uint64_t keyframe_id, const SE3& T_world_cam, DepthMap depth)>;
+  using CredentialsCallback = std::function<void(const SessionCredentials&)>;
+
+  static StatusOr<std::unique_ptr<MappingClient>> Create(const ClientOptions& options, const PinholeCamera& camera);
+  ~MappingClient();  ///< cancels the stream and joins the threads (no Finish)
+  MappingClient(const MappingClient&) = delete;
+  MappingClient& operator=(const MappingClient&) = delete;
+
+  /// OpenSession (resume == nullptr) or LoadSession of saved credentials;
+  /// blocks for one call (rpc_timeout_s). The ids the server already holds
+  /// are never sent again.
+  Status Open(const SessionCredentials* resume = nullptr);
+  SessionCredentials credentials() const;
+  /// Ids the server held when the session was opened or last resumed.
+  std::vector<uint64_t> acknowledged_at_open() const;
+
+  /// Set before Start(); called on the reader thread.
+  void SetDepthCallback(DepthCallback callback);
+  /// Called (on the sender thread) when a resume got new tokens.
+  void SetCredentialsCallback(CredentialsCallback callback);
+  /// Starts the stream threads (after Open).
+  void Start();
+
+  // ---- thread-safe, never block on the network ----
+  void AddKeyframe(KeyframeUpload keyframe);
+  /// Members oldest first; members the server neither holds nor will get
+  /// (rejected or dropped keyframes) are left out.
+  void UpdateWindow(std::vector<WindowMemberPose> members);
+  void Marginalize(const std::vector<uint64_t>& keyframe_ids);
+
+  /// Waits until every keyframe is acknowledged and every queued message is
+  /// written, half-closes, and waits for the server's answers and the end
+  /// of the stream (reconnecting as needed). DeadlineExceeded-like
+  /// ResourceExhausted after `timeout_s`.
+  Status Finish(double timeout_s);
+
+  ClientStats stats() const;
+
+  struct Impl;
+
+ private:
+  explicit MappingClient(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+/// "1.2 MB" style sizes for logs.
+std::string HumanBytes(double bytes);
+
+}  // namespace tandem::net

@@ -1,0 +1,600 @@
+#include "tandem/net/mapping_client.h"
+
+#include <algorithm>
+#include <chrono>
+#include <condition_variable>
+#include <cstdio>
+#include <map>
+#include <mutex>
+#include <optional>
+#include <set>
+#include <thread>
+
+#include <grpcpp/grpcpp.h>
+
+#include "tandem/service/image_codec.h"
+#include "tandem/v1/mapping.grpc.pb.h"
+#include "wire_convert.h"
+
+namespace tandem::net {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+constexpr char kTokenKey[] = "tandem-session-token";
+constexpr uint32_t kProtocolVersion = 1;
+
+double SecondsSince(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
+
+std::string GrpcError(const char* what, const grpc::Status& s) {
+  return std::string(what) + ": " + std::to_string(int(s.error_code())) + " " + s.error_message();
+}
+
+}  // namespace
+
+Status ClientOptions::Validate() const {
+  if (server_address.empty()) return InvalidArgument("server_address is required (host:port)");
+  if (!(voxel_size >= 0)) return InvalidArgument("voxel_size must be >= 0");
+  if (jpeg_quality < 1 || jpeg_quality > 100) return InvalidArgument("jpeg_quality must be in [1, 100]");
+  if (!(depth_png_scale > 0)) return InvalidArgument("depth_png_scale must be > 0");
+  if (max_pending_keyframes < 1) return InvalidArgument("max_pending_keyframes must be >= 1");
+  if (!(initial_backoff_s > 0) || !(max_backoff_s >= initial_backoff_s)) {
+    return InvalidArgument("backoff: need 0 < initial_backoff_s <= max_backoff_s");
+  }
+  if (!(rpc_timeout_s > 0)) return InvalidArgument("rpc_timeout_s must be > 0");
+  if (max_receive_message_bytes < 1024) return InvalidArgument("max_receive_message_bytes must be >= 1024");
+  return Status::Ok();
+}
+
+std::string HumanBytes(double b) {
+  char buf[32];
+  if (b < 1e3) std::snprintf(buf, sizeof buf, "%.0f B", b);
+  else if (b < 1e6) std::snprintf(buf, sizeof buf, "%.1f kB", b / 1e3);
+  else if (b < 1e9) std::snprintf(buf, sizeof buf, "%.2f MB", b / 1e6);
+  else std::snprintf(buf, sizeof buf, "%.2f GB", b / 1e9);
+  return buf;
+}
+
+// ================================================================== Impl ===
+
+struct MappingClient::Impl {
+  struct Pending {
+    KeyframeUpload upload;
+    std::shared_ptr<const v1::ClientMessage> encoded;  // built once by the sender
+    bool sent_on_stream = false;
+    int writes = 0;
+  };
+
+  ClientOptions opt;
+  PinholeCamera camera;
+  std::shared_ptr<grpc::Channel> channel;
+  std::unique_ptr<v1::Mapping::Stub> stub;
+  DepthCallback depth_cb;
+  CredentialsCallback credentials_cb;
+
+  mutable std::mutex mutex;
+  std::condition_variable cv;  // work, acks, stream state
+  SessionCredentials creds;
+  std::vector<uint64_t> acked_at_open;
+  std::set<uint64_t> acknowledged;  // held by the server
+  std::map<uint64_t, Pending> pending;
+  uint64_t newest_added = 0;
+  bool any_added = false;
+  std::optional<std::vector<WindowMemberPose>> window;  // not yet written
+  std::set<uint64_t> marginalized;                      // not yet written
+  std::map<uint64_t, Clock::time_point> depth_asked;    // newest member -> UpdateWindow time
+  ClientStats st;
+  double rtt_sum_ms = 0;
+
+  bool started = false, stopping = false, finishing = false, finished = false;
+  Status finish_status;
+  std::thread sender;
+
+  // The current stream (the sender thread owns it; the reader only reads).
+  grpc::ClientContext* live_ctx = nullptr;
+
+  grpc::Status LoadSession(SessionCredentials* c, std::vector<uint64_t>* acks);
+  void SenderLoop();
+  // One stream from open to end; returns when it ends (false: give up).
+  bool RunStream(bool* clean_end);
+  void ReaderLoop(grpc::ClientReaderWriter<v1::ClientMessage, v1::ServerMessage>* stream, bool* broken);
+  void OnMessage(const v1::ServerMessage& m);
+  void Acknowledge(uint64_t id);
+  std::shared_ptr<const v1::ClientMessage> Encode(const KeyframeUpload& kf, std::string* error) const;
+  bool HasWorkLocked() const;
+};
+
+std::shared_ptr<const v1::ClientMessage> MappingClient::Impl::Encode(const KeyframeUpload& kf,
+                                                                     std::string* error) const {
+  auto msg = std::make_shared<v1::ClientMessage>();
+  v1::Keyframe* k = msg->mutable_keyframe();
+  k->set_id(kf.id);
+  k->set_timestamp(kf.timestamp);
+  auto jpeg = service::EncodeJpeg(*kf.image, opt.jpeg_quality);
+  if (!jpeg.ok()) {
+    *error = "keyframe " + std::to_string(kf.id) + ": " + jpeg.status().message();
+    return nullptr;
+  }
+  v1::EncodedImage* img = k->mutable_image();
+  img->set_codec(v1::EncodedImage::CODEC_JPEG);
+  img->set_data(std::move(*jpeg));
+  img->set_width(uint32_t(kf.image->width()));
+  img->set_height(uint32_t(kf.image->height()));
+  PoseToProto(kf.T_world_cam, k->mutable_pose());
+  k->mutable_brightness()->set_a(kf.affine_a);
+  k->mutable_brightness()->set_b(kf.affine_b);
+  if (kf.sensor_depth && !kf.sensor_depth->empty()) {
+    auto png = service::EncodePng16(service::DepthToU16(*kf.sensor_depth, opt.depth_png_scale));
+    if (!png.ok()) {
+      *error = "keyframe " + std::to_string(kf.id) + " depth: " + png.status().message();
+      return nullptr;
+    }
+    v1::DepthImage* d = k->mutable_sensor_depth();
+    d->set_png16(std::move(*png));
+    d->set_scale(opt.depth_png_scale);
+    d->set_width(uint32_t(kf.sensor_depth->width()));
+    d->set_height(uint32_t(kf.sensor_depth->height()));
+  }
+  return msg;
+}
+
+grpc::Status MappingClient::Impl::LoadSession(SessionCredentials* c, std::vector<uint64_t>* acks) {
+  grpc::ClientContext ctx;
+  ctx.AddMetadata(kTokenKey, c->token);
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::milliseconds(int64_t(opt.rpc_timeout_s * 1e3)));
+  v1::LoadSessionRequest req;
+  req.set_session_id(c->session_id);
+  v1::OpenSessionResponse resp;
+  grpc::Status s = stub->LoadSession(&ctx, req, &resp);
+  if (!s.ok()) return s;
+  c->token = resp.token();
+  c->viewer_token = resp.viewer_token();
+  acks->assign(resp.acknowledged_keyframes().begin(), resp.acknowledged_keyframes().end());
+  return s;
+}
+
+void MappingClient::Impl::Acknowledge(uint64_t id) {
+  acknowledged.insert(id);
+  if (pending.erase(id)) ++st.keyframes_acknowledged;
+}
+
+void MappingClient::Impl::OnMessage(const v1::ServerMessage& m) {
+  std::unique_lock<std::mutex> lock(mutex);
+  st.bytes_down += m.ByteSizeLong();
+  if (m.has_status()) {
+    const v1::KeyframeStatus& s = m.status();
+    const uint64_t id = s.keyframe_id();
+    switch (s.code()) {
+      case v1::KeyframeStatus::CODE_RECEIVED:
+        Acknowledge(id);
+        break;
+      case v1::KeyframeStatus::CODE_FUSED:
+        ++st.fused;
+        break;
+      case v1::KeyframeStatus::CODE_SKIPPED:
+        ++st.skipped;
+        break;
+      case v1::KeyframeStatus::CODE_ERROR: {
+        auto it = pending.find(id);
+        const int code = s.error_code();
+        if (it != pending.end() && it->second.sent_on_stream && code != int(grpc::StatusCode::NOT_FOUND)) {
+          // About the keyframe message itself.
+          if (code == int(grpc::StatusCode::ALREADY_EXISTS)) {
+            Acknowledge(id);
+          } else if (code == int(grpc::StatusCode::RESOURCE_EXHAUSTED) && it->second.writes < 4) {
+            it->second.sent_on_stream = false;  // server busy or over its rate: resend
+          } else {
+            ++st.keyframes_rejected;
+            st.last_error = "keyframe " + std::to_string(id) + ": " + s.message();
+            pending.erase(it);
+          }
+        } else {
+          ++st.errors;
+          st.last_error = "keyframe " + std::to_string(id) + ": " + s.message();
+        }
+        break;
+      }
+      default:
+        break;
+    }
+    cv.notify_all();
+    return;
+  }
+  if (m.has_rendered_depth()) {
+    const v1::RenderedDepth& r = m.rendered_depth();
+    ++st.depths_received;
+    auto asked = depth_asked.find(r.keyframe_id());
+    if (asked != depth_asked.end()) {
+      st.depth_rtt_ms_last = 1e3 * SecondsSince(asked->second);
+      rtt_sum_ms += st.depth_rtt_ms_last;
+      st.depth_rtt_ms_mean = rtt_sum_ms / double(st.depths_received);
+      depth_asked.erase(depth_asked.begin(), std::next(asked));
+    }
+    DepthCallback cb = depth_cb;
+    lock.unlock();
+    if (!cb) return;
+    auto raw = service::DecodePng16(r.depth().png16());
+    SE3 T;
+    if (!raw.ok() || !(r.depth().scale() > 0) || raw->width() != camera.width || raw->height() != camera.height ||
+        !PoseFromProto(r.pose(), &T)) {
+      std::lock_guard<std::mutex> l(mutex);
+      ++st.errors;
+      st.last_error = "bad RenderedDepth for keyframe " + std::to_string(r.keyframe_id());
+      return;
+    }
+    cb(r.keyframe_id(), T, service::U16ToDepth(*raw, r.depth().scale()));
+  }
+}
+
+void MappingClient::Impl::ReaderLoop(grpc::ClientReaderWriter<v1::ClientMessage, v1::ServerMessage>* stream,
+                                     bool* broken) {
+  v1::ServerMessage m;
+  while (stream->Read(&m)) {
+    OnMessage(m);
+    m.Clear();
+  }
+  std::lock_guard<std::mutex> lock(mutex);
+  *broken = true;
+  cv.notify_all();
+}
+
+bool MappingClient::Impl::HasWorkLocked() const {
+  for (const auto& [id, p] : pending) {
+    if (!p.sent_on_stream) return true;
+  }
+  return !marginalized.empty() || window.has_value();
+}
+
+bool MappingClient::Impl::RunStream(bool* clean_end) {
+  *clean_end = false;
+  grpc::ClientContext ctx;
+  std::string session_id;
+  {
+    std::lock_guard<std::mutex> lock(mutex);
+    ctx.AddMetadata(kTokenKey, creds.token);
+    session_id = creds.session_id;
+    for (auto& [id, p] : pending) p.sent_on_stream = false;
+    live_ctx = &ctx;
+  }
+  auto stream = stub->Track(&ctx);
+  v1::ClientMessage first;
+  first.set_session_id(session_id);
+  bool broken = false;
+  bool ok = stream->Write(first);
+  std::thread reader;
+  if (ok) {
+    reader = std::thread([&] { ReaderLoop(stream.get(), &broken); });
+    {
+      std::lock_guard<std::mutex> lock(mutex);
+      st.connected = true;
+    }
+  }
+  bool half_closed = false;
+  while (ok) {
+    std::shared_ptr<const v1::ClientMessage> msg;
+    bool is_resend = false;
+    {
+      std::unique_lock<std::mutex> lock(mutex);
+      cv.wait(lock, [&] {
+        return stopping || broken || HasWorkLocked() || (finishing && !half_closed && pending.empty());
+      });
+      if (stopping || broken) break;
+      Pending* next = nullptr;
+      for (auto& [id, p] : pending) {
+        if (!p.sent_on_stream) {
+          next = &p;
+          break;
+        }
+      }
+      if (next != nullptr) {
+        if (!next->encoded) {
+          // Encoding happens once, outside the lock (the VO keeps adding).
+          KeyframeUpload copy = next->upload;
+          const uint64_t id = copy.id;
+          lock.unlock();
+          std::string error;
+          auto encoded = Encode(copy, &error);
+          lock.lock();
+          auto it = pending.find(id);
+          if (it == pending.end()) continue;
+          if (!encoded) {
+            ++st.keyframes_rejected;
+            st.last_error = error;
+            pending.erase(it);
+            continue;
+          }
+          it->second.encoded = encoded;
+          it->second.upload.image.reset();  // the encoded bytes are kept for resending
+          it->second.upload.sensor_depth.reset();
+          next = &it->second;
+        }
+        next->sent_on_stream = true;
+        is_resend = next->writes > 0;
+        ++next->writes;
+        msg = next->encoded;
+        ++st.keyframes_written;
+        if (is_resend) ++st.keyframes_resent;
+      } else if (!marginalized.empty()) {
+        auto m = std::make_shared<v1::ClientMessage>();
+        for (uint64_t id : marginalized) {
+          if (acknowledged.count(id)) m->mutable_marginalized()->add_keyframe_ids(id);
+        }
+        marginalized.clear();
+        if (m->marginalized().keyframe_ids_size() == 0) continue;
+        msg = m;
+      } else if (window) {
+        auto m = std::make_shared<v1::ClientMessage>();
+        for (const WindowMemberPose& w : *window) {
+          if (!acknowledged.count(w.keyframe_id) && !pending.count(w.keyframe_id)) continue;
+          v1::WindowUpdate::Member* mb = m->mutable_window()->add_members();
+          mb->set_keyframe_id(w.keyframe_id);
+          PoseToProto(w.T_world_cam, mb->mutable_pose());
+          mb->mutable_brightness()->set_a(w.affine_a);
+          mb->mutable_brightness()->set_b(w.affine_b);
+        }
+        window.reset();
+        if (m->window().members_size() == 0) continue;
+        ++st.windows_written;
+        msg = m;
+      } else if (finishing && pending.empty() && !half_closed) {
+        half_closed = true;
+        lock.unlock();
+        stream->WritesDone();
+        lock.lock();
+        // Wait for the server to finish its work and end the stream.
+        cv.wait(lock, [&] { return stopping || broken; });
+        break;
+      } else {
+        continue;
+      }
+      st.bytes_up += msg->ByteSizeLong();
+    }
+    if (!stream->Write(*msg)) ok = false;
+  }
+  if (!broken) ctx.TryCancel();
+  if (reader.joinable()) reader.join();
+  grpc::Status status = stream->Finish();
+  std::lock_guard<std::mutex> lock(mutex);
+  live_ctx = nullptr;
+  st.connected = false;
+  if (half_closed && status.ok()) {
+    *clean_end = true;
+    return true;
+  }
+  if (stopping) return false;
+  st.last_error = GrpcError("Track", status);
+  // Errors that retrying cannot fix end the client.
+  switch (status.error_code()) {
+    case grpc::StatusCode::UNAUTHENTICATED:
+    case grpc::StatusCode::INVALID_ARGUMENT:
+      return false;
+    default:
+      return true;
+  }
+}
+
+void MappingClient::Impl::SenderLoop() {
+  double backoff = opt.initial_backoff_s;
+  bool first = true;
+  for (;;) {
+    if (!first) {
+      // Resume: the server may have restarted (LoadSession loads it back and
+      // issues new tokens) or only the stream dropped.
+      SessionCredentials c;
+      {
+        std::lock_guard<std::mutex> lock(mutex);
+        c = creds;
+      }
+      std::vector<uint64_t> acks;
+      grpc::Status s = LoadSession(&c, &acks);
+      if (!s.ok()) {
+        std::unique_lock<std::mutex> lock(mutex);
+        st.last_error = GrpcError("LoadSession", s);
+        const bool fatal = s.error_code() == grpc::StatusCode::PERMISSION_DENIED ||
+                           s.error_code() == grpc::StatusCode::NOT_FOUND ||
+                           s.error_code() == grpc::StatusCode::INVALID_ARGUMENT ||
+                           s.error_code() == grpc::StatusCode::DATA_LOSS;
+        if (fatal) {
+          finished = true;
+          finish_status = FailedPrecondition("cannot resume session " + c.session_id + ": " + st.last_error);
+          cv.notify_all();
+          return;
+        }
+        cv.wait_for(lock, std::chrono::duration<double>(backoff), [&] { return stopping; });
+        backoff = std::min(opt.max_backoff_s, backoff * 2);
+        if (stopping) return;
+        continue;
+      }
+      CredentialsCallback cb;
+      bool changed = false;
+      {
+        std::lock_guard<std::mutex> lock(mutex);
+        changed = c.token != creds.token;
+        creds = c;
+        for (uint64_t id : acks) Acknowledge(id);
+        cb = credentials_cb;
+      }
+      if (changed && cb) cb(c);
+    }
+    first = false;
+    const auto t0 = Clock::now();
+    bool clean = false;
+    const bool again = RunStream(&clean);
+    std::unique_lock<std::mutex> lock(mutex);
+    if (clean) {
+      finished = true;
+      finish_status = Status::Ok();
+      cv.notify_all();
+      return;
+    }
+    if (!again || stopping) {
+      finished = true;
+      if (!stopping) finish_status = FailedPrecondition(st.last_error);
+      cv.notify_all();
+      return;
+    }
+    ++st.reconnects;
+    if (SecondsSince(t0) > 5.0) backoff = opt.initial_backoff_s;  // it had been up for a while
+    cv.wait_for(lock, std::chrono::duration<double>(backoff), [&] { return stopping; });
+    backoff = std::min(opt.max_backoff_s, backoff * 2);
+    if (stopping) return;
+  }
+}
+
+// ======================================================== MappingClient ===
+
+MappingClient::MappingClient(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+
+MappingClient::~MappingClient() {
+  {
+    std::lock_guard<std::mutex> lock(impl_->mutex);
+    impl_->stopping = true;
+    if (impl_->live_ctx) impl_->live_ctx->TryCancel();
+  }
+  impl_->cv.notify_all();
+  if (impl_->sender.joinable()) impl_->sender.join();
+}
+
+StatusOr<std::unique_ptr<MappingClient>> MappingClient::Create(const ClientOptions& options,
+                                                               const PinholeCamera& camera) {
+  TANDEM_RETURN_IF_ERROR(options.Validate());
+  if (camera.width <= 0 || camera.height <= 0) return InvalidArgument("camera size must be positive");
+  auto impl = std::make_unique<Impl>();
+  impl->opt = options;
+  impl->camera = camera;
+  grpc::ChannelArguments args;
+  args.SetMaxReceiveMessageSize(options.max_receive_message_bytes);
+  args.SetInt(GRPC_ARG_KEEPALIVE_TIME_MS, 10000);
+  args.SetInt(GRPC_ARG_KEEPALIVE_TIMEOUT_MS, 5000);
+  // Reconnect quickly once the server is back (our own back-off paces calls).
+  args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
+  args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, int(options.max_backoff_s * 1000));
+  impl->channel = grpc::CreateCustomChannel(options.server_address, grpc::InsecureChannelCredentials(), args);
+  impl->stub = v1::Mapping::NewStub(impl->channel);
+  return std::unique_ptr<MappingClient>(new MappingClient(std::move(impl)));
+}
+
+Status MappingClient::Open(const SessionCredentials* resume) {
+  Impl& d = *impl_;
+  SessionCredentials c;
+  std::vector<uint64_t> acks;
+  if (resume != nullptr) {
+    c = *resume;
+    grpc::Status s = d.LoadSession(&c, &acks);
+    if (!s.ok()) return FailedPrecondition(GrpcError(("LoadSession " + c.session_id).c_str(), s));
+  } else {
+    grpc::ClientContext ctx;
+    ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::milliseconds(int64_t(d.opt.rpc_timeout_s * 1e3)));
+    v1::OpenSessionRequest req;
+    req.set_client_name(d.opt.client_name);
+    CameraToProto(d.camera, req.mutable_camera());
+    req.mutable_map()->set_voxel_size(float(d.opt.voxel_size));
+    req.set_protocol_version(kProtocolVersion);
+    v1::OpenSessionResponse resp;
+    grpc::Status s = d.stub->OpenSession(&ctx, req, &resp);
+    if (!s.ok()) return FailedPrecondition(GrpcError("OpenSession", s));
+    c.session_id = resp.session_id();
+    c.token = resp.token();
+    c.viewer_token = resp.viewer_token();
+  }
+  std::lock_guard<std::mutex> lock(d.mutex);
+  d.creds = c;
+  d.acked_at_open = acks;
+  for (uint64_t id : acks) d.Acknowledge(id);
+  return Status::Ok();
+}
+
+SessionCredentials MappingClient::credentials() const {
+  std::lock_guard<std::mutex> lock(impl_->mutex);
+  return impl_->creds;
+}
+
+std::vector<uint64_t> MappingClient::acknowledged_at_open() const {
+  std::lock_guard<std::mutex> lock(impl_->mutex);
+  return impl_->acked_at_open;
+}
+
+void MappingClient::SetDepthCallback(DepthCallback callback) {
+  std::lock_guard<std::mutex> lock(impl_->mutex);
+  impl_->depth_cb = std::move(callback);
+}
+
+void MappingClient::SetCredentialsCallback(CredentialsCallback callback) {
+  std::lock_guard<std::mutex> lock(impl_->mutex);
+  impl_->credentials_cb = std::move(callback);
+}
+
+void MappingClient::Start() {
+  std::lock_guard<std::mutex> lock(impl_->mutex);
+  if (impl_->started) return;
+  impl_->started = true;
+  Impl* d = impl_.get();
+  impl_->sender = std::thread([d] { d->SenderLoop(); });
+}
+
+void MappingClient::AddKeyframe(KeyframeUpload kf) {
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  if (d.any_added && kf.id <= d.newest_added) return;  // the VO re-announced a keyframe
+  d.any_added = true;
+  d.newest_added = kf.id;
+  if (d.acknowledged.count(kf.id)) {
+    ++d.st.keyframes_already_stored;
+    return;
+  }
+  if (!kf.image || kf.image->width() != d.camera.width || kf.image->height() != d.camera.height) {
+    ++d.st.keyframes_rejected;
+    d.st.last_error = "keyframe " + std::to_string(kf.id) + ": image missing or not the camera's size";
+    return;
+  }
+  ++d.st.keyframes_added;
+  if (d.pending.size() >= d.opt.max_pending_keyframes) {
+    d.pending.erase(d.pending.begin());
+    ++d.st.keyframes_dropped;
+  }
+  const uint64_t id = kf.id;
+  d.pending[id].upload = std::move(kf);
+  d.cv.notify_all();
+}
+
+void MappingClient::UpdateWindow(std::vector<WindowMemberPose> members) {
+  if (members.empty()) return;
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  ++d.st.windows_added;
+  if (d.window) ++d.st.windows_coalesced;
+  d.depth_asked[members.back().keyframe_id] = Clock::now();
+  while (d.depth_asked.size() > 64) d.depth_asked.erase(d.depth_asked.begin());
+  d.window = std::move(members);
+  d.cv.notify_all();
+}
+
+void MappingClient::Marginalize(const std::vector<uint64_t>& ids) {
+  if (ids.empty()) return;
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  d.marginalized.insert(ids.begin(), ids.end());
+  d.cv.notify_all();
+}
+
+Status MappingClient::Finish(double timeout_s) {
+  Impl& d = *impl_;
+  std::unique_lock<std::mutex> lock(d.mutex);
+  if (!d.started) return FailedPrecondition("Finish before Start");
+  d.finishing = true;
+  d.cv.notify_all();
+  const bool done = d.cv.wait_for(lock, std::chrono::duration<double>(timeout_s), [&] { return d.finished; });
+  if (!done) {
+    return ResourceExhausted("not finished after " + std::to_string(timeout_s) + " s: " +
+                             std::to_string(d.pending.size()) + " keyframes unacknowledged; " + d.st.last_error);
+  }
+  return d.finish_status;
+}
+
+ClientStats MappingClient::stats() const {
+  std::lock_guard<std::mutex> lock(impl_->mutex);
+  ClientStats s = impl_->st;
+  s.pending_keyframes = impl_->pending.size();
+  return s;
+}
+
+}  // namespace tandem::net
