@@ -9,8 +9,9 @@ endif()
 
 # CUDA-only code (streams, caching-allocator statistics) is compiled where
 # the LibTorch has CUDA: Debian's 1.13 is CPU-only, PyTorch's wheels are not.
-# Both checks compile and link a line against this LibTorch, so an API that
-# moved between versions turns the feature off instead of breaking the build.
+# Two small programs are compiled and linked against this LibTorch as a
+# diagnostic; allocator statistics are left out only if the stream program
+# builds and the statistics one does not (their API moved).
 set(TANDEM_TORCH_CUDA OFF)
 set(TANDEM_TORCH_MEMORY_STATS OFF)
 if(TARGET torch_cuda OR TARGET c10_cuda OR C10_CUDA_LIBRARY)
@@ -38,9 +39,14 @@ if(TARGET torch_cuda OR TARGET c10_cuda OR C10_CUDA_LIBRARY)
   unset(CMAKE_REQUIRED_INCLUDES)
   unset(CMAKE_REQUIRED_FLAGS)
   unset(CMAKE_REQUIRED_QUIET)
-  set(TANDEM_TORCH_CUDA ${TANDEM_TORCH_HAS_CUDA_STREAMS})
-  if(TANDEM_TORCH_CUDA)
-    set(TANDEM_TORCH_MEMORY_STATS ${TANDEM_TORCH_HAS_MEMORY_STATS})
+  set(TANDEM_TORCH_CUDA ON)
+  set(TANDEM_TORCH_MEMORY_STATS ON)
+  if(TANDEM_TORCH_HAS_CUDA_STREAMS AND NOT TANDEM_TORCH_HAS_MEMORY_STATS)
+    set(TANDEM_TORCH_MEMORY_STATS OFF)
+  endif()
+  if(NOT TANDEM_TORCH_HAS_CUDA_STREAMS)
+    message(WARNING "server/mvs: the CUDA stream test program did not build against this LibTorch "
+                    "(see the configure log); building the CUDA code anyway")
   endif()
 endif()
 message(STATUS "server/mvs: LibTorch ${Torch_VERSION}, CUDA code ${TANDEM_TORCH_CUDA}, "

@@ -3,7 +3,6 @@
 #include <torch/torch.h>
 #include <torch/version.h>
 #ifdef TANDEM_TORCH_CUDA
-#include <ATen/cuda/CUDAContext.h>
 #include <c10/cuda/CUDACachingAllocator.h>
 #include <c10/cuda/CUDAStream.h>
 #endif
@@ -42,11 +41,9 @@ StatusOr<std::string> DeviceDescription(const std::string& device) {
   TANDEM_ASSIGN_OR_RETURN(torch::Device d, internal::ParseDevice(device));
   if (d.is_cpu()) return std::string("cpu");
   TANDEM_ASSIGN_OR_RETURN(d, CudaDevice(device));
-#ifdef TANDEM_TORCH_CUDA
-  return std::string(at::cuda::getDeviceProperties(d.index())->name);
-#else
-  return std::string("cuda");
-#endif
+  // The name needs the CUDA runtime's API, which this library does not link
+  // directly; nvidia-smi tells it.
+  return "CUDA device " + std::to_string(int(d.index())) + " of " + std::to_string(CudaDeviceCount());
 }
 
 StatusOr<CudaStream> PoolStream(const std::string& device) {

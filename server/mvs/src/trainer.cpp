@@ -10,6 +10,8 @@
 #include <optional>
 #include <thread>
 
+#include <torch/version.h>
+
 #include "tandem/eval/depth_metrics.h"
 #include "tandem/mvs/internal/device_scope.h"
 #include "tandem/mvs/internal/network.h"

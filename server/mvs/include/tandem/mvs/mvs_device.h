@@ -19,7 +19,7 @@ std::string TorchVersion();
 bool BuiltWithCuda();
 /// Number of CUDA devices visible now (0 without a CUDA LibTorch or GPU).
 int CudaDeviceCount();
-/// "cpu", or the GPU's name (e.g. "NVIDIA H100 80GB HBM3") for "cuda[:N]".
+/// "cpu", or "CUDA device N of M" for "cuda[:N]".
 StatusOr<std::string> DeviceDescription(const std::string& device);
 
 /// A stream from LibTorch's CUDA stream pool on `device` ("cuda[:N]"); the
