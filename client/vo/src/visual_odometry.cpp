@@ -189,7 +189,8 @@ struct VisualOdometry::Impl {
       if (ref && ref != tracked_ref) {
         auto it = ref->keyframe_poses.find(tracked_ref->keyframe_id);
         const SE3 T_w_old = it != ref->keyframe_poses.end() ? it->second : tracked_ref->T_world_kf;
-        T_last_ref = ref->T_world_kf.inverse() * T_w_old * T_last_ref;
+        // T_frame_new = T_frame_old * T_old_world * T_world_new.
+        T_last_ref = T_last_ref * T_w_old.inverse() * ref->T_world_kf;
         const AffineTransfer to_new = TransferFromTo(tracked_ref->light, tracked_ref->exposure, ref->light, ref->exposure);
         // frame ~ a_l (old) + b_l, old = (new - b)/a  ->  frame ~ a_l/a new + b_l - a_l b / a
         last_transfer = {last_transfer.alpha / to_new.alpha,
