@@ -45,7 +45,8 @@ int Fail(const Status& s) {
 
 struct Timing {
   double median_ms = 0, p90_ms = 0;
-  double peak_mib = -1;  // < 0: not measured
+  double peak_mib = -1;     // < 0: not measured
+  double working_mib = -1;  // peak less what was held before the timed windows (weights, cached features)
 };
 
 struct Variant {
@@ -163,9 +164,11 @@ int Run(int argc, char** argv) {
   // Times `call(window index)` over warm-up + timed windows.
   auto measure = [&](const std::function<Status(int)>& call) -> StatusOr<Timing> {
     for (int i = 0; i < warmup; ++i) TANDEM_RETURN_IF_ERROR(call(i));
+    double held_mib = -1;
     if (cuda) {
       TANDEM_RETURN_IF_ERROR(mvs::SynchronizeStream(device, stream));
       (void)mvs::ResetPeakMemory(device);
+      if (auto m = mvs::MemoryStats(device); m.ok()) held_mib = double(m->allocated_bytes) / 1048576.0;
     }
     std::vector<double> ms;
     for (int i = 0; i < windows; ++i) {
@@ -180,7 +183,10 @@ int Run(int argc, char** argv) {
     t.p90_ms = Percentile(ms, 0.9);
     if (cuda) {
       auto m = mvs::MemoryStats(device);
-      if (m.ok()) t.peak_mib = double(m->peak_allocated_bytes) / 1048576.0;
+      if (m.ok() && held_mib >= 0) {
+        t.peak_mib = double(m->peak_allocated_bytes) / 1048576.0;
+        t.working_mib = t.peak_mib - held_mib;
+      }
     }
     return t;
   };
@@ -272,15 +278,19 @@ int Run(int argc, char** argv) {
     }
   }
 
-  std::printf("\n%-10s %-12s %-22s %10s %10s %10s %13s\n", "engine", "variant", "features", "median ms", "p90 ms",
-              "peak MiB", "vs reference");
+  std::printf("\n%-10s %-12s %-22s %10s %10s %10s %12s %13s\n", "engine", "variant", "features", "median ms",
+              "p90 ms", "peak MiB", "window MiB", "vs reference");
   for (const Row& r : rows) {
-    char peak[32] = "n/a", ratio[32] = "";
+    char peak[32] = "n/a", working[32] = "n/a", ratio[32] = "";
     if (r.t.peak_mib >= 0) std::snprintf(peak, sizeof(peak), "%.0f", r.t.peak_mib);
+    if (r.t.working_mib >= 0) std::snprintf(working, sizeof(working), "%.0f", r.t.working_mib);
     if (reference_timing) std::snprintf(ratio, sizeof(ratio), "%.2fx", r.t.median_ms / reference_timing->median_ms);
-    std::printf("%-10s %-12s %-22s %10.2f %10.2f %10s %13s\n", r.engine.c_str(), r.variant.c_str(),
-                r.features.c_str(), r.t.median_ms, r.t.p90_ms, peak, ratio);
+    std::printf("%-10s %-12s %-22s %10.2f %10.2f %10s %12s %13s\n", r.engine.c_str(), r.variant.c_str(),
+                r.features.c_str(), r.t.median_ms, r.t.p90_ms, peak, working, ratio);
   }
+  std::printf("(peak: most held by tensors during the timed windows, cached features of all %zu windows included; "
+              "window: peak less what was held before them)\n",
+              rendered.size());
 
   // Agreement with project fp32 and accuracy against the ground truth.
   std::printf("\naccuracy on %zu rendered windows (mean over windows); agreement with project fp32 over all pixels\n",
