@@ -1,7 +1,7 @@
 // tandem_mvs_run: predicts the depth of one keyframe window of a recorded
 // sequence with CVA-MVSNet and compares it with the ground truth.
 //
-//   tandem_mvs_run --sequence DIR --model FILE.pt [--engine project|reference|both]
+//   tandem_mvs_run --sequence DIR --model FILE.pt|FILE.safetensors [--engine project|reference|both]
 //                  [--first N] [--step N] [--views N] [--downscale 1|2|4]
 //                  [--depth-min M] [--depth-max M] [--discard-percentage P] [--device cpu|cuda]
 //
@@ -20,6 +20,7 @@
 #include "tandem/eval/depth_metrics.h"
 #include "tandem/mvs/cva_mvsnet.h"
 #include "tandem/mvs/torchscript_mvsnet.h"
+#include "tandem/mvs/weight_file.h"
 
 namespace {
 
@@ -29,7 +30,7 @@ using Clock = std::chrono::steady_clock;
 void Usage() {
   std::cerr << "usage: tandem_mvs_run --sequence DIR --model FILE.pt [--engine project|reference|both]\n"
                "                      [--first N] [--step N] [--views N] [--downscale 1|2|4]\n"
-               "                      [--depth-min M] [--depth-max M] [--discard-percentage P] [--device D]\n"
+               "                      [--depth-min M] [--depth-max M] [--discard-percentage P] [--device D] [--fp16]\n"
                "Predicts the depth of the second-newest frame of the window first, first+step, ...\n"
                "and prints depth metrics against the sequence's ground truth and the time.\n";
 }
@@ -115,6 +116,7 @@ int Run(int argc, char** argv) {
     else if (a == "--depth-max") depth_max = number();
     else if (a == "--discard-percentage") options.discard_percentage = number();
     else if (a == "--device") options.device = value();
+    else if (a == "--fp16") options.precision = mvs::MvsPrecision::kFloat16;
     else if (a == "-h" || a == "--help") {
       Usage();
       return 0;
@@ -130,6 +132,10 @@ int Run(int argc, char** argv) {
   }
   if (engine != "project" && engine != "reference" && engine != "both") {
     std::cerr << "tandem_mvs_run: --engine must be project, reference or both\n";
+    return 2;
+  }
+  if (engine != "project" && model.size() > 12 && model.compare(model.size() - 12, 12, ".safetensors") == 0) {
+    std::cerr << "tandem_mvs_run: a .safetensors weight file runs with --engine project only\n";
     return 2;
   }
   if (downscale != 1 && downscale != 2 && downscale != 4) {
@@ -170,7 +176,15 @@ int Run(int argc, char** argv) {
   mvs::MvsOutput project_out, reference_out;
   if (engine != "reference") {
     auto t0 = Clock::now();
-    auto weights = mvs::ImportTorchScriptWeights(model, options);
+    const bool weight_file = model.size() > 12 && model.compare(model.size() - 12, 12, ".safetensors") == 0;
+    StatusOr<mvs::MvsWeights> weights = mvs::MvsWeights();
+    if (weight_file) {
+      auto file = mvs::LoadWeightFile(model, options);
+      if (!file.ok()) return Fail(file.status());
+      weights = file->weights;
+    } else {
+      weights = mvs::ImportTorchScriptWeights(model, options);
+    }
     if (!weights.ok()) return Fail(weights.status());
     auto net = mvs::CvaMvsNet::Create(options, *weights);
     if (!net.ok()) return Fail(net.status());

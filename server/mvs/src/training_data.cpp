@@ -122,8 +122,11 @@ StatusOr<TrainingWindow> TrainingWindowSource::Window(uint64_t index) const {
     }
   }
   if (int(keyframes.size()) < options_.num_views) {
-    return Internal("window " + std::to_string(index) + ": the trajectory is too short for " +
-                    std::to_string(options_.num_views) + " keyframes");
+    // A trajectory too slow for the baseline: evenly spaced frames instead
+    // (still deterministic), so a training run never stops on a window.
+    const int spacing = std::max(1, std::min(10, (int(poses.size()) - 1) / (options_.num_views - 1)));
+    keyframes.clear();
+    for (int v = 0; v < options_.num_views; ++v) keyframes.push_back(v * spacing);
   }
 
   TrainingWindow out;
