@@ -9,9 +9,10 @@
 #
 #   server/mvs/tools/gpu_check.sh OUT_DIR [CHECKPOINT_DIR] [BUDGET_S]
 #
-# OUT_DIR gets build.log, tests.log, bench.log, train.log and summary.txt;
-# CHECKPOINT_DIR (default OUT_DIR/checkpoints) gets checkpoint.safetensors
-# and weights.safetensors. BUDGET_S (default 560) bounds the whole script:
+# OUT_DIR gets build.log, run.log (tests, benchmark, training in that order)
+# and summary.txt (the lines that matter); CHECKPOINT_DIR (default
+# OUT_DIR/checkpoints) gets checkpoint.safetensors and weights.safetensors:
+# five files in all (the device tool returns at most eight). BUDGET_S (default 560) bounds the whole script:
 # training gets what build, tests and benchmark leave, less a margin.
 #
 # The authors' modules live in ../shared/data, which does not travel to the
@@ -61,28 +62,36 @@ if [ $rc -ne 0 ]; then tail -40 "$out/build.log"; exit $rc; fi
 
 # ---- tests ---------------------------------------------------------------------
 note "mvs tests"
-"$build/tests/mvs/tandem_mvs_test" > "$out/tests.log" 2>&1
-note "tests rc=$?: $(grep -E '^\[  (PASSED|FAILED|SKIPPED) \]' "$out/tests.log" | head -3 | tr '\n' ' ')"
-grep -E "FAILED|SKIPPED \] Mvs|fp16|peak|CUDA training" "$out/tests.log" | head -20 | tee -a "$summary"
+log="$out/run.log"
+echo "==== tests" > "$log"
+"$build/tests/mvs/tandem_mvs_test" >> "$log" 2>&1
+rc=$?
+section() { sed -n "/^==== $1/,/^==== /p" "$log"; }
+note "tests rc=$rc: $(section tests | grep -E '^\[  (PASSED|FAILED|SKIPPED) {1,2}\]' | head -3 | tr '\n' ' ')"
+section tests | grep -E "FAILED|SKIPPED \] Mvs|fp16|peak|CUDA training" | head -20 | tee -a "$summary"
 
 # ---- benchmark -----------------------------------------------------------------
 note "benchmark"
 bench_args=(--device cuda --width 640 --height 480 --views 7)
 [ -f "$reference" ] && bench_args+=(--reference "$reference")
+echo "==== benchmark" >> "$log"
 timeout $((budget - SECONDS - 200 > 60 ? budget - SECONDS - 200 : 60)) \
-  "$build/server/mvs/tandem_bench_mvs" "${bench_args[@]}" > "$out/bench.log" 2>&1
-note "bench rc=$?"
-sed -n '/^engine/,$p' "$out/bench.log" | tee -a "$summary"
+  "$build/server/mvs/tandem_bench_mvs" "${bench_args[@]}" >> "$log" 2>&1
+rc=$?
+note "bench rc=$rc"
+section benchmark | sed -n '/^tandem_bench_mvs/p;/^engine/,$p' | grep -v "^==== " | tee -a "$summary"
 
 # ---- training ------------------------------------------------------------------
 minutes=$(python3 -c "print(max(0.5, ($budget - $SECONDS - 75) / 60.0))")
 note "training for ${minutes} min into $checkpoints"
+echo "==== training" >> "$log"
 "$build/server/mvs/tandem_mvs_train" --checkpoint-dir "$checkpoints" --device cuda \
   --width 640 --height 480 --views 7 --steps 60000 --data-seed 1 --validation-seed 1000001 \
   --validation-windows 4 --log-every 20 --validate-every 500 --checkpoint-every 250 \
-  --max-minutes "$minutes" > "$out/train.log" 2>&1
-note "train rc=$?"
-grep -E "^tandem_mvs_train|^validation|complete|reached" "$out/train.log" | tee -a "$summary"
-grep -E "^step" "$out/train.log" | sed -n '1p;$p' | tee -a "$summary"
+  --max-minutes "$minutes" >> "$log" 2>&1
+rc=$?
+note "train rc=$rc"
+section training | grep -E "^tandem_mvs_train|^validation|complete|reached|rror" | tee -a "$summary"
+section training | grep -E "^step" | sed -n '1p;$p' | tee -a "$summary"
 ls -la "$checkpoints" | tee -a "$summary"
 note "done"
