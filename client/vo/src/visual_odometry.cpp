@@ -4,6 +4,7 @@
 #include <cstdarg>
 #include <chrono>
 #include <condition_variable>
+#include <cmath>
 #include <cstdio>
 #include <map>
 #include <mutex>
@@ -349,7 +350,13 @@ struct VisualOdometry::Impl {
         ref_exp = kf->exposure;
       }
     const double ratio = (ref_exp > 0 && job.exposure > 0) ? job.exposure / ref_exp : 1.0;
-    return {ref.a + std::log(job.transfer.alpha / ratio), job.transfer.beta + job.transfer.alpha * ref.b};
+    const AffineLight light{ref.a + std::log(job.transfer.alpha / ratio), job.transfer.beta + job.transfer.alpha * ref.b};
+    // A diverged brightness estimate of the tracker (alpha <= 0, inf, or a
+    // change beyond any plausible exposure step) must not reach the BA.
+    if (!std::isfinite(light.a) || !std::isfinite(light.b) || std::abs(light.a - ref.a) > 2.0 ||
+        std::abs(light.b - ref.b) > 100.0)
+      return ref;
+    return light;
   }
 
   void TraceAll(const FramePyramid& pyr, const SE3& T_world_frame, const AffineLight& light, double exposure) {
@@ -483,9 +490,15 @@ struct VisualOdometry::Impl {
       cb = keyframe_cb;
     }
     if (opt.verbose)
-      Log("keyframe %d (frame %zu): %d points, %d residuals, %d outliers, cost %.3g -> %.3g, BA %.0f ms, window %zu",
-          newest.id, newest.frame_index, os.num_points, os.num_residuals, os.num_outliers_removed, os.initial_cost,
-          os.final_cost, os.solve_ms, window.keyframes().size());
+      Log("keyframe %d (frame %zu): %d points, %d residuals, %.1f%% outliers, cost/res %.1f -> %.1f (%d it)%s, "
+          "jump %.3f (%.1f%% of depth) %.2f deg, a %.3f -> %.3f, b %.1f -> %.1f, energy th %.0f, BA %.0f ms, "
+          "window %zu",
+          newest.id, newest.frame_index, os.num_points, os.num_residuals,
+          100.0 * os.num_outliers_removed / std::max(1, os.num_residuals),
+          os.initial_cost / std::max(1, os.num_residuals), os.final_cost / std::max(1, os.num_residuals),
+          os.iterations, os.rolled_back ? " ROLLED BACK" : "", os.newest_jump, 100 * os.newest_jump_fraction,
+          os.newest_rotation_deg, os.newest_light_before.a, os.newest_light_after.a, os.newest_light_before.b,
+          os.newest_light_after.b, os.newest_energy_threshold, os.solve_ms, window.keyframes().size());
     if (cb) cb(msg);
   }
 };
@@ -502,9 +515,11 @@ StatusOr<std::unique_ptr<VisualOdometry>> VisualOdometry::Create(const PinholeCa
   Impl& s = *vo->impl_;
   s.camera = camera;
   s.opt = options;
+  // Offline runs are iteration-limited only, so that they are repeatable.
+  s.opt.window.use_time_limit = options.real_time;
   s.calib = std::move(calibration);
   s.tracker = CoarseTracker(options.tracker);
-  s.window = Window(options.window);
+  s.window = Window(s.opt.window);
   s.initializer = std::make_unique<Initializer>(camera, options.initializer);
   s.input = std::make_unique<BoundedQueue<InputFrame>>(size_t(options.input_queue_capacity));
   s.tracker_thread = std::thread([&s] { s.TrackerLoop(); });

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <map>
 
 #include <ceres/ceres.h>
@@ -80,24 +81,40 @@ class SE3Manifold : public ceres::Manifold {
 /// Photometric residuals of one point's pattern in one target keyframe.
 /// Parameters: host pose (7), target pose (7), host light (2), target
 /// light (2), inverse depth (1).
+///
+/// Robustness as DSO: each pattern pixel's residual r carries a gradient
+/// weight w (host and target gradients, DSO's outlierTHSumComponent) and a
+/// Huber weight hw(r) evaluated at the current estimate (iteratively
+/// reweighted); Ceres sees sqrt(hw) w r. DSO's energy of the pattern,
+/// sum w^2 hw (2 - hw) r^2, is what the outlier thresholds refer to.
 class PhotometricCost : public ceres::SizedCostFunction<kPatternSize, 7, 7, 2, 2, 1> {
  public:
-  PhotometricCost(const ActivePoint& p, const Keyframe& host, const Keyframe& target, double oob_residual)
-      : point_(p), target_(target), oob_(oob_residual) {
+  static constexpr double kGradientWeightC = 50.0 * 50.0;
+
+  PhotometricCost(const ActivePoint& p, const Keyframe& host, const Keyframe& target, double huber,
+                  double oob_residual)
+      : point_(p), target_(target), huber_(huber), oob_(oob_residual) {
     const PinholeCamera& c = host.pyramid.camera[0];
     ray_ = Vec3((p.u - c.cx) / c.fx, (p.v - c.cy) / c.fy, 1.0);
     exposure_ratio_ = (host.exposure > 0 && target.exposure > 0) ? target.exposure / host.exposure : 1.0;
-    for (int i = 0; i < kPatternSize; ++i) sqrt_weight_[i] = std::sqrt(p.weight[i]);
   }
 
   bool Evaluate(double const* const* params, double* residuals, double** jacobians) const override {
-    const SE3 T_wh = PoseFromParams(params[0]), T_wt = PoseFromParams(params[1]);
+    return EvaluateWithEnergy(params, residuals, jacobians, nullptr);
+  }
+
+  /// As Evaluate; `energy` (may be null) receives DSO's energy of the
+  /// pattern, or +inf when the point leaves the target image.
+  bool EvaluateWithEnergy(double const* const* params, double* residuals, double** jacobians, double* energy) const {
+    const Eigen::Quaterniond q_wh = Eigen::Map<const Eigen::Quaterniond>(params[0] + 3).normalized();
+    const Eigen::Quaterniond q_wt = Eigen::Map<const Eigen::Quaterniond>(params[1] + 3).normalized();
+    const Mat3 R_wt_T = q_wt.toRotationMatrix().transpose();
+    const Mat3 R = R_wt_T * q_wh.toRotationMatrix();
+    const Vec3 t = R_wt_T * (Eigen::Map<const Vec3>(params[0]) - Eigen::Map<const Vec3>(params[1]));
     const double ah = params[2][0], bh = params[2][1], at = params[3][0], bt = params[3][1];
     const double rho = params[4][0];
-    const SE3 T_th = T_wt.inverse() * T_wh;
-    const Mat3 R = T_th.rotation();
     const Vec3 p_h = ray_ / rho;
-    const Vec3 p_t = R * p_h + T_th.translation();
+    const Vec3 p_t = R * p_h + t;
     const PinholeCamera& c = target_.pyramid.camera[0];
     const double Z = p_t.z();
     const double u = c.fx * p_t.x() / Z + c.cx, v = c.fy * p_t.y() / Z + c.cy;
@@ -105,33 +122,49 @@ class PhotometricCost : public ceres::SizedCostFunction<kPatternSize, 7, 7, 2, 2
     const bool inside = rho > 0 && Z > 1e-3 && u > 4 && v > 4 && u < W - 5 && v < H - 5;
     if (!inside) {
       for (int i = 0; i < kPatternSize; ++i) residuals[i] = oob_;
+      if (energy) *energy = std::numeric_limits<double>::infinity();
       if (jacobians)
         for (int k = 0; k < 5; ++k)
           if (jacobians[k]) std::fill(jacobians[k], jacobians[k] + kPatternSize * parameter_block_sizes()[k], 0.0);
       return true;
     }
     const double alpha = std::exp(at - ah) * exposure_ratio_;
+    // The geometric Jacobian is taken at the point's centre and shared by
+    // the pattern (as DSO does): du/d(host pose), du/d(target pose), du/drho.
     Eigen::Matrix<double, 2, 3> du_dp;
     du_dp << c.fx / Z, 0, -c.fx * p_t.x() / (Z * Z), 0, c.fy / Z, -c.fy * p_t.y() / (Z * Z);
-    Eigen::Matrix<double, 3, 6> dp_dt, dp_dh;
-    dp_dt << -Mat3::Identity(), Hat(p_t);
-    dp_dh << R, -R * Hat(p_h);
-    const Vec3 dp_drho = R * (-ray_ / (rho * rho));
+    Eigen::Matrix<double, 2, 6> du_dh, du_dt;
+    Eigen::Vector2d du_drho;
+    if (jacobians) {
+      Eigen::Matrix<double, 3, 6> dp_dh, dp_dt;
+      dp_dt << -Mat3::Identity(), Hat(p_t);
+      dp_dh << R, -R * Hat(p_h);
+      du_dh = du_dp * dp_dh;
+      du_dt = du_dp * dp_dt;
+      du_drho = du_dp * (R * (-ray_ / (rho * rho)));
+    }
+    double e_sum = 0;
     for (int i = 0; i < kPatternSize; ++i) {
       const Sample3 s = SampleWithGradient(target_.pyramid, 0, float(u + kPattern[i][0]), float(v + kPattern[i][1]));
       const double hc = point_.color[i] - bh;
-      const double sw = sqrt_weight_[i];
-      residuals[i] = sw * (s.value - alpha * hc - bt);
+      const double r = s.value - alpha * hc - bt;
+      const double w_target = std::sqrt(kGradientWeightC / (kGradientWeightC + double(s.gx) * s.gx + double(s.gy) * s.gy));
+      const double w = 0.5 * (w_target + point_.weight[i]);
+      const double ar = std::abs(r);
+      const double hw = ar < huber_ ? 1.0 : huber_ / ar;
+      e_sum += w * w * hw * (2 - hw) * r * r;
+      const double sw = w * std::sqrt(hw);
+      residuals[i] = sw * r;
       if (!jacobians) continue;
-      const Eigen::RowVector3d dr_dp = Eigen::RowVector2d(s.gx, s.gy) * du_dp;
+      const double gx = sw * s.gx, gy = sw * s.gy;
       if (jacobians[0]) {
         Eigen::Map<Eigen::Matrix<double, 1, 7>> J(jacobians[0] + 7 * i);
-        J.head<6>() = sw * dr_dp * dp_dh;
+        J.head<6>() = gx * du_dh.row(0) + gy * du_dh.row(1);
         J[6] = 0;
       }
       if (jacobians[1]) {
         Eigen::Map<Eigen::Matrix<double, 1, 7>> J(jacobians[1] + 7 * i);
-        J.head<6>() = sw * dr_dp * dp_dt;
+        J.head<6>() = gx * du_dt.row(0) + gy * du_dt.row(1);
         J[6] = 0;
       }
       if (jacobians[2]) {
@@ -142,18 +175,19 @@ class PhotometricCost : public ceres::SizedCostFunction<kPatternSize, 7, 7, 2, 2
         jacobians[3][2 * i] = -sw * alpha * hc;
         jacobians[3][2 * i + 1] = -sw;
       }
-      if (jacobians[4]) jacobians[4][i] = sw * dr_dp.dot(dp_drho);
+      if (jacobians[4]) jacobians[4][i] = gx * du_drho[0] + gy * du_drho[1];
     }
+    if (energy) *energy = e_sum;
     return true;
   }
 
  private:
   const ActivePoint& point_;
   const Keyframe& target_;
+  double huber_;
   double oob_;
   Vec3 ray_;
   double exposure_ratio_ = 1.0;
-  std::array<double, kPatternSize> sqrt_weight_{};
 };
 
 /// The marginalization prior as a cost: r = S^1/2 V^T dx + S^-1/2 V^T b.
@@ -306,40 +340,106 @@ int Window::ActivatePoints(const TracerOptions& tracer) {
   return added;
 }
 
+namespace {
+
+bool IsOutlierTarget(const ActivePoint& p, int target_id) {
+  return std::find(p.outlier_targets.begin(), p.outlier_targets.end(), target_id) != p.outlier_targets.end();
+}
+
+/// DSO's frameEnergyTH from the energies of the residuals in a keyframe.
+double EnergyThreshold(std::vector<double> energies, const WindowOptions& o) {
+  if (energies.empty()) return o.outlier_energy;
+  const size_t nth = std::min(energies.size() - 1, size_t(o.energy_quantile * double(energies.size())));
+  std::nth_element(energies.begin(), energies.begin() + nth, energies.end());
+  const double root = o.energy_const_weight * o.energy_const +
+                      (1 - o.energy_const_weight) * o.energy_quantile_factor * std::sqrt(energies[nth]);
+  return std::min(o.outlier_energy, root * root);
+}
+
+}  // namespace
+
 OptimizationStats Window::Optimize() {
   OptimizationStats st;
   if (keyframes_.size() < 2) return st;
   const auto t0 = std::chrono::steady_clock::now();
+  Keyframe& newest = *keyframes_.back();
+  const Keyframe& previous = *keyframes_[keyframes_.size() - 2];
+  const SE3 T_newest_before = newest.T_world_cam();
+  double median_depth = 1.0;
+  {
+    std::vector<float> depths;
+    for (const SparseDepthPoint& p : DepthsInNewest()) depths.push_back(p.depth);
+    if (!depths.empty()) {
+      std::nth_element(depths.begin(), depths.begin() + depths.size() / 2, depths.end());
+      median_depth = depths[depths.size() / 2];
+    }
+  }
+  st.newest_light_before = newest.affine();
+  // The newest keyframe starts with its predecessor's threshold (DSO) and
+  // gets its own from its residuals after the solve.
+  const bool newest_fresh = newest.energy_threshold <= 0;
+  if (newest_fresh) newest.energy_threshold = previous.energy_threshold > 0 ? previous.energy_threshold : options_.outlier_energy;
+
+  // Snapshot of every parameter, for the rollback.
+  std::vector<std::array<double, 7>> pose0;
+  std::vector<std::array<double, 2>> light0;
+  std::vector<std::vector<double>> idepth0;
+  for (auto& kf : keyframes_) {
+    pose0.push_back(kf->pose);
+    light0.push_back(kf->light);
+    idepth0.emplace_back();
+    for (const ActivePoint& p : kf->points) idepth0.back().push_back(p.idepth);
+  }
+
   ceres::Problem::Options po;
   po.cost_function_ownership = ceres::TAKE_OWNERSHIP;
-  po.loss_function_ownership = ceres::TAKE_OWNERSHIP;
   po.manifold_ownership = ceres::TAKE_OWNERSHIP;
   ceres::Problem problem(po);
   for (auto& kf : keyframes_) {
     problem.AddParameterBlock(kf->pose.data(), 7, new SE3Manifold);
     problem.AddParameterBlock(kf->light.data(), 2);
   }
-  const double huber_block = options_.huber_threshold * std::sqrt(double(kPatternSize));
   struct Res {
-    ceres::ResidualBlockId id;
+    PhotometricCost* cost;  // owned by `problem` once added, else by `spare`
     ActivePoint* point;
+    Keyframe* host;
+    Keyframe* target;
+    double energy = 0;
   };
   std::vector<Res> residuals;
+  std::vector<std::unique_ptr<PhotometricCost>> spare;
+  auto evaluate = [](const Res& r, double* energy) {
+    const double* params[5] = {r.host->pose.data(), r.target->pose.data(), r.host->light.data(),
+                               r.target->light.data(), &r.point->idepth};
+    double res[kPatternSize];
+    r.cost->EvaluateWithEnergy(params, res, nullptr, energy);
+  };
+  auto threshold = [](const Res& r) { return std::max(r.host->energy_threshold, r.target->energy_threshold); };
+  std::vector<uint8_t> in_problem;
   for (auto& host : keyframes_) {
     for (ActivePoint& p : host->points) {
       bool any = false;
       for (auto& target : keyframes_) {
-        if (target == host) continue;
+        if (target == host || IsOutlierTarget(p, target->id)) continue;
         const SE3 T_th = target->T_world_cam().inverse() * host->T_world_cam();
         Eigen::Vector2d uv;
         double d;
         if (!ProjectsInto(p, *host, *target, T_th, &uv, &d)) continue;
-        auto* cost = new PhotometricCost(p, *host, *target, options_.huber_threshold * 3);
-        residuals.push_back({problem.AddResidualBlock(cost, new ceres::HuberLoss(huber_block), host->pose.data(),
-                                                      target->pose.data(), host->light.data(), target->light.data(),
-                                                      &p.idepth),
-                             &p});
-        any = true;
+        Res r{new PhotometricCost(p, *host, *target, options_.huber_threshold, options_.huber_threshold * 3), &p,
+              host.get(), target.get()};
+        evaluate(r, &r.energy);
+        // Far above the threshold at the start: left out of this solve (DSO
+        // deactivates such residuals per iteration); judged again after it.
+        const bool use = std::isfinite(r.energy) && r.energy < 2.0 * threshold(r);
+        if (use) {
+          problem.AddResidualBlock(r.cost, nullptr, host->pose.data(), target->pose.data(), host->light.data(),
+                                   target->light.data(), &p.idepth);
+          any = true;
+        } else {
+          spare.emplace_back(r.cost);
+        }
+        residuals.push_back(r);
+        in_problem.push_back(use);
       }
       if (any) {
         problem.SetParameterLowerBound(&p.idepth, 0, 1e-4);
@@ -348,10 +448,10 @@ OptimizationStats Window::Optimize() {
     }
   }
   st.num_residuals = int(residuals.size());
-  std::vector<double*> prior_blocks;
   std::map<int, Keyframe*> by_id;
   for (auto& kf : keyframes_) by_id[kf->id] = kf.get();
   if (!prior_.empty()) {
+    std::vector<double*> prior_blocks;
     for (int id : prior_.keyframe_ids) {
       prior_blocks.push_back(by_id.at(id)->pose.data());
       prior_blocks.push_back(by_id.at(id)->light.data());
@@ -361,7 +461,8 @@ OptimizationStats Window::Optimize() {
   ceres::Solver::Options so;
   so.linear_solver_type = ceres::DENSE_SCHUR;
   so.max_num_iterations = options_.max_iterations;
-  so.max_solver_time_in_seconds = options_.max_solver_time_s;
+  if (options_.use_time_limit) so.max_solver_time_in_seconds = options_.max_solver_time_s;
+  so.function_tolerance = 1e-4;
   so.num_threads = options_.num_threads;
   so.minimizer_progress_to_stdout = false;
   so.logging_type = ceres::SILENT;
@@ -369,13 +470,42 @@ OptimizationStats Window::Optimize() {
   ceres::Solve(so, &problem, &summary);
   st.initial_cost = summary.initial_cost;
   st.final_cost = summary.final_cost;
-  // Outlier rejection: residual blocks above the energy threshold, then points without residuals.
+  st.iterations = int(summary.iterations.size());
+
+  // Plausibility of the result; otherwise the previous estimate is restored.
+  const SE3 T_newest_after = newest.T_world_cam();
+  st.newest_jump = (T_newest_after.translation() - T_newest_before.translation()).norm();
+  st.newest_jump_fraction = st.newest_jump / std::max(median_depth, 1e-9);
+  st.newest_rotation_deg = RotationAngle(T_newest_before.inverse() * T_newest_after) * 180.0 / M_PI;
+  bool finite = std::isfinite(summary.final_cost);
+  for (auto& kf : keyframes_)
+    for (double v : kf->pose) finite = finite && std::isfinite(v);
+  if (!summary.IsSolutionUsable() || !finite || !(summary.final_cost <= summary.initial_cost) ||
+      st.newest_jump_fraction > options_.max_newest_jump_depth_fraction ||
+      st.newest_rotation_deg > options_.max_newest_rotation_deg) {
+    st.rolled_back = true;
+    for (size_t k = 0; k < keyframes_.size(); ++k) {
+      keyframes_[k]->pose = pose0[k];
+      keyframes_[k]->light = light0[k];
+      for (size_t i = 0; i < keyframes_[k]->points.size(); ++i) keyframes_[k]->points[i].idepth = idepth0[k][i];
+    }
+  }
+  st.newest_light_after = newest.affine();
+
+  // Energies at the final estimate; the newest keyframe's threshold from them.
+  std::vector<double> newest_energies;
+  for (Res& r : residuals) {
+    evaluate(r, &r.energy);
+    if (newest_fresh && r.target == &newest && std::isfinite(r.energy)) newest_energies.push_back(r.energy);
+  }
+  if (newest_fresh) newest.energy_threshold = EnergyThreshold(newest_energies, options_);
+  st.newest_energy_threshold = newest.energy_threshold;
+  // Outliers are dropped for good; then points without residuals.
   for (auto& kf : keyframes_)
     for (ActivePoint& p : kf->points) p.num_good_residuals = 0;
   for (const Res& r : residuals) {
-    double cost = 0;
-    problem.EvaluateResidualBlock(r.id, /*apply_loss_function=*/false, &cost, nullptr, nullptr);
-    if (2 * cost > options_.outlier_energy) {
+    if (!(r.energy <= threshold(r))) {
+      r.point->outlier_targets.push_back(r.target->id);
       ++st.num_outliers_removed;
     } else {
       r.point->num_good_residuals++;
@@ -385,8 +515,7 @@ OptimizationStats Window::Optimize() {
     auto& pts = kf->points;
     pts.erase(std::remove_if(pts.begin(), pts.end(),
                              [&](const ActivePoint& p) {
-                               // Points new to the window (no target yet) stay.
-                               return p.idepth <= 1e-4 || (p.num_good_residuals == 0 && kf.get() != keyframes_.back().get());
+                               return !(p.idepth > 1e-4) || !std::isfinite(p.idepth) || p.num_good_residuals == 0;
                              }),
               pts.end());
   }
@@ -468,8 +597,6 @@ std::unique_ptr<Keyframe> Window::Marginalize(int index) {
     }
   }
   // Residuals of the points hosted by m; each point is Schur-complemented out at once.
-  const double huber_block = options_.huber_threshold * std::sqrt(double(kPatternSize));
-  ceres::HuberLoss loss(huber_block);
   for (ActivePoint& p : m->points) {
     Eigen::VectorXd Hfp = Eigen::VectorXd::Zero(8 * nf);
     double Hpp = 0, bp = 0;
@@ -477,24 +604,22 @@ std::unique_ptr<Keyframe> Window::Marginalize(int index) {
     Eigen::VectorXd bf = Eigen::VectorXd::Zero(8 * nf);
     int count = 0;
     for (auto& target : keyframes_) {
-      if (target.get() == m) continue;
+      if (target.get() == m || IsOutlierTarget(p, target->id)) continue;
       const SE3 T_th = target->T_world_cam().inverse() * m->T_world_cam();
       Eigen::Vector2d uv;
       double d;
       if (!ProjectsInto(p, *m, *target, T_th, &uv, &d)) continue;
-      PhotometricCost cost(p, *m, *target, 0.0);
+      PhotometricCost cost(p, *m, *target, options_.huber_threshold, 0.0);
       const double* params[5] = {m->pose.data(), target->pose.data(), m->light.data(), target->light.data(), &p.idepth};
       Eigen::Matrix<double, kPatternSize, 1> r;
       Eigen::Matrix<double, kPatternSize, 7, Eigen::RowMajor> Jh, Jt;
       Eigen::Matrix<double, kPatternSize, 2, Eigen::RowMajor> Lh, Lt;
       Eigen::Matrix<double, kPatternSize, 1> Jr;
       double* jac[5] = {Jh.data(), Jt.data(), Lh.data(), Lt.data(), Jr.data()};
-      cost.Evaluate(params, r.data(), jac);
-      const double s = r.squaredNorm();
-      if (s > options_.outlier_energy) continue;
-      double rho[3];
-      loss.Evaluate(s, rho);
-      const double w = rho[1];
+      double energy = 0;
+      cost.EvaluateWithEnergy(params, r.data(), jac, &energy);
+      if (!(energy <= std::max(m->energy_threshold, target->energy_threshold))) continue;
+      const double w = 1.0;  // the robust weights are in r and J already
       Eigen::Matrix<double, kPatternSize, Eigen::Dynamic> J = Eigen::MatrixXd::Zero(kPatternSize, 8 * nf);
       const int sh = slot.at(m->id), stt = slot.at(target->id);
       J.middleCols<6>(8 * sh) = Jh.leftCols<6>();

@@ -29,6 +29,9 @@ struct ActivePoint {
   std::array<float, kPatternSize> weight{};
   double idepth = 1.0;  ///< inverse z-depth in the host (VO scale); Ceres parameter
   int num_good_residuals = 0;  ///< after the last optimization
+  /// Keyframes (ids) whose residual of this point was an outlier: it is
+  /// dropped for good (DSO's residual state OUTLIER), e.g. under occlusion.
+  std::vector<int> outlier_targets;
 };
 
 struct Keyframe {
@@ -43,6 +46,10 @@ struct Keyframe {
   std::array<double, 2> light{0, 0};
   std::vector<ImmaturePoint> immature;
   std::vector<ActivePoint> points;
+  /// Residual energy (sum over the pattern, DSO's Huber energy) above which
+  /// a residual with this keyframe as host or target is an outlier; set from
+  /// its residuals' distribution at its first optimization (0 = not yet).
+  double energy_threshold = 0.0;
 
   SE3 T_world_cam() const;
   void SetPose(const SE3& T_world_cam);
@@ -53,9 +60,27 @@ struct WindowOptions {
   int max_keyframes = 7;              ///< window size (DSO: 7)
   int target_active_points = 2000;    ///< active points over the window
   int max_iterations = 6;             ///< Ceres LM iterations per keyframe
-  double max_solver_time_s = 0.25;    ///< Ceres time limit per optimization
+  /// Ceres time limit per optimization, applied only when use_time_limit
+  /// (real-time mode). Offline runs are iteration-limited, hence repeatable.
+  double max_solver_time_s = 0.25;
+  bool use_time_limit = false;        ///< set by VisualOdometry from VoOptions::real_time
   double huber_threshold = 9.0;       ///< per pattern pixel (intensity units)
-  double outlier_energy = 12.0 * 12.0 * kPatternSize;  ///< residual block energy above this is dropped
+  /// Energy threshold of a keyframe's residuals (DSO's frameEnergyTH):
+  /// (c * const + (1 - c) * factor * sqrt(E_q))^2 with E_q the quantile
+  /// `energy_quantile` of the energies of the residuals in that keyframe
+  /// (c = energy_const_weight, const = energy_const), capped by
+  /// outlier_energy. A residual is an outlier above max(host, target).
+  double outlier_energy = 12.0 * 12.0 * kPatternSize;
+  double energy_quantile = 0.7;       ///< DSO: 0.7
+  double energy_quantile_factor = 1.5;  ///< DSO: 1.5
+  double energy_const = 26.0;         ///< DSO: 26
+  double energy_const_weight = 0.5;   ///< DSO: 0.5
+  /// Optimizations whose result moves the newest keyframe by more than this
+  /// fraction of the median depth of the points it sees (or rotates it by
+  /// more than max_newest_rotation_deg) are rolled back, as are those whose
+  /// cost rose or became non-finite.
+  double max_newest_jump_depth_fraction = 0.2;
+  double max_newest_rotation_deg = 5.0;
   double min_points_fraction = 0.05;  ///< keyframes with fewer of their points visible leave
   double max_brightness_ratio = 0.7;  ///< keyframes whose exp(a) ratio to the newest is below this leave
   int num_threads = 1;                ///< Ceres threads
@@ -77,9 +102,17 @@ struct MarginalizationPrior {
 struct OptimizationStats {
   int num_points = 0;
   int num_residuals = 0;
-  int num_outliers_removed = 0;
+  int num_outliers_removed = 0;   ///< residuals dropped for good (before and after the solve)
   double initial_cost = 0, final_cost = 0;
+  int iterations = 0;
+  bool rolled_back = false;       ///< the result was rejected, the previous estimate restored
   double solve_ms = 0;
+  /// Change of the newest keyframe by the optimization: translation (VO
+  /// units, and as a fraction of the median depth of the points it sees),
+  /// rotation (deg), and its affine brightness before and after.
+  double newest_jump = 0, newest_jump_fraction = 0, newest_rotation_deg = 0;
+  AffineLight newest_light_before, newest_light_after;
+  double newest_energy_threshold = 0;
 };
 
 /// Owns the keyframes of the window and optimizes them.
