@@ -179,6 +179,7 @@ StatusOr<std::unique_ptr<GrpcMeshFollower>> GrpcMeshFollower::Create(const GrpcF
     return FailedPrecondition("DescribeSession " + options.session_id + ": " + std::to_string(int(s.error_code())) +
                               " " + s.error_message());
   }
+  // As the server makes it (from its float voxel size).
   impl->step = double(info.map().voxel_size()) / mesh::kDefaultStepsPerVoxel;
   return std::unique_ptr<GrpcMeshFollower>(new GrpcMeshFollower(std::move(impl)));
 }

@@ -104,6 +104,7 @@ class MeshSubscriber {
   std::vector<MeshBlockSample> Blocks() const;
   size_t num_blocks() const;
   /// Waits until `pred(num_blocks)` holds or `timeout_s` passes; returns pred's last value.
+  /// `pred` runs under the subscriber's lock: it must not call the subscriber.
   bool WaitFor(const std::function<bool(size_t num_blocks)>& pred, double timeout_s) const;
 
   struct Stats {

@@ -1,0 +1,285 @@
+// MappingClient and the mesh followers against the real server on loopback:
+// a session streamed through the client, a server restart in the middle
+// (reconnect, resume, resend), and late viewers over gRPC and DDS compared
+// with DownloadMesh.
+#include "tandem/net/mapping_client.h"
+
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <thread>
+
+#include <gtest/gtest.h>
+
+#include "service_test_utils.h"
+#include "tandem/mesh/mesh_codec.h"
+#include "tandem/net/mesh_follower.h"
+#include "tandem/service/mapping_server.h"
+#include "test_utils.h"
+#ifdef TANDEM_HAVE_DDS
+#include "tandem/dds/mesh_dds.h"
+#endif
+
+namespace tandem::net {
+namespace {
+
+using service::testing::Sequence;
+
+double Seconds(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+class MappingClientTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() { seq_ = new Sequence(service::testing::MakeSequence(3, 10)); }
+  static void TearDownTestSuite() { delete seq_; }
+
+  void SetUp() override { store_ = tandem::testing::MakeTempDir("mapping_client_test"); }
+  void TearDown() override {
+    server_.reset();
+    std::filesystem::remove_all(store_);
+  }
+  void StartServer(const std::string& address = "127.0.0.1:0") {
+    service::ServerOptions o;
+    o.store_dir = store_;
+    o.log_events = false;
+    o.mesh_observer = observer_;
+    server_ = std::make_unique<service::MappingServer>(o);
+    ASSERT_TRUE(server_->Start(address).ok());
+    port_ = server_->port();
+  }
+  std::unique_ptr<MappingClient> MakeClient() {
+    ClientOptions o;
+    o.server_address = "127.0.0.1:" + std::to_string(port_);
+    o.initial_backoff_s = 0.05;
+    o.max_backoff_s = 0.5;
+    auto c = MappingClient::Create(o, seq_->camera);
+    EXPECT_TRUE(c.ok()) << c.status().ToString();
+    return c.ok() ? std::move(*c) : nullptr;
+  }
+  // Keyframe i (id i + 1) with its window (up to 7 members) and the
+  // marginalisation of the member that left, as the VO link sends them.
+  static void Feed(MappingClient* c, size_t i) {
+    KeyframeUpload kf;
+    kf.id = i + 1;
+    kf.timestamp = double(i);
+    kf.image = std::make_shared<const ImageRgb>(seq_->frames[i].rgb);
+    kf.sensor_depth = std::make_shared<const DepthMap>(seq_->frames[i].depth);
+    kf.T_world_cam = seq_->poses[i];
+    c->AddKeyframe(kf);
+    if (i >= 7) c->Marginalize({i - 7 + 1});
+    std::vector<WindowMemberPose> w;
+    for (size_t k = i >= 6 ? i - 6 : 0; k <= i; ++k) w.push_back({k + 1, seq_->poses[k], 0, 0});
+    c->UpdateWindow(w);
+  }
+  v1::SessionInfo Describe(const SessionCredentials& c) {
+    auto stub = service::testing::Connect(port_);
+    grpc::ClientContext ctx;
+    service::testing::SetToken(&ctx, c.viewer_token);
+    v1::SessionRef ref;
+    ref.set_session_id(c.session_id);
+    v1::SessionInfo info;
+    EXPECT_TRUE(stub->DescribeSession(&ctx, ref, &info).ok());
+    return info;
+  }
+
+  static Sequence* seq_;
+  std::string store_;
+  service::MeshObserver observer_;
+  std::unique_ptr<service::MappingServer> server_;
+  int port_ = 0;
+};
+Sequence* MappingClientTest::seq_ = nullptr;
+
+TEST_F(MappingClientTest, StreamsASessionAndDeliversRenderedDepth) {
+  StartServer();
+  auto client = MakeClient();
+  ASSERT_TRUE(client);
+  ASSERT_TRUE(client->Open().ok());
+  std::mutex mutex;
+  std::vector<std::pair<uint64_t, DepthMap>> depths;
+  client->SetDepthCallback([&](uint64_t id, const SE3&, DepthMap d) {
+    std::lock_guard<std::mutex> lock(mutex);
+    depths.emplace_back(id, std::move(d));
+  });
+  client->Start();
+  const auto t0 = std::chrono::steady_clock::now();
+  for (size_t i = 0; i < seq_->frames.size(); ++i) {
+    const auto before = std::chrono::steady_clock::now();
+    Feed(client.get(), i);
+    // Queueing only: the caller (the VO) never waits for the network.
+    EXPECT_LT(Seconds(before), 0.05);
+    std::this_thread::sleep_for(std::chrono::milliseconds(150));
+  }
+  ASSERT_TRUE(client->Finish(60).ok());
+  const double wall = Seconds(t0);
+  const ClientStats s = client->stats();
+  std::printf("10 keyframes: up %s (%s/s), down %s (%s/s), depth rtt mean %.0f ms, fused %llu, skipped %llu\n",
+              HumanBytes(double(s.bytes_up)).c_str(), HumanBytes(s.bytes_up / wall).c_str(),
+              HumanBytes(double(s.bytes_down)).c_str(), HumanBytes(s.bytes_down / wall).c_str(), s.depth_rtt_ms_mean,
+              static_cast<unsigned long long>(s.fused), static_cast<unsigned long long>(s.skipped));
+  EXPECT_EQ(s.keyframes_acknowledged, 10u);
+  EXPECT_EQ(s.pending_keyframes, 0u);
+  EXPECT_EQ(s.keyframes_rejected, 0u);
+  EXPECT_EQ(s.errors, 0u) << s.last_error;
+  // Every window went out; the server fuses or skips each (latest wins
+  // while its map work is slower than 150 ms a keyframe) and sends depth
+  // after each fusion.
+  EXPECT_EQ(s.windows_written + s.windows_coalesced, 10u);
+  EXPECT_EQ(s.fused + s.skipped, s.windows_written);
+  EXPECT_GE(s.fused, 2u);
+  EXPECT_EQ(s.depths_received, s.fused);
+  EXPECT_GT(s.depth_rtt_ms_mean, 0.0);
+  const v1::SessionInfo info = Describe(client->credentials());
+  EXPECT_EQ(info.keyframes(), 10u);
+  EXPECT_GT(info.blocks(), 50u);
+  // Rendered depth is in the keyframe's camera and matches the scene.
+  std::lock_guard<std::mutex> lock(mutex);
+  ASSERT_FALSE(depths.empty());
+  const auto& [id, d] = depths.back();
+  ASSERT_EQ(d.width(), seq_->camera.width);
+  ASSERT_EQ(d.height(), seq_->camera.height);
+  const DepthMap& truth = seq_->frames[id - 1].depth;
+  size_t close = 0, valid = 0;
+  for (size_t p = 0; p < d.size(); ++p) {
+    if (!IsValidDepth(d.data()[p]) || !IsValidDepth(truth.data()[p])) continue;
+    ++valid;
+    if (std::abs(d.data()[p] - truth.data()[p]) < 0.03) ++close;
+  }
+  EXPECT_GT(valid, d.size() / 3);
+  EXPECT_GT(double(close) / double(valid), 0.9);
+}
+
+TEST_F(MappingClientTest, ReconnectsAfterServerRestartAndResendsWhatWasNotStored) {
+  StartServer();
+  const int port = port_;
+  auto client = MakeClient();
+  ASSERT_TRUE(client);
+  ASSERT_TRUE(client->Open().ok());
+  const SessionCredentials first = client->credentials();
+  int credential_changes = 0;
+  client->SetCredentialsCallback([&](const SessionCredentials&) { ++credential_changes; });
+  client->Start();
+  for (size_t i = 0; i < 4; ++i) Feed(client.get(), i);
+  const auto t0 = std::chrono::steady_clock::now();
+  while (client->stats().keyframes_acknowledged < 4 && Seconds(t0) < 20) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  ASSERT_EQ(client->stats().keyframes_acknowledged, 4u);
+  // The server goes away (saving the session); the VO goes on meanwhile.
+  server_->Shutdown();
+  server_.reset();
+  for (size_t i = 4; i < 8; ++i) Feed(client.get(), i);
+  std::this_thread::sleep_for(std::chrono::milliseconds(600));
+  EXPECT_FALSE(client->stats().connected);
+  EXPECT_EQ(client->stats().pending_keyframes, 4u);
+  const auto down = std::chrono::steady_clock::now();
+  StartServer("127.0.0.1:" + std::to_string(port));
+  for (size_t i = 8; i < 10; ++i) Feed(client.get(), i);
+  ASSERT_TRUE(client->Finish(60).ok()) << client->stats().last_error;
+  std::printf("resumed and drained 6 keyframes %.2f s after the restart\n", Seconds(down));
+  const ClientStats s = client->stats();
+  EXPECT_GE(s.reconnects, 1u);
+  EXPECT_EQ(s.keyframes_acknowledged, 10u);
+  EXPECT_EQ(s.keyframes_rejected, 0u);
+  // The restarted server loaded the saved session and issued new tokens.
+  const SessionCredentials now = client->credentials();
+  EXPECT_EQ(now.session_id, first.session_id);
+  EXPECT_NE(now.token, first.token);
+  EXPECT_EQ(credential_changes, 1);
+  EXPECT_EQ(Describe(now).keyframes(), 10u);
+}
+
+TEST_F(MappingClientTest, LateViewersOverGrpcAndDdsGetTheFullMesh) {
+#ifdef TANDEM_HAVE_DDS
+  dds::DdsOptions d;
+  d.domain_id = 100 + int(getpid() % 100);
+  d.topic = "tandem/test_net_" + std::to_string(getpid());
+  d.network_interface = "127.0.0.1";
+  auto pub_or = dds::MeshPublisher::Create(d);
+  ASSERT_TRUE(pub_or.ok()) << pub_or.status().ToString();
+  std::shared_ptr<dds::MeshPublisher> pub = std::move(*pub_or);
+  observer_.on_blocks = [pub](const std::string& id, double step, uint64_t generation,
+                              const std::vector<service::EncodedBlock>& blocks) {
+    std::vector<dds::MeshPublisher::Block> out;
+    for (const auto& b : blocks) out.push_back({b.index.x, b.index.y, b.index.z, b.version, b.draco});
+    EXPECT_TRUE(pub->Publish(id, step, generation, out).ok());
+  };
+#endif
+  StartServer();
+  auto client = MakeClient();
+  ASSERT_TRUE(client);
+  ASSERT_TRUE(client->Open().ok());
+  client->Start();
+  for (size_t i = 0; i < seq_->frames.size(); ++i) {
+    Feed(client.get(), i);
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  ASSERT_TRUE(client->Finish(60).ok());
+  const SessionCredentials c = client->credentials();
+
+  // What the server says the mesh is.
+  auto stub = service::testing::Connect(port_);
+  grpc::ClientContext ctx;
+  service::testing::SetToken(&ctx, c.viewer_token);
+  v1::DownloadMeshRequest req;
+  req.set_session_id(c.session_id);
+  req.set_format(v1::DownloadMeshRequest::FORMAT_DRACO);
+  v1::MeshFile file;
+  ASSERT_TRUE(stub->DownloadMesh(&ctx, req, &file).ok());
+  mesh::MeshCodecOptions codec = mesh::CodecOptionsForVoxel(0.01f);  // the server's float voxel
+  auto downloaded = mesh::DecodeMesh(file.data(), codec);
+  ASSERT_TRUE(downloaded.ok());
+  ASSERT_GT(downloaded->triangles.size(), 1000u);
+
+  // A viewer joining late over gRPC.
+  MeshAssembler grpc_mesh;
+  GrpcFollowerOptions fo;
+  fo.server_address = "127.0.0.1:" + std::to_string(port_);
+  fo.session_id = c.session_id;
+  fo.token = c.viewer_token;
+  auto t0 = std::chrono::steady_clock::now();
+  auto follower = GrpcMeshFollower::Create(fo, &grpc_mesh);
+  ASSERT_TRUE(follower.ok()) << follower.status().ToString();
+  (*follower)->Start();
+  ASSERT_TRUE((*follower)->WaitForSnapshot(20));
+  std::printf("late join over gRPC: %zu blocks, %s in %.3f s\n", grpc_mesh.num_blocks(),
+              HumanBytes(double(grpc_mesh.total_bytes())).c_str(), Seconds(t0));
+  EXPECT_EQ((*follower)->generation(), file.generation());
+  EXPECT_DOUBLE_EQ((*follower)->lattice_step(), codec.step);
+  auto joined = grpc_mesh.BuildMesh((*follower)->lattice_step());
+  ASSERT_TRUE(joined.ok());
+  // The blocks' meshes together are the downloaded mesh (the same lattice;
+  // Draco drops the same degenerate triangles).
+  EXPECT_NEAR(double(joined->triangles.size()), double(downloaded->triangles.size()),
+              0.002 * double(downloaded->triangles.size()));
+  EXPECT_NEAR(joined->SurfaceArea(), downloaded->SurfaceArea(), 0.002 * downloaded->SurfaceArea());
+  EXPECT_EQ(file.triangles() > 0, true);
+
+#ifdef TANDEM_HAVE_DDS
+  // A viewer joining late over DDS gets the same blocks, byte for byte.
+  MeshAssembler dds_mesh;
+  t0 = std::chrono::steady_clock::now();
+  auto sub = dds::MeshSubscriber::Create(d, c.session_id, [&](const dds::MeshBlockSample& b) {
+    dds_mesh.Apply(b.x, b.y, b.z, b.version, b.draco);
+  });
+  ASSERT_TRUE(sub.ok()) << sub.status().ToString();
+  const size_t want = grpc_mesh.num_blocks();
+  ASSERT_TRUE((*sub)->WaitFor([&](size_t n) { return n >= want; }, 20)) << (*sub)->num_blocks() << " of " << want;
+  std::printf("late join over DDS: %zu blocks in %.3f s\n", (*sub)->num_blocks(), Seconds(t0));
+  std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  EXPECT_EQ(dds_mesh.num_blocks(), grpc_mesh.num_blocks());
+  EXPECT_EQ(dds_mesh.total_bytes(), grpc_mesh.total_bytes());
+  auto dds_joined = dds_mesh.BuildMesh(codec.step);
+  ASSERT_TRUE(dds_joined.ok());
+  EXPECT_EQ(dds_joined->triangles.size(), joined->triangles.size());
+  (*follower)->Stop();
+  sub->reset();
+  server_.reset();
+#endif
+}
+
+}  // namespace
+}  // namespace tandem::net
