@@ -46,13 +46,18 @@ int main(int argc, char** argv) {
     const vo::VoStats& s = r->stats;
     const double track_ms = s.tracking_ms_total / std::max<size_t>(1, s.frames_tracked);
     const double frame_ms = s.frame_ms_total / std::max<size_t>(1, s.frames_in);
+    const double kfs = double(std::max<size_t>(1, s.keyframes));
     std::printf("%-9s frames %zu tracked %zu dropped %zu keyframes %zu resets %zu | coarse tracking %.2f ms/frame, "
                 "tracker thread %.2f ms/frame (%.0f fps capacity), BA %.1f ms/keyframe, mapping %.1f ms/keyframe, "
-                "trace %.1f ms/frame | %.1f fps end to end\n",
+                "trace %.1f ms/frame | %.1f fps end to end\n"
+                "%-9s thread CPU time: coarse tracking %.2f ms/frame, tracker thread %.2f ms/frame, BA %.1f ms/keyframe, "
+                "mapping %.1f ms/keyframe\n",
                 real_time ? "real-time" : "offline", s.frames_in, s.frames_tracked, s.frames_dropped, s.keyframes,
-                s.resets, track_ms, frame_ms, 1000.0 / std::max(1e-3, frame_ms),
-                s.ba_ms_total / std::max<size_t>(1, s.keyframes), s.mapping_kf_ms_total / std::max<size_t>(1, s.keyframes),
-                s.trace_ms_total / std::max<size_t>(1, s.trace_jobs), double(s.frames_tracked) / r->wall_s);
+                s.resets, track_ms, frame_ms, 1000.0 / std::max(1e-3, frame_ms), s.ba_ms_total / kfs,
+                s.mapping_kf_ms_total / kfs, s.trace_ms_total / std::max<size_t>(1, s.trace_jobs),
+                double(s.frames_tracked) / r->wall_s, "", s.tracking_cpu_ms_total / std::max<size_t>(1, s.frames_tracked),
+                s.frame_cpu_ms_total / std::max<size_t>(1, s.frames_in), s.ba_cpu_ms_total / kfs,
+                s.mapping_kf_cpu_ms_total / kfs);
   }
   return 0;
 }

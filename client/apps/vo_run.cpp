@@ -93,6 +93,10 @@ int main(int argc, char** argv) {
               s.tracking_ms_total / std::max<size_t>(1, s.frames_tracked),
               s.frame_ms_total / std::max<size_t>(1, s.frames_in), s.ba_ms_total / std::max<size_t>(1, s.keyframes),
               s.mapping_kf_ms_total / std::max<size_t>(1, s.keyframes), double(s.frames_in) / r->wall_s);
+  std::printf("thread CPU time: coarse tracking %.2f ms/frame, BA %.1f ms/keyframe, mapping %.1f ms/keyframe\n",
+              s.tracking_cpu_ms_total / std::max<size_t>(1, s.frames_tracked),
+              s.ba_cpu_ms_total / std::max<size_t>(1, s.keyframes),
+              s.mapping_kf_cpu_ms_total / std::max<size_t>(1, s.keyframes));
   if (!dataset->ground_truth().empty() && r->frames.size() >= 3) {
     eval::TrajectoryEvalOptions eo;
     eo.alignment = eval::AlignmentMode::kSim3;

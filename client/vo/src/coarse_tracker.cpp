@@ -234,8 +234,11 @@ LevelState Evaluate(const TrackingReference& ref, const FramePyramid& frame, int
     J[5] = -Y * dgx + X * dgy;
     J[6] = opt.estimate_affine ? -alpha * p.intensity : 0.0f;
     J[7] = opt.estimate_affine ? -1.0f : 0.0f;
-    Hf.selfadjointView<Eigen::Upper>().rankUpdate(J, w);
-    gf += J * (w * r);
+    // Full 8x8 outer product: fixed-size, vectorised column by column
+    // (faster than the triangular rank update).
+    const Eigen::Matrix<float, 8, 1> wJ = w * J;
+    Hf.noalias() += wJ * J.transpose();
+    gf += wJ * r;
     if (++block == 256) {
       st.H += Hf.cast<double>();
       st.g += gf.cast<double>();
@@ -246,7 +249,6 @@ LevelState Evaluate(const TrackingReference& ref, const FramePyramid& frame, int
   }
   st.H += Hf.cast<double>();
   st.g += gf.cast<double>();
-  st.H = st.H.selfadjointView<Eigen::Upper>();
   return st;
 }
 

@@ -6,6 +6,7 @@
 #include <condition_variable>
 #include <cmath>
 #include <cstdio>
+#include <ctime>
 #include <map>
 #include <mutex>
 #include <thread>
@@ -32,6 +33,11 @@ namespace {
 
 using Clock = std::chrono::steady_clock;
 double MsSince(Clock::time_point t) { return std::chrono::duration<double, std::milli>(Clock::now() - t).count(); }
+double ThreadCpuMs() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return 1e3 * double(ts.tv_sec) + 1e-6 * double(ts.tv_nsec);
+}
 
 struct InputFrame {
   ImageF gray;
@@ -161,6 +167,7 @@ struct VisualOdometry::Impl {
 
   void ProcessFrame(InputFrame f) {
     const auto t0 = Clock::now();
+    const double cpu0 = ThreadCpuMs();
     ImageF img = calib.Apply(f.gray);
     if (opt.smooth_input) img = SmoothBinomial3(img);
     FramePyramid pyr = FramePyramid::Build(img, camera, opt.tracker.pyramid_levels);
@@ -203,10 +210,12 @@ struct VisualOdometry::Impl {
     }
     const Reference& ref = *tracked_ref;
     const auto tt = Clock::now();
+    const double cpu_t = ThreadCpuMs();
     AffineTransfer guess = last_transfer;
     const TrackResult r = tracker.TrackWithHypotheses(ref.tracking, pyr, MotionHypotheses(T_last_ref, T_last_prev),
                                                       guess, last_rmse);
     const double track_ms = MsSince(tt);
+    const double track_cpu_ms = ThreadCpuMs() - cpu_t;
     const bool lost = !r.ok || (first_rmse > 0 && r.rmse > opt.lost_rmse_factor * first_rmse && r.rmse > opt.lost_min_rmse);
     if (lost) {
       Log("TRACKING LOST at frame %zu (rmse %.1f, inliers %.0f%%, first rmse %.1f); resetting and re-initialising",
@@ -238,6 +247,7 @@ struct VisualOdometry::Impl {
       records.push_back({f.index, f.timestamp, ref.keyframe_id, r.T_frame_ref.inverse()});
       ++stats.frames_tracked;
       stats.tracking_ms_total += track_ms;
+      stats.tracking_cpu_ms_total += track_cpu_ms;
     }
     // Keyframe decision (DSO): optical flow, translation-only flow, brightness change.
     const double norm = (camera.width + camera.height) / 1120.0;
@@ -259,6 +269,7 @@ struct VisualOdometry::Impl {
     {
       std::lock_guard<std::mutex> lock(state_mutex);
       stats.frame_ms_total += MsSince(t0);
+      stats.frame_cpu_ms_total += ThreadCpuMs() - cpu0;
     }
     if (make_kf) {
       // Real time: a keyframe waits only if the mapper has a free slot.
@@ -423,20 +434,21 @@ struct VisualOdometry::Impl {
       if (p.status == TraceStatus::kUninitialized) TracePoint(&p, camera, kf1->pyramid, T_10, {}, first_trace);
     window.Add(std::move(kf0));
     window.Add(std::move(kf1));
-    FinishKeyframe(Clock::now(), {});
+    FinishKeyframe(Clock::now(), ThreadCpuMs(), {});
   }
 
   void KeyframeJob(const MapperJob& job) {
     if (window.keyframes().empty()) return;
     const auto t0 = Clock::now();
+    const double cpu0 = ThreadCpuMs();
     const SE3 T_wf = WorldPoseOf(job);
     const AffineLight light = LightOf(job);
     TraceAll(job.pyramid, T_wf, light, job.exposure);
     window.Add(MakeKeyframe(job.pyramid, job.image, job.index, job.timestamp, job.exposure, T_wf, light));
-    FinishKeyframe(t0, {});
+    FinishKeyframe(t0, cpu0, {});
   }
 
-  void FinishKeyframe(Clock::time_point t0, std::vector<int> marginalized) {
+  void FinishKeyframe(Clock::time_point t0, double cpu0, std::vector<int> marginalized) {
     window.ActivatePoints(opt.tracer);
     const OptimizationStats os = window.Optimize();
     for (int idx : [&] { auto v = window.SelectForMarginalization(); std::reverse(v.begin(), v.end()); return v; }()) {
@@ -486,7 +498,9 @@ struct VisualOdometry::Impl {
       initialized = true;
       ++stats.keyframes;
       stats.ba_ms_total += os.solve_ms;
+      stats.ba_cpu_ms_total += os.solve_cpu_ms;
       stats.mapping_kf_ms_total += MsSince(t0);
+      stats.mapping_kf_cpu_ms_total += ThreadCpuMs() - cpu0;
       cb = keyframe_cb;
     }
     if (opt.verbose)

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <ctime>
 #include <limits>
 #include <map>
 
@@ -342,6 +343,12 @@ int Window::ActivatePoints(const TracerOptions& tracer) {
 
 namespace {
 
+double ThreadCpuMs() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return 1e3 * double(ts.tv_sec) + 1e-6 * double(ts.tv_nsec);
+}
+
 bool IsOutlierTarget(const ActivePoint& p, int target_id) {
   return std::find(p.outlier_targets.begin(), p.outlier_targets.end(), target_id) != p.outlier_targets.end();
 }
@@ -362,6 +369,7 @@ OptimizationStats Window::Optimize() {
   OptimizationStats st;
   if (keyframes_.size() < 2) return st;
   const auto t0 = std::chrono::steady_clock::now();
+  const double cpu0 = ThreadCpuMs();
   Keyframe& newest = *keyframes_.back();
   const Keyframe& previous = *keyframes_[keyframes_.size() - 2];
   const SE3 T_newest_before = newest.T_world_cam();
@@ -459,7 +467,17 @@ OptimizationStats Window::Optimize() {
     problem.AddResidualBlock(new PriorCost(prior_), nullptr, prior_blocks);
   }
   ceres::Solver::Options so;
+  // Schur complement over the inverse depths (eliminated first), the dense
+  // reduced system over the keyframes' poses and brightness.
   so.linear_solver_type = ceres::DENSE_SCHUR;
+  auto ordering = std::make_shared<ceres::ParameterBlockOrdering>();
+  for (auto& kf : keyframes_) {
+    for (ActivePoint& p : kf->points)
+      if (problem.HasParameterBlock(&p.idepth)) ordering->AddElementToGroup(&p.idepth, 0);
+    ordering->AddElementToGroup(kf->pose.data(), 1);
+    ordering->AddElementToGroup(kf->light.data(), 1);
+  }
+  so.linear_solver_ordering = ordering;
   so.max_num_iterations = options_.max_iterations;
   if (options_.use_time_limit) so.max_solver_time_in_seconds = options_.max_solver_time_s;
   so.function_tolerance = 1e-4;
@@ -520,6 +538,7 @@ OptimizationStats Window::Optimize() {
               pts.end());
   }
   st.solve_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  st.solve_cpu_ms = ThreadCpuMs() - cpu0;
   return st;
 }
 

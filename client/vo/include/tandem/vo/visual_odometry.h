@@ -91,6 +91,9 @@ struct VoStats {
   double mapping_kf_ms_total = 0;  ///< whole keyframe job (trace, activate, BA, marginalize, reference)
   double trace_ms_total = 0;
   size_t trace_jobs = 0;
+  /// CPU time of the calling thread (what the wall-clock totals above
+  /// become on a machine shared with other work).
+  double tracking_cpu_ms_total = 0, frame_cpu_ms_total = 0, ba_cpu_ms_total = 0, mapping_kf_cpu_ms_total = 0;
 };
 
 class VisualOdometry {

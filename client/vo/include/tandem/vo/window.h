@@ -107,6 +107,7 @@ struct OptimizationStats {
   int iterations = 0;
   bool rolled_back = false;       ///< the result was rejected, the previous estimate restored
   double solve_ms = 0;
+  double solve_cpu_ms = 0;        ///< thread CPU time of the whole Optimize()
   /// Change of the newest keyframe by the optimization: translation (VO
   /// units, and as a fraction of the median depth of the points it sees),
   /// rotation (deg), and its affine brightness before and after.
