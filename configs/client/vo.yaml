@@ -28,13 +28,13 @@ tracer:                    # epipolar search of immature points
   min_quality: 3.0         # second-best / best energy needed to activate
   max_interval_px: 8.0     # search interval needed to activate
 
-window:                    # windowed photometric bundle adjustment (Ceres)
+window:                    # windowed photometric bundle adjustment (LM, Schur complement on inverse depths)
   max_keyframes: 7         # keyframes in the window
   target_active_points: 2000  # active points over the window
-  max_iterations: 6        # LM iterations per keyframe
-  max_solver_time_s: 0.25  # time limit per optimization
+  max_iterations: 6        # LM iterations per keyframe (accepted or rejected)
+  max_solver_time_s: 0.25  # time limit per optimization (real-time mode only; offline runs are iteration-limited)
   huber_threshold: 9.0     # per pattern pixel
-  num_threads: 1           # Ceres threads (the tracker owns the other core)
+  num_threads: 1           # reserved: the BA is single-threaded (the tracker owns the other core)
 
 keyframe:                  # DSO's keyframe criteria
   translation_flow_px: 25.0  # translation-only RMS flow that alone makes a keyframe

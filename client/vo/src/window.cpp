@@ -7,7 +7,6 @@
 #include <limits>
 #include <map>
 
-#include <ceres/ceres.h>
 #include <Eigen/Eigenvalues>
 
 #include "tandem/vo/coarse_tracker.h"
@@ -40,45 +39,6 @@ namespace {
 
 constexpr double kAnchorWeight = 1e8;
 
-SE3 PoseFromParams(const double* p) {
-  return SE3(Eigen::Quaterniond(p[6], p[3], p[4], p[5]), Vec3(p[0], p[1], p[2]));
-}
-void PoseToParams(const SE3& T, double* p) {
-  const Eigen::Quaterniond& q = T.quaternion();
-  p[0] = T.translation().x(); p[1] = T.translation().y(); p[2] = T.translation().z();
-  p[3] = q.x(); p[4] = q.y(); p[5] = q.z(); p[6] = q.w();
-}
-
-/// T_world_cam in 7 ambient numbers, perturbed on the right: T Exp(delta).
-/// Cost functions write the tangent Jacobian into the first six ambient
-/// columns, so the Plus Jacobian is [I; 0] (the VINS-Mono convention).
-class SE3Manifold : public ceres::Manifold {
- public:
-  int AmbientSize() const override { return 7; }
-  int TangentSize() const override { return 6; }
-  bool Plus(const double* x, const double* delta, double* x_plus_delta) const override {
-    PoseToParams(PoseFromParams(x) * SE3::Exp(Eigen::Map<const Vec6>(delta)), x_plus_delta);
-    return true;
-  }
-  bool PlusJacobian(const double*, double* jacobian) const override {
-    Eigen::Map<Eigen::Matrix<double, 7, 6, Eigen::RowMajor>> J(jacobian);
-    J.setZero();
-    J.topRows<6>().setIdentity();
-    return true;
-  }
-  bool Minus(const double* y, const double* x, double* y_minus_x) const override {
-    Eigen::Map<Vec6> out(y_minus_x);
-    out = (PoseFromParams(x).inverse() * PoseFromParams(y)).Log();
-    return true;
-  }
-  bool MinusJacobian(const double*, double* jacobian) const override {
-    Eigen::Map<Eigen::Matrix<double, 6, 7, Eigen::RowMajor>> J(jacobian);
-    J.setZero();
-    J.leftCols<6>().setIdentity();
-    return true;
-  }
-};
-
 /// Photometric residuals of one point's pattern in one target keyframe.
 /// Parameters: host pose (7), target pose (7), host light (2), target
 /// light (2), inverse depth (1).
@@ -86,9 +46,9 @@ class SE3Manifold : public ceres::Manifold {
 /// Robustness as DSO: each pattern pixel's residual r carries a gradient
 /// weight w (host and target gradients, DSO's outlierTHSumComponent) and a
 /// Huber weight hw(r) evaluated at the current estimate (iteratively
-/// reweighted); Ceres sees sqrt(hw) w r. DSO's energy of the pattern,
+/// reweighted); the solver sees sqrt(hw) w r. DSO's energy of the pattern,
 /// sum w^2 hw (2 - hw) r^2, is what the outlier thresholds refer to.
-class PhotometricCost : public ceres::SizedCostFunction<kPatternSize, 7, 7, 2, 2, 1> {
+class PhotometricCost {
  public:
   static constexpr double kGradientWeightC = 50.0 * 50.0;
 
@@ -100,7 +60,7 @@ class PhotometricCost : public ceres::SizedCostFunction<kPatternSize, 7, 7, 2, 2
     exposure_ratio_ = (host.exposure > 0 && target.exposure > 0) ? target.exposure / host.exposure : 1.0;
   }
 
-  bool Evaluate(double const* const* params, double* residuals, double** jacobians) const override {
+  bool Evaluate(double const* const* params, double* residuals, double** jacobians) const {
     return EvaluateWithEnergy(params, residuals, jacobians, nullptr);
   }
 
@@ -124,9 +84,10 @@ class PhotometricCost : public ceres::SizedCostFunction<kPatternSize, 7, 7, 2, 2
     if (!inside) {
       for (int i = 0; i < kPatternSize; ++i) residuals[i] = oob_;
       if (energy) *energy = std::numeric_limits<double>::infinity();
+      constexpr int kBlockSizes[5] = {7, 7, 2, 2, 1};
       if (jacobians)
         for (int k = 0; k < 5; ++k)
-          if (jacobians[k]) std::fill(jacobians[k], jacobians[k] + kPatternSize * parameter_block_sizes()[k], 0.0);
+          if (jacobians[k]) std::fill(jacobians[k], jacobians[k] + kPatternSize * kBlockSizes[k], 0.0);
       return true;
     }
     const double alpha = std::exp(at - ah) * exposure_ratio_;
@@ -189,61 +150,6 @@ class PhotometricCost : public ceres::SizedCostFunction<kPatternSize, 7, 7, 2, 2
   double oob_;
   Vec3 ray_;
   double exposure_ratio_ = 1.0;
-};
-
-/// The marginalization prior as a cost: r = S^1/2 V^T dx + S^-1/2 V^T b.
-class PriorCost : public ceres::CostFunction {
- public:
-  explicit PriorCost(const MarginalizationPrior& prior) : prior_(prior) {
-    const int n = int(prior.b.size());
-    Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(0.5 * (prior.H + prior.H.transpose()));
-    const Eigen::VectorXd s = es.eigenvalues();
-    const double eps = std::max(1e-8, 1e-12 * s.maxCoeff());
-    std::vector<int> keep;
-    for (int i = 0; i < n; ++i)
-      if (s[i] > eps) keep.push_back(i);
-    J_.resize(int(keep.size()), n);
-    r0_.resize(int(keep.size()));
-    for (size_t k = 0; k < keep.size(); ++k) {
-      const int i = keep[k];
-      J_.row(int(k)) = std::sqrt(s[i]) * es.eigenvectors().col(i).transpose();
-      r0_[int(k)] = es.eigenvectors().col(i).dot(prior.b) / std::sqrt(s[i]);
-    }
-    set_num_residuals(int(keep.size()));
-    for (size_t k = 0; k < prior.keyframe_ids.size(); ++k) {
-      mutable_parameter_block_sizes()->push_back(7);
-      mutable_parameter_block_sizes()->push_back(2);
-    }
-  }
-  bool Evaluate(double const* const* params, double* residuals, double** jacobians) const override {
-    const int nk = int(prior_.keyframe_ids.size());
-    Eigen::VectorXd dx(8 * nk);
-    for (int k = 0; k < nk; ++k) {
-      dx.segment<6>(8 * k) = (prior_.T0[k].inverse() * PoseFromParams(params[2 * k])).Log();
-      dx[8 * k + 6] = params[2 * k + 1][0] - prior_.light0[k].a;
-      dx[8 * k + 7] = params[2 * k + 1][1] - prior_.light0[k].b;
-    }
-    Eigen::Map<Eigen::VectorXd>(residuals, num_residuals()) = J_ * dx + r0_;
-    if (!jacobians) return true;
-    const int m = num_residuals();
-    for (int k = 0; k < nk; ++k) {
-      if (jacobians[2 * k]) {
-        Eigen::Map<Eigen::Matrix<double, Eigen::Dynamic, 7, Eigen::RowMajor>> J(jacobians[2 * k], m, 7);
-        J.leftCols<6>() = J_.middleCols<6>(8 * k);
-        J.col(6).setZero();
-      }
-      if (jacobians[2 * k + 1]) {
-        Eigen::Map<Eigen::Matrix<double, Eigen::Dynamic, 2, Eigen::RowMajor>> J(jacobians[2 * k + 1], m, 2);
-        J = J_.middleCols<2>(8 * k + 6);
-      }
-    }
-    return true;
-  }
-
- private:
-  const MarginalizationPrior& prior_;
-  Eigen::MatrixXd J_;
-  Eigen::VectorXd r0_;
 };
 
 bool ProjectsInto(const ActivePoint& p, const Keyframe& host, const Keyframe& target, const SE3& T_th,
@@ -399,33 +305,37 @@ OptimizationStats Window::Optimize() {
     for (const ActivePoint& p : kf->points) idepth0.back().push_back(p.idepth);
   }
 
-  ceres::Problem::Options po;
-  po.cost_function_ownership = ceres::TAKE_OWNERSHIP;
-  po.manifold_ownership = ceres::TAKE_OWNERSHIP;
-  ceres::Problem problem(po);
-  for (auto& kf : keyframes_) {
-    problem.AddParameterBlock(kf->pose.data(), 7, new SE3Manifold);
-    problem.AddParameterBlock(kf->light.data(), 2);
-  }
+  // The residual set of this optimization. Residuals far above their
+  // threshold at the start are left out (judged again after the solve);
+  // during the iterations a residual above it contributes its threshold and
+  // no gradient (DSO's per-iteration deactivation).
   struct Res {
-    PhotometricCost* cost;  // owned by `problem` once added, else by `spare`
+    std::unique_ptr<PhotometricCost> cost;
     ActivePoint* point;
     Keyframe* host;
     Keyframe* target;
+    int host_slot, target_slot;
+    double threshold;
     double energy = 0;
+    bool use = false;
   };
+  std::map<const Keyframe*, int> slot;
+  for (size_t k = 0; k < keyframes_.size(); ++k) slot[keyframes_[k].get()] = int(k);
   std::vector<Res> residuals;
-  std::vector<std::unique_ptr<PhotometricCost>> spare;
-  auto evaluate = [](const Res& r, double* energy) {
+  auto evaluate = [](const Res& r, double* res, double** jac, double* energy) {
     const double* params[5] = {r.host->pose.data(), r.target->pose.data(), r.host->light.data(),
                                r.target->light.data(), &r.point->idepth};
-    double res[kPatternSize];
-    r.cost->EvaluateWithEnergy(params, res, nullptr, energy);
+    r.cost->EvaluateWithEnergy(params, res, jac, energy);
   };
-  auto threshold = [](const Res& r) { return std::max(r.host->energy_threshold, r.target->energy_threshold); };
-  std::vector<uint8_t> in_problem;
+  // Points with residuals, each with the range of its residuals in `residuals`.
+  struct PointBlock {
+    ActivePoint* point;
+    size_t begin, end;
+  };
+  std::vector<PointBlock> blocks;
   for (auto& host : keyframes_) {
     for (ActivePoint& p : host->points) {
+      const size_t begin = residuals.size();
       bool any = false;
       for (auto& target : keyframes_) {
         if (target == host || IsOutlierTarget(p, target->id)) continue;
@@ -433,72 +343,192 @@ OptimizationStats Window::Optimize() {
         Eigen::Vector2d uv;
         double d;
         if (!ProjectsInto(p, *host, *target, T_th, &uv, &d)) continue;
-        Res r{new PhotometricCost(p, *host, *target, options_.huber_threshold, options_.huber_threshold * 3), &p,
-              host.get(), target.get()};
-        evaluate(r, &r.energy);
-        // Far above the threshold at the start: left out of this solve (DSO
-        // deactivates such residuals per iteration); judged again after it.
-        const bool use = std::isfinite(r.energy) && r.energy < 2.0 * threshold(r);
-        if (use) {
-          problem.AddResidualBlock(r.cost, nullptr, host->pose.data(), target->pose.data(), host->light.data(),
-                                   target->light.data(), &p.idepth);
-          any = true;
-        } else {
-          spare.emplace_back(r.cost);
-        }
-        residuals.push_back(r);
-        in_problem.push_back(use);
+        Res r{std::make_unique<PhotometricCost>(p, *host, *target, options_.huber_threshold, 0.0), &p, host.get(),
+              target.get(), slot.at(host.get()), slot.at(target.get()),
+              std::max(host->energy_threshold, target->energy_threshold)};
+        double res[kPatternSize];
+        evaluate(r, res, nullptr, &r.energy);
+        r.use = std::isfinite(r.energy) && r.energy < 2.0 * r.threshold;
+        any = any || r.use;
+        residuals.push_back(std::move(r));
       }
       if (any) {
-        problem.SetParameterLowerBound(&p.idepth, 0, 1e-4);
+        blocks.push_back({&p, begin, residuals.size()});
         ++st.num_points;
       }
     }
   }
   st.num_residuals = int(residuals.size());
-  std::map<int, Keyframe*> by_id;
-  for (auto& kf : keyframes_) by_id[kf->id] = kf.get();
-  if (!prior_.empty()) {
-    std::vector<double*> prior_blocks;
-    for (int id : prior_.keyframe_ids) {
-      prior_blocks.push_back(by_id.at(id)->pose.data());
-      prior_blocks.push_back(by_id.at(id)->light.data());
+
+  // Levenberg-Marquardt on [per keyframe: pose tangent (right), a, b] and
+  // the inverse depths, the latter eliminated by the Schur complement.
+  const int nf = int(keyframes_.size());
+  const int n = 8 * nf;
+  std::vector<int> prior_slot;
+  for (int id : prior_.keyframe_ids)
+    for (int k = 0; k < nf; ++k)
+      if (keyframes_[k]->id == id) prior_slot.push_back(k);
+  // Prior state: dx from its linearisation point, energy 0.5 dx'H dx + b'dx.
+  auto prior_dx = [&]() {
+    Eigen::VectorXd dx(8 * prior_slot.size());
+    for (size_t k = 0; k < prior_slot.size(); ++k) {
+      const Keyframe& kf = *keyframes_[prior_slot[k]];
+      dx.segment<6>(8 * k) = (prior_.T0[k].inverse() * kf.T_world_cam()).Log();
+      dx[8 * k + 6] = kf.light[0] - prior_.light0[k].a;
+      dx[8 * k + 7] = kf.light[1] - prior_.light0[k].b;
     }
-    problem.AddResidualBlock(new PriorCost(prior_), nullptr, prior_blocks);
+    return dx;
+  };
+  auto total_energy = [&]() {
+    double e = 0;
+    double res[kPatternSize];
+    for (const PointBlock& pb : blocks)
+      for (size_t i = pb.begin; i < pb.end; ++i) {
+        const Res& r = residuals[i];
+        if (!r.use) continue;
+        double en;
+        evaluate(r, res, nullptr, &en);
+        e += 0.5 * std::min(en, r.threshold);
+      }
+    if (!prior_.empty()) {
+      const Eigen::VectorXd dx = prior_dx();
+      e += 0.5 * dx.dot(prior_.H * dx) + prior_.b.dot(dx);
+    }
+    return e;
+  };
+  struct PointSystem {
+    double Hpp = 0, bp = 0;
+    Eigen::Matrix<double, Eigen::Dynamic, 1> Hfp;  // n
+  };
+  std::vector<PointSystem> point_sys(blocks.size());
+  Eigen::MatrixXd Hff(n, n);
+  Eigen::VectorXd bf(n);
+  auto linearize = [&]() {
+    Hff.setZero();
+    bf.setZero();
+    double res[kPatternSize];
+    Eigen::Matrix<double, kPatternSize, 7, Eigen::RowMajor> Jh, Jt;
+    Eigen::Matrix<double, kPatternSize, 2, Eigen::RowMajor> Lh, Lt;
+    Eigen::Matrix<double, kPatternSize, 1> Jr;
+    double* jac[5] = {Jh.data(), Jt.data(), Lh.data(), Lt.data(), Jr.data()};
+    Eigen::Matrix<double, kPatternSize, 8> Fh, Ft;
+    for (size_t b = 0; b < blocks.size(); ++b) {
+      PointSystem& ps = point_sys[b];
+      ps.Hpp = ps.bp = 0;
+      ps.Hfp = Eigen::VectorXd::Zero(n);
+      for (size_t i = blocks[b].begin; i < blocks[b].end; ++i) {
+        const Res& r = residuals[i];
+        if (!r.use) continue;
+        double en;
+        evaluate(r, res, jac, &en);
+        if (!(en <= r.threshold)) continue;
+        const Eigen::Map<const Eigen::Matrix<double, kPatternSize, 1>> rv(res);
+        Fh << Jh.leftCols<6>(), Lh;
+        Ft << Jt.leftCols<6>(), Lt;
+        const int h = 8 * r.host_slot, t = 8 * r.target_slot;
+        Hff.block<8, 8>(h, h).noalias() += Fh.transpose() * Fh;
+        Hff.block<8, 8>(h, t).noalias() += Fh.transpose() * Ft;
+        Hff.block<8, 8>(t, h).noalias() += Ft.transpose() * Fh;
+        Hff.block<8, 8>(t, t).noalias() += Ft.transpose() * Ft;
+        bf.segment<8>(h).noalias() += Fh.transpose() * rv;
+        bf.segment<8>(t).noalias() += Ft.transpose() * rv;
+        ps.Hfp.segment<8>(h).noalias() += Fh.transpose() * Jr;
+        ps.Hfp.segment<8>(t).noalias() += Ft.transpose() * Jr;
+        ps.Hpp += Jr.squaredNorm();
+        ps.bp += Jr.dot(rv);
+      }
+    }
+    if (!prior_.empty()) {
+      const Eigen::VectorXd g = prior_.H * prior_dx() + prior_.b;
+      for (size_t k = 0; k < prior_slot.size(); ++k) {
+        bf.segment<8>(8 * prior_slot[k]) += g.segment<8>(8 * k);
+        for (size_t l = 0; l < prior_slot.size(); ++l)
+          Hff.block<8, 8>(8 * prior_slot[k], 8 * prior_slot[l]) += prior_.H.block<8, 8>(8 * k, 8 * l);
+      }
+    }
+  };
+  auto apply = [&](const Eigen::VectorXd& dxf, const std::vector<double>& dp) {
+    for (int k = 0; k < nf; ++k) {
+      Keyframe& kf = *keyframes_[k];
+      kf.SetPose(kf.T_world_cam() * SE3::Exp(dxf.segment<6>(8 * k)));
+      kf.light[0] += dxf[8 * k + 6];
+      kf.light[1] += dxf[8 * k + 7];
+    }
+    for (size_t b = 0; b < blocks.size(); ++b) blocks[b].point->idepth = std::max(1e-4, blocks[b].point->idepth + dp[b]);
+  };
+  const double time_limit_ms = options_.use_time_limit ? 1e3 * options_.max_solver_time_s : 1e30;
+  double energy = total_energy();
+  st.initial_cost = energy;
+  double lambda = 1e-2;
+  bool relinearize = true;
+  std::vector<double> dp(blocks.size());
+  for (int it = 0; it < options_.max_iterations; ++it) {
+    if (std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count() > time_limit_ms) break;
+    if (relinearize) linearize();
+    // Damped Schur complement onto the keyframe variables.
+    Eigen::MatrixXd A = Hff;
+    Eigen::VectorXd g = bf;
+    for (int i = 0; i < n; ++i) A(i, i) = A(i, i) * (1 + lambda) + 1e-9;
+    for (size_t b = 0; b < blocks.size(); ++b) {
+      const PointSystem& ps = point_sys[b];
+      if (ps.Hpp <= 0) continue;
+      const double inv = 1.0 / (ps.Hpp * (1 + lambda) + 1e-12);
+      // Only the (at most nf) 8-blocks that the point touches are non-zero.
+      std::vector<int> touched;
+      for (int k = 0; k < nf; ++k)
+        if (ps.Hfp.segment<8>(8 * k).squaredNorm() > 0) touched.push_back(k);
+      for (int k : touched) {
+        g.segment<8>(8 * k) -= ps.Hfp.segment<8>(8 * k) * (ps.bp * inv);
+        for (int l : touched)
+          A.block<8, 8>(8 * k, 8 * l).noalias() -= ps.Hfp.segment<8>(8 * k) * ps.Hfp.segment<8>(8 * l).transpose() * inv;
+      }
+    }
+    const Eigen::VectorXd dxf = -A.ldlt().solve(g);
+    if (!dxf.allFinite()) break;
+    for (size_t b = 0; b < blocks.size(); ++b) {
+      const PointSystem& ps = point_sys[b];
+      dp[b] = ps.Hpp > 0 ? -(ps.bp + ps.Hfp.dot(dxf)) / (ps.Hpp * (1 + lambda) + 1e-12) : 0.0;
+    }
+    // Trial step; undone when the energy does not decrease.
+    std::vector<std::array<double, 7>> pose_prev;
+    std::vector<std::array<double, 2>> light_prev;
+    std::vector<double> idepth_prev;
+    for (auto& kf : keyframes_) {
+      pose_prev.push_back(kf->pose);
+      light_prev.push_back(kf->light);
+    }
+    for (const PointBlock& pb : blocks) idepth_prev.push_back(pb.point->idepth);
+    apply(dxf, dp);
+    const double e_new = total_energy();
+    ++st.iterations;
+      if (std::isfinite(e_new) && e_new < energy) {
+      const double decrease = (energy - e_new) / std::max(energy, 1e-12);
+      energy = e_new;
+      lambda = std::max(1e-3, lambda * 0.5);
+      relinearize = true;
+      if (decrease < 1e-4) break;
+    } else {
+      for (int k = 0; k < nf; ++k) {
+        keyframes_[k]->pose = pose_prev[k];
+        keyframes_[k]->light = light_prev[k];
+      }
+      for (size_t b = 0; b < blocks.size(); ++b) blocks[b].point->idepth = idepth_prev[b];
+      lambda *= 8;
+      relinearize = false;
+      if (lambda > 1e4) break;
+    }
   }
-  ceres::Solver::Options so;
-  // Schur complement over the inverse depths (eliminated first), the dense
-  // reduced system over the keyframes' poses and brightness.
-  so.linear_solver_type = ceres::DENSE_SCHUR;
-  auto ordering = std::make_shared<ceres::ParameterBlockOrdering>();
-  for (auto& kf : keyframes_) {
-    for (ActivePoint& p : kf->points)
-      if (problem.HasParameterBlock(&p.idepth)) ordering->AddElementToGroup(&p.idepth, 0);
-    ordering->AddElementToGroup(kf->pose.data(), 1);
-    ordering->AddElementToGroup(kf->light.data(), 1);
-  }
-  so.linear_solver_ordering = ordering;
-  so.max_num_iterations = options_.max_iterations;
-  if (options_.use_time_limit) so.max_solver_time_in_seconds = options_.max_solver_time_s;
-  so.function_tolerance = 1e-4;
-  so.num_threads = options_.num_threads;
-  so.minimizer_progress_to_stdout = false;
-  so.logging_type = ceres::SILENT;
-  ceres::Solver::Summary summary;
-  ceres::Solve(so, &problem, &summary);
-  st.initial_cost = summary.initial_cost;
-  st.final_cost = summary.final_cost;
-  st.iterations = int(summary.iterations.size());
+  st.final_cost = energy;
 
   // Plausibility of the result; otherwise the previous estimate is restored.
   const SE3 T_newest_after = newest.T_world_cam();
   st.newest_jump = (T_newest_after.translation() - T_newest_before.translation()).norm();
   st.newest_jump_fraction = st.newest_jump / std::max(median_depth, 1e-9);
   st.newest_rotation_deg = RotationAngle(T_newest_before.inverse() * T_newest_after) * 180.0 / M_PI;
-  bool finite = std::isfinite(summary.final_cost);
+  bool finite = std::isfinite(st.final_cost);
   for (auto& kf : keyframes_)
     for (double v : kf->pose) finite = finite && std::isfinite(v);
-  if (!summary.IsSolutionUsable() || !finite || !(summary.final_cost <= summary.initial_cost) ||
+  if (!finite || !(st.final_cost <= st.initial_cost) ||
       st.newest_jump_fraction > options_.max_newest_jump_depth_fraction ||
       st.newest_rotation_deg > options_.max_newest_rotation_deg) {
     st.rolled_back = true;
@@ -513,7 +543,8 @@ OptimizationStats Window::Optimize() {
   // Energies at the final estimate; the newest keyframe's threshold from them.
   std::vector<double> newest_energies;
   for (Res& r : residuals) {
-    evaluate(r, &r.energy);
+    double res[kPatternSize];
+    evaluate(r, res, nullptr, &r.energy);
     if (newest_fresh && r.target == &newest && std::isfinite(r.energy)) newest_energies.push_back(r.energy);
   }
   if (newest_fresh) newest.energy_threshold = EnergyThreshold(newest_energies, options_);
@@ -522,7 +553,7 @@ OptimizationStats Window::Optimize() {
   for (auto& kf : keyframes_)
     for (ActivePoint& p : kf->points) p.num_good_residuals = 0;
   for (const Res& r : residuals) {
-    if (!(r.energy <= threshold(r))) {
+    if (!(r.energy <= std::max(r.host->energy_threshold, r.target->energy_threshold))) {
       r.point->outlier_targets.push_back(r.target->id);
       ++st.num_outliers_removed;
     } else {

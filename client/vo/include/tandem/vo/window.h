@@ -1,10 +1,11 @@
 // The sliding window of keyframes and its windowed photometric bundle
-// adjustment (DSO sec. 2.2-2.3), solved with Ceres: keyframe poses
+// adjustment (DSO sec. 2.2-2.3), solved by Levenberg-Marquardt with the
+// inverse depths eliminated by the Schur complement (as DSO): keyframe poses
 // (T_world_cam), affine brightness (a, b) and the inverse depths of active
 // points, on Huber-robust residuals of the 8-pixel pattern. Old keyframes
 // leave by marginalization: their residuals (and the points they host) are
 // linearized and Schur-complemented into a Gaussian prior on the remaining
-// keyframes (H, b), applied as one Ceres cost (as in DSO and VINS-Mono).
+// keyframes (H, b), added to the reduced system (as in DSO and VINS-Mono).
 #pragma once
 
 #include <array>
@@ -27,7 +28,7 @@ struct ActivePoint {
   float u = 0, v = 0;  ///< host pixel (level 0)
   std::array<float, kPatternSize> color{};
   std::array<float, kPatternSize> weight{};
-  double idepth = 1.0;  ///< inverse z-depth in the host (VO scale); Ceres parameter
+  double idepth = 1.0;  ///< inverse z-depth in the host (VO scale); optimized
   int num_good_residuals = 0;  ///< after the last optimization
   /// Keyframes (ids) whose residual of this point was an outlier: it is
   /// dropped for good (DSO's residual state OUTLIER), e.g. under occlusion.
@@ -41,7 +42,8 @@ struct Keyframe {
   double exposure = 0.0;     ///< 0 = unknown
   FramePyramid pyramid;      ///< photometrically corrected image pyramid
   ImageF image;              ///< input grey image (what the server gets)
-  /// Ceres parameter blocks: T_world_cam as (tx, ty, tz, qx, qy, qz, qw) and (a, b).
+  /// State: T_world_cam as (tx, ty, tz, qx, qy, qz, qw) and (a, b); the BA
+  /// updates poses on the right, T Exp(delta).
   std::array<double, 7> pose{0, 0, 0, 0, 0, 0, 1};
   std::array<double, 2> light{0, 0};
   std::vector<ImmaturePoint> immature;
@@ -59,8 +61,8 @@ struct Keyframe {
 struct WindowOptions {
   int max_keyframes = 7;              ///< window size (DSO: 7)
   int target_active_points = 2000;    ///< active points over the window
-  int max_iterations = 6;             ///< Ceres LM iterations per keyframe
-  /// Ceres time limit per optimization, applied only when use_time_limit
+  int max_iterations = 6;             ///< LM iterations (accepted or not) per keyframe
+  /// Time limit per optimization, applied only when use_time_limit
   /// (real-time mode). Offline runs are iteration-limited, hence repeatable.
   double max_solver_time_s = 0.25;
   bool use_time_limit = false;        ///< set by VisualOdometry from VoOptions::real_time
@@ -83,7 +85,7 @@ struct WindowOptions {
   double max_newest_rotation_deg = 5.0;
   double min_points_fraction = 0.05;  ///< keyframes with fewer of their points visible leave
   double max_brightness_ratio = 0.7;  ///< keyframes whose exp(a) ratio to the newest is below this leave
-  int num_threads = 1;                ///< Ceres threads
+  int num_threads = 1;                ///< reserved (the BA is single-threaded)
   Status Validate() const;
 };
 
