@@ -5,6 +5,8 @@
 
 #include <gtest/gtest.h>
 
+#include <cstdio>
+
 #include "tandem/dataset/dataset.h"
 #include "tandem/eval/trajectory_metrics.h"
 #include "test_utils.h"
@@ -51,9 +53,10 @@ TEST(voVisualOdometry, TracksSyntheticSequence) {
   EXPECT_EQ(r.stats.resets, 0u);
   EXPECT_GT(r.est.size(), 95u);
   const double ate = Ate(seq, r.est);
-  // Measured 42 mm (seed 1, 120 frames, in-memory rendering); bound about 2x.
-  // Seeds 2 and 3 of tandem_render_sequence still lose tracking (see report).
-  EXPECT_LT(ate, 0.08) << "ATE " << ate;
+  RecordProperty("ate_um", int(ate * 1e6));
+  // Measured 0.94 mm (seed 1, 120 frames, in-memory rendering; 42 mm before
+  // the BA's robust residuals and persistent outliers); bound about 3x.
+  EXPECT_LT(ate, 0.003) << "ATE " << ate;
   // The window messages: each has the newest keyframe last and at most 7 members.
   ASSERT_GT(r.messages.size(), 5u);
   for (const KeyframeMessage& m : r.messages) {
@@ -63,6 +66,33 @@ TEST(voVisualOdometry, TracksSyntheticSequence) {
     EXPECT_EQ(m.image.width(), 640);
   }
   EXPECT_FALSE(r.messages.back().marginalized_ids.empty() && r.messages.size() > 8);
+}
+
+// Seeds that lost tracking before the pose re-expression fix (seed 3: 20
+// resets in 300 frames; seed 4 photometric: 4), 120 frames each.
+TEST(voVisualOdometry, TracksSeveralSeedsWithoutReset) {
+  struct Case {
+    uint64_t seed;
+    bool photometric;
+    double max_ate_m;
+  };
+  // Measured (offline runs are repeatable): seed 3 15.6 mm, seed 4
+  // photometric 1.4 mm; bounds about 2.5x.
+  for (const Case& c : {Case{3, false, 0.04}, Case{4, true, 0.004}}) {
+    const auto seq = testing::RenderTestSequence(c.seed, 120, c.photometric);
+    PhotometricCalibration calib;
+    if (c.photometric)
+      calib = PhotometricCalibration::FromGammaAndCos4(2.2, 0.3, seq.camera.width, seq.camera.height, seq.camera.fx,
+                                                       seq.camera.cx, seq.camera.cy)
+                  .value();
+    const RunOutput r = RunVo(seq, VoOptions{}, false, calib);
+    EXPECT_EQ(r.stats.resets, 0u) << "seed " << c.seed;
+    EXPECT_GT(r.est.size(), 95u) << "seed " << c.seed;
+    const double ate = Ate(seq, r.est);
+    std::printf("seed %d%s: ATE %.4f m, %zu poses, %zu keyframes\n", int(c.seed), c.photometric ? " photometric" : "",
+                ate, r.est.size(), r.stats.keyframes);
+    EXPECT_LT(ate, c.max_ate_m) << "seed " << c.seed;
+  }
 }
 
 TEST(voVisualOdometry, DenseGroundTruthDepthIsAtLeastAsAccurate) {
