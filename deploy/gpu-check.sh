@@ -11,13 +11,12 @@ out=${1:?usage: gpu-check.sh OUT_DIR [BENCH_FRAMES]}
 frames=${2:-60}
 mkdir -p "$out"
 SECONDS=0
-torch_prefix=$(python3 -c "import torch;print(torch.utils.cmake_prefix_path)" 2>/dev/null || true)
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$out/gpu.txt" 2>&1
 cmake -S . -B build-gpu -G Ninja -DCMAKE_BUILD_TYPE=Release -DTANDEM_BUILD_CLIENT=OFF -DTANDEM_BUILD_SERVICE=OFF \
-  -DTANDEM_CUDA=ON -DTANDEM_WERROR=OFF -DCMAKE_CUDA_ARCHITECTURES=90 ${torch_prefix:+-DCMAKE_PREFIX_PATH=$torch_prefix} \
+  -DTANDEM_CUDA=ON -DTANDEM_WERROR=OFF -DCMAKE_CUDA_ARCHITECTURES=90 -DCMAKE_DISABLE_FIND_PACKAGE_Torch=TRUE \
   > "$out/build.log" 2>&1
-cmake --build build-gpu -j "$(nproc)" -k 0 --target tandem_tsdf_cuda tsdf_map_cuda_test cuda_utils_test \
-  tandem_bench_tsdf tsdf_map_test >> "$out/build.log" 2>&1
+cmake --build build-gpu -j "$(nproc)" --target tandem_tsdf_cuda tsdf_map_cuda_test cuda_utils_test \
+  tandem_bench_tsdf tsdf_map_test -- -k 0 >> "$out/build.log" 2>&1
 echo "build done at ${SECONDS}s (rc=$?)" | tee -a "$out/build.log"
 for t in build-gpu/tests/cuda/cuda_utils_test build-gpu/tests/tsdf/tsdf_map_cuda_test build-gpu/tests/tsdf/tsdf_map_test; do
   [ -x "$t" ] && "$t" >> "$out/tests.log" 2>&1

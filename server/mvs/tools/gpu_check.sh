@@ -48,7 +48,11 @@ if [ -f .device/env.sh ]; then
   source .device/env.sh
   cmake_args=$TANDEM_DEVICE_CMAKE_ARGS
 else
-  cmake_args="-DCMAKE_PREFIX_PATH=$(python3 -c 'import torch;print(torch.utils.cmake_prefix_path)')"
+  # PyTorch 2.11's Torch config names protobuf::libprotobuf in its targets,
+  # which check_cxx_source_compiles' scratch project cannot import: give the
+  # two API checks' answers (both hold for 2.11, checked on an H100).
+  cmake_args="-DCMAKE_PREFIX_PATH=$(python3 -c 'import torch;print(torch.utils.cmake_prefix_path)') \
+    -DTANDEM_TORCH_HAS_CUDA_STREAMS=1 -DTANDEM_TORCH_HAS_MEMORY_STATS=1"
 fi
 note "configure + build ($build, $(nproc) jobs)"
 # shellcheck disable=SC2086
