@@ -9,6 +9,7 @@
 
 #include "tandem/common/io.h"
 #include "tandem/common/parallel.h"
+#include "tandem/tsdf/internal/mesh_store.h"
 #include "tandem/tsdf/marching_cubes.h"
 
 namespace tandem::tsdf {
@@ -720,10 +721,12 @@ size_t TsdfMap::UpdateMesh() {
   return dirty.size() + removed.size();
 }
 
-MeshDelta TsdfMap::MeshChangesSince(uint64_t since) const {
+namespace internal {
+
+MeshDelta MeshStoreChangesSince(const MeshStore& store, uint64_t generation, uint64_t since) {
   MeshDelta d;
-  d.generation = generation_;
-  for (const auto& kv : meshes_) {
+  d.generation = generation;
+  for (const auto& kv : store) {
     const BlockMesh& m = kv.second;
     if (m.version == UINT64_MAX || m.version <= since) continue;
     if (since == 0 && m.mesh.empty()) continue;
@@ -733,16 +736,24 @@ MeshDelta TsdfMap::MeshChangesSince(uint64_t since) const {
   return d;
 }
 
-TriangleMesh TsdfMap::ExtractMesh() const {
+TriangleMesh MeshStoreExtract(const MeshStore& store) {
   std::vector<BlockIndex> order;
-  for (const auto& kv : meshes_) {
+  for (const auto& kv : store) {
     if (kv.second.version != UINT64_MAX && !kv.second.mesh.empty()) order.push_back(kv.first);
   }
   std::sort(order.begin(), order.end());
   TriangleMesh out;
-  for (const BlockIndex& b : order) out.Append(meshes_.at(b).mesh);
+  for (const BlockIndex& b : order) out.Append(store.at(b).mesh);
   return out;
 }
+
+}  // namespace internal
+
+MeshDelta TsdfMap::MeshChangesSince(uint64_t since) const {
+  return internal::MeshStoreChangesSince(meshes_, generation_, since);
+}
+
+TriangleMesh TsdfMap::ExtractMesh() const { return internal::MeshStoreExtract(meshes_); }
 
 // ---------------------------------------------------------------- files ----
 

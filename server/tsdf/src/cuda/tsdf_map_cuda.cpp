@@ -11,6 +11,7 @@
 #include <string>
 
 #include "kernels.h"
+#include "tandem/tsdf/internal/mesh_store.h"
 #include "tandem/tsdf/marching_cubes.h"
 
 namespace tandem::tsdf {
@@ -732,28 +733,10 @@ size_t CudaTsdfMap::UpdateMesh() {
 }
 
 MeshDelta CudaTsdfMap::MeshChangesSince(uint64_t since) const {
-  MeshDelta d;
-  d.generation = generation_;
-  for (const auto& kv : meshes_) {
-    const BlockMesh& m = kv.second;
-    if (m.version == UINT64_MAX || m.version <= since) continue;
-    if (since == 0 && m.mesh.empty()) continue;
-    d.blocks.push_back(m);
-  }
-  std::sort(d.blocks.begin(), d.blocks.end(), [](const BlockMesh& x, const BlockMesh& y) { return x.index < y.index; });
-  return d;
+  return internal::MeshStoreChangesSince(meshes_, generation_, since);
 }
 
-TriangleMesh CudaTsdfMap::ExtractMesh() const {
-  std::vector<BlockIndex> order;
-  for (const auto& kv : meshes_) {
-    if (kv.second.version != UINT64_MAX && !kv.second.mesh.empty()) order.push_back(kv.first);
-  }
-  std::sort(order.begin(), order.end());
-  TriangleMesh out;
-  for (const BlockIndex& bi : order) out.Append(meshes_.at(bi).mesh);
-  return out;
-}
+TriangleMesh CudaTsdfMap::ExtractMesh() const { return internal::MeshStoreExtract(meshes_); }
 
 StatusOr<std::unique_ptr<TsdfMap>> CudaTsdfMap::ToCpu() const {
   TANDEM_DEVICE_SCOPE(config_.device);
