@@ -220,7 +220,10 @@ StatusOr<IntegrateStats> TsdfMap::Integrate(const DepthMap& depth, const ImageRg
   std::vector<internal::KeySet> touched_local(size_t(threads), internal::KeySet(blocks_.size() / 2 + 1024));
   ParallelChunks(size_t(H), threads, 8, [&](size_t worker, size_t y0, size_t y1) {
     internal::KeySet& set = touched_local[worker];
-    uint64_t last = UINT64_MAX;
+    // The s-th sample of neighbouring pixels usually falls in the same block
+    // as this pixel's: remember the last key per sample index and skip the
+    // set probe for repeats (the set is the same either way).
+    std::vector<uint64_t> last(size_t(samples), UINT64_MAX);
     for (size_t y = y0; y < y1; ++y) {
       const float* drow = depth.row(int(y));
       for (int x = 0; x < W; ++x) {
@@ -231,9 +234,9 @@ StatusOr<IntegrateStats> TsdfMap::Integrate(const DepthMap& depth, const ImageRg
           const float z = std::max(dmin, d - trunc + 2.0f * trunc * s / float(samples - 1));
           const Vec3f p = t_wc + ray * z;
           const uint64_t key = PackBlock(FloorToInt(p.x() / bs), FloorToInt(p.y() / bs), FloorToInt(p.z() / bs));
-          if (key != last) {
+          if (key != last[size_t(s)]) {
             set.Insert(key);
-            last = key;
+            last[size_t(s)] = key;
           }
         }
       }
@@ -297,49 +300,73 @@ StatusOr<IntegrateStats> TsdfMap::Integrate(const DepthMap& depth, const ImageRg
   stats.blocks_allocated = fresh.size();
 
   // 3. Update every voxel of the band's blocks, blocks handed out in chunks.
-  // (Pointers into the pool are taken after every allocation.)
-  const std::vector<std::pair<BlockIndex, int>>& work = existing;
+  // (Pointers into the pool are taken after every allocation.) The blocks
+  // go in key order (x, then y, then z), not hash order: neighbouring work
+  // items project to nearby pixels, so depth and colour reads stay in cache.
+  // The order changes no voxel: each is updated once, on its own.
+  std::vector<std::pair<uint64_t, int>> work;
+  work.reserve(existing.size());
+  for (const auto& e : existing) work.emplace_back(PackBlock(e.first.x, e.first.y, e.first.z), e.second);
+  std::sort(work.begin(), work.end());
   const Eigen::Matrix3f R_cw = R_wc.transpose();
   const Vec3f t_cw = -(R_cw * t_wc);
   const float max_w = options_.max_weight;
+  // 1 / (w + 1) for the integral weights up to the cap (every weight is one
+  // when max_weight is integral): IEEE division is correctly rounded, so
+  // the table holds exactly what the division gives.
+  std::vector<float> inv_weight(size_t(std::min(max_w, 4096.0f)) + 1);
+  for (size_t k = 0; k < inv_weight.size(); ++k) inv_weight[k] = 1.0f / (float(k) + 1.0f);
   const float* depth_data = depth.data();
   const Rgb8* color_data = color ? color->data() : nullptr;
   std::vector<uint8_t> updated(work.size(), 0);
   ParallelChunks(work.size(), threads, 16, [&](size_t, size_t i0, size_t i1) {
+    // Locals, not captured references: the voxel stores below could alias
+    // captured floats and force a reload of each per voxel.
+    const float l_fx = fx, l_fy = fy, l_cx = cx, l_cy = cy, l_vs = vs, l_bs = bs, l_dmin = dmin, l_dmax = dmax;
+    const float l_trunc = trunc, l_max_w = max_w;
+    const int l_w = W, l_h = H;
+    const Eigen::Matrix3f l_R = R_cw;
+    const Vec3f l_t = t_cw;
+    const Vec3f step = l_R.col(0) * l_vs;
+    const float* const depth_px = depth_data;
+    const Rgb8* const color_px = color_data;
+    const float* const inv_table = inv_weight.data();
+    const unsigned inv_table_size = unsigned(inv_weight.size());
     for (size_t i = i0; i < i1; ++i) {
-      const BlockIndex& b = work[i].first;
+      const BlockIndex b = UnpackBlock(work[i].first);
       Voxel* vox = Slot(work[i].second);
-      const Vec3f origin(b.x * bs + 0.5f * vs, b.y * bs + 0.5f * vs, b.z * bs + 0.5f * vs);
+      const Vec3f origin(b.x * l_bs + 0.5f * l_vs, b.y * l_bs + 0.5f * l_vs, b.z * l_bs + 0.5f * l_vs);
       bool any = false;
       for (int z = 0; z < kBlockSize; ++z) {
         for (int y = 0; y < kBlockSize; ++y) {
-          const Vec3f row_w = origin + Vec3f(0, y * vs, z * vs);
-          Vec3f pc = R_cw * row_w + t_cw;
-          const Vec3f step = R_cw.col(0) * vs;
+          const Vec3f row_w = origin + Vec3f(0, y * l_vs, z * l_vs);
+          Vec3f pc = l_R * row_w + l_t;
+          Voxel* row = vox + VoxelLinearIndex(0, y, z);
           for (int x = 0; x < kBlockSize; ++x, pc += step) {
-            if (pc.z() < dmin) continue;
+            if (pc.z() < l_dmin) continue;
             const float inv_z = 1.0f / pc.z();
-            const int u = PixelIndex(fx * pc.x() * inv_z + cx, W);
+            const int u = PixelIndex(l_fx * pc.x() * inv_z + l_cx, l_w);
             if (u < 0) continue;
-            const int v = PixelIndex(fy * pc.y() * inv_z + cy, H);
+            const int v = PixelIndex(l_fy * pc.y() * inv_z + l_cy, l_h);
             if (v < 0) continue;
-            const size_t pixel = size_t(v) * size_t(W) + size_t(u);
-            const float d = depth_data[pixel];
-            if (!IsValidDepth(d) || d < dmin || d > dmax) continue;
+            const size_t pixel = size_t(v) * size_t(l_w) + size_t(u);
+            const float d = depth_px[pixel];
+            if (!IsValidDepth(d) || d < l_dmin || d > l_dmax) continue;
             const float sdf = d - pc.z();
-            if (sdf < -trunc) continue;
-            const float tsdf = std::min(sdf, trunc);
-            Voxel& vx = vox[VoxelLinearIndex(x, y, z)];
+            if (sdf < -l_trunc) continue;
+            const float tsdf = std::min(sdf, l_trunc);
+            Voxel& vx = row[x];
             const float w = vx.weight;
-            const float inv = 1.0f / (w + 1.0f);
+            const unsigned wi = unsigned(int(w));
+            const float inv = (float(wi) == w && wi < inv_table_size) ? inv_table[wi] : 1.0f / (w + 1.0f);
             vx.sdf = (w * vx.sdf + tsdf) * inv;
-            if (color_data) {
-              const Rgb8 c = color_data[pixel];
+            if (color_px) {
+              const Rgb8 c = color_px[pixel];
               vx.r = uint8_t(RoundNonNegative((w * vx.r + c.r) * inv));
               vx.g = uint8_t(RoundNonNegative((w * vx.g + c.g) * inv));
               vx.b = uint8_t(RoundNonNegative((w * vx.b + c.b) * inv));
             }
-            vx.weight = std::min(w + 1.0f, max_w);
+            vx.weight = std::min(w + 1.0f, l_max_w);
             any = true;
           }
         }
@@ -348,7 +375,7 @@ StatusOr<IntegrateStats> TsdfMap::Integrate(const DepthMap& depth, const ImageRg
     }
   });
   for (size_t i = 0; i < work.size(); ++i) {
-    if (updated[i]) MarkMeshDirty(work[i].first);
+    if (updated[i]) MarkMeshDirty(UnpackBlock(work[i].first));
   }
   return stats;
 }
@@ -522,91 +549,144 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
   for (float& t : tile_start) t = t == kNone ? kNone : std::max(ro.min_depth_m, t - 0.5f * bs);
 
   // Tile by tile: neighbouring rays read the same voxels, which then stay
-  // in the nearest cache.
+  // in the nearest cache. A ray's march is one long chain of dependent
+  // steps (position -> block -> voxels -> sdf -> next position), so a worker
+  // marches kLanes rays of a tile in turn, one step each: their independent
+  // chains overlap in the core. Each ray takes exactly the steps it would
+  // take alone, so the result is the same.
+  struct Ray {
+    int x = 0, y = 0;
+    Vec3f dir;  // world direction per unit of z-depth
+    float len = 1, skip_past = 0, unobserved_step = 0;
+    float t = 0, prev_t = 0, prev_sdf = 0;
+    bool has_prev = false;
+    int guard = 0;
+  };
+  constexpr int kLanes = 4;
   ParallelChunks(size_t(tiles_y), threads, 1, [&](size_t, size_t ty0, size_t ty1) {
     VoxelReader reader(blocks_, superblocks_, pool_.data());
+    const float l_vs = vs, l_inv_vs = inv_vs, l_bs = bs, l_trunc = trunc, l_fy = fy, l_cy = cy;
+    const float max_depth = ro.max_depth_m;
+    const Eigen::Matrix3f l_R = R;
+    const Vec3f l_o = o;
+    const bool want_color = ro.compute_color, want_normals = ro.compute_normals;
+
+    auto start_ray = [&](Ray* r, int x, int y, float t_start) {
+      const Vec3f ray_c(ray_x[size_t(x)], (float(y) - l_cy) / l_fy, 1.0f);
+      r->x = x;
+      r->y = y;
+      r->len = ray_c.norm();
+      r->dir = l_R * ray_c;
+      r->skip_past = 1e-4f / r->len;
+      r->unobserved_step = 0.5f * l_vs / r->len;
+      r->t = t_start;
+      r->prev_t = 0;
+      r->prev_sdf = 0;
+      r->has_prev = false;
+      r->guard = 0;
+    };
+    // One iteration of the march; true when the ray is done (*hit > 0: a
+    // surface at that z-depth).
+    auto step_ray = [&](Ray* r, float* hit) -> bool {
+      if (!(r->t < max_depth && ++r->guard < 100000)) {
+        *hit = 0;
+        return true;
+      }
+      const Vec3f p = l_o + r->dir * r->t;
+      const BlockIndex blk = BlockAt(p, l_bs);
+      const BlockIndex super = SuperblockOf(blk);
+      const bool super_empty = reader.SuperblockEmpty(super);
+      if (super_empty || !reader.BlockAllocated(blk)) {
+        // Jump to where the ray leaves this empty block (or superblock).
+        const int scale = super_empty ? kSuperblockSize : 1;
+        const BlockIndex lo = super_empty ? BlockIndex{super.x * scale, super.y * scale, super.z * scale} : blk;
+        float t_exit = max_depth;
+        for (int a = 0; a < 3; ++a) {
+          if (std::abs(r->dir[a]) < 1e-12f) continue;
+          const float face = (r->dir[a] > 0 ? ((&lo.x)[a] + scale) : (&lo.x)[a]) * l_bs;
+          t_exit = std::min(t_exit, (face - l_o[a]) / r->dir[a]);
+        }
+        r->t = std::max(t_exit, r->t) + r->skip_past;
+        r->has_prev = false;
+        return false;
+      }
+      float sdf;
+      if (!reader.Sample(p * l_inv_vs - Vec3f::Constant(0.5f), &sdf, nullptr)) {
+        r->has_prev = false;
+        r->t += r->unobserved_step;
+        return false;
+      }
+      if (r->has_prev && r->prev_sdf > 0 && sdf <= 0) {
+        *hit = r->prev_t + (r->t - r->prev_t) * r->prev_sdf / (r->prev_sdf - sdf);
+        return true;
+      }
+      r->prev_t = r->t;
+      r->prev_sdf = sdf;
+      r->has_prev = true;
+      // Step by most of the distance to the surface, at least half a voxel.
+      const float step_m = sdf > 0 ? std::max(0.8f * std::min(sdf, l_trunc), 0.5f * l_vs) : 0.5f * l_vs;
+      r->t += step_m / r->len;
+      return false;
+    };
+    auto finish_ray = [&](const Ray& r, float hit) {
+      if (hit <= 0) return;
+      out.depth(r.x, r.y) = hit;
+      const Vec3f p = l_o + r.dir * hit;
+      const Vec3f g = p * l_inv_vs - Vec3f::Constant(0.5f);
+      if (want_color) {
+        float s;
+        Vec3f rgb;
+        if (reader.Sample(g, &s, &rgb)) {
+          out.color(r.x, r.y) = Rgb8{uint8_t(std::lround(std::clamp(rgb.x(), 0.f, 255.f))),
+                                     uint8_t(std::lround(std::clamp(rgb.y(), 0.f, 255.f))),
+                                     uint8_t(std::lround(std::clamp(rgb.z(), 0.f, 255.f)))};
+        }
+      }
+      if (want_normals) {
+        Vec3f n;
+        bool ok = true;
+        for (int a = 0; a < 3 && ok; ++a) {
+          Vec3f e = Vec3f::Zero();
+          e[a] = 0.5f;
+          float sp = 0, sm = 0;
+          ok = reader.Sample(g + e, &sp, nullptr) && reader.Sample(g - e, &sm, nullptr);
+          n[a] = sp - sm;
+        }
+        if (ok && n.norm() > 0) out.normals_world(r.x, r.y) = n.normalized();
+      }
+    };
+
     for (size_t ty = ty0; ty < ty1; ++ty) {
       const float* start_row = tile_start.data() + ty * size_t(tiles_x);
-      const int y_end = std::min(H, int(ty + 1) * kTile);
+      const int y0 = int(ty) * kTile, y_end = std::min(H, int(ty + 1) * kTile);
       for (int tx = 0; tx < tiles_x; ++tx) {
-      const float t_start = start_row[tx];
-      if (t_start == kNone) continue;
-      const int x_end = std::min(W, (tx + 1) * kTile);
-      for (size_t y = ty * kTile; y < size_t(y_end); ++y) {
-      const float ray_y = (float(y) - cy) / fy;
-      for (int x = tx * kTile; x < x_end; ++x) {
-        const Vec3f ray_c(ray_x[size_t(x)], ray_y, 1.0f);
-        const float len = ray_c.norm();
-        const Vec3f dir = R * ray_c;  // world direction per unit of z-depth
-        const float skip_past = 1e-4f / len, unobserved_step = 0.5f * vs / len;
-        float t = t_start;
-        float prev_t = 0, prev_sdf = 0;
-        bool has_prev = false;
-        float hit = 0;
-        int guard = 0;
-        while (t < ro.max_depth_m && ++guard < 100000) {
-          const Vec3f p = o + dir * t;
-          const BlockIndex b = BlockAt(p, bs);
-          const BlockIndex super = SuperblockOf(b);
-          const bool super_empty = reader.SuperblockEmpty(super);
-          if (super_empty || !reader.BlockAllocated(b)) {
-            // Jump to where the ray leaves this empty block (or superblock).
-            const int scale = super_empty ? kSuperblockSize : 1;
-            const BlockIndex lo = super_empty ? BlockIndex{super.x * scale, super.y * scale, super.z * scale} : b;
-            float t_exit = ro.max_depth_m;
-            for (int a = 0; a < 3; ++a) {
-              if (std::abs(dir[a]) < 1e-12f) continue;
-              const float face = (dir[a] > 0 ? ((&lo.x)[a] + scale) : (&lo.x)[a]) * bs;
-              t_exit = std::min(t_exit, (face - o[a]) / dir[a]);
+        const float t_start = start_row[tx];
+        if (t_start == kNone) continue;
+        const int x0 = tx * kTile, x_end = std::min(W, (tx + 1) * kTile);
+        const int tile_w = x_end - x0, count = tile_w * (y_end - y0);
+        Ray lanes[kLanes];
+        int lane_live[kLanes];
+        int next = 0, live = 0;
+        for (; live < kLanes && next < count; ++live, ++next) {
+          start_ray(&lanes[live], x0 + next % tile_w, y0 + next / tile_w, t_start);
+          lane_live[live] = 1;
+        }
+        for (int l = live; l < kLanes; ++l) lane_live[l] = 0;
+        while (live > 0) {
+          for (int l = 0; l < kLanes; ++l) {
+            if (!lane_live[l]) continue;
+            float hit;
+            if (!step_ray(&lanes[l], &hit)) continue;
+            finish_ray(lanes[l], hit);
+            if (next < count) {
+              start_ray(&lanes[l], x0 + next % tile_w, y0 + next / tile_w, t_start);
+              ++next;
+            } else {
+              lane_live[l] = 0;
+              --live;
             }
-            t = std::max(t_exit, t) + skip_past;
-            has_prev = false;
-            continue;
-          }
-          float sdf;
-          if (!reader.Sample(p * inv_vs - Vec3f::Constant(0.5f), &sdf, nullptr)) {
-            has_prev = false;
-            t += unobserved_step;
-            continue;
-          }
-          if (has_prev && prev_sdf > 0 && sdf <= 0) {
-            hit = prev_t + (t - prev_t) * prev_sdf / (prev_sdf - sdf);
-            break;
-          }
-          prev_t = t;
-          prev_sdf = sdf;
-          has_prev = true;
-          // Step by most of the distance to the surface, at least half a voxel.
-          const float step_m = sdf > 0 ? std::max(0.8f * std::min(sdf, trunc), 0.5f * vs) : 0.5f * vs;
-          t += step_m / len;
-        }
-        if (hit <= 0) continue;
-        out.depth(x, int(y)) = hit;
-        const Vec3f p = o + dir * hit;
-        const Vec3f g = p * inv_vs - Vec3f::Constant(0.5f);
-        if (ro.compute_color) {
-          float s;
-          Vec3f rgb;
-          if (reader.Sample(g, &s, &rgb)) {
-            out.color(x, int(y)) = Rgb8{uint8_t(std::lround(std::clamp(rgb.x(), 0.f, 255.f))),
-                                        uint8_t(std::lround(std::clamp(rgb.y(), 0.f, 255.f))),
-                                        uint8_t(std::lround(std::clamp(rgb.z(), 0.f, 255.f)))};
           }
         }
-        if (ro.compute_normals) {
-          Vec3f n;
-          bool ok = true;
-          for (int a = 0; a < 3 && ok; ++a) {
-            Vec3f e = Vec3f::Zero();
-            e[a] = 0.5f;
-            float sp = 0, sm = 0;
-            ok = reader.Sample(g + e, &sp, nullptr) && reader.Sample(g - e, &sm, nullptr);
-            n[a] = sp - sm;
-          }
-          if (ok && n.norm() > 0) out.normals_world(x, int(y)) = n.normalized();
-        }
-      }
-      }
       }
     }
   });
