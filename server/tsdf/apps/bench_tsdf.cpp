@@ -254,9 +254,22 @@ class Runner {
   RunResult result;
 };
 
-// One of our maps (TsdfMap or CudaTsdfMap: the same methods). Each call
-// returns when its work is done (the CUDA map synchronises its stream before
-// returning host results), so wall-clock times are right.
+// Waits for work a call left queued: nothing for the CPU map; the CUDA map's
+// Integrate returns with its voxel update queued on the map's stream, which
+// is drained here so that the integrate time includes it.
+template <typename Map>
+void WaitForQueuedWork(const Map&) {}
+#if defined(TANDEM_BENCH_HAVE_CUDA)
+template <>
+void WaitForQueuedWork<CudaTsdfMap>(const CudaTsdfMap& map) {
+  cudaStreamSynchronize(map.stream());
+}
+#endif
+
+// One of our maps (TsdfMap or CudaTsdfMap: the same methods). Each timed
+// stage ends when its work is done (Raycast and UpdateMesh return host
+// results; Integrate is followed by WaitForQueuedWork), so wall-clock
+// times are right.
 template <typename Map>
 class OursRunner : public Runner {
  public:
@@ -270,6 +283,7 @@ class OursRunner : public Runner {
     RunResult* r = &result;
     auto t0 = Clock::now();
     auto stats = map_->Integrate(seq_.depth[i], &seq_.color[i], seq_.camera, seq_.poses[i]);
+    WaitForQueuedWork(*map_);
     const double integrate_ms = MsSince(t0);
     if (!stats.ok()) {
       std::fprintf(stderr, "%s: Integrate failed: %s\n", r->name.c_str(), stats.status().ToString().c_str());
@@ -559,6 +573,9 @@ void PrintTable(const std::vector<const RunResult*>& runs, const Settings& s) {
   for (const RunResult* r : runs) {
     if (r->has_mesh) PrintRow("incremental mesh", *r, &RunResult::mesh_ms);
   }
+  std::printf("  (integrate: one frame fused, CUDA stream drained; ray-cast: depth + colour at the frame's pose, on the\n"
+              "   host; incremental mesh: UpdateMesh after that frame = marching cubes of the blocks it changed, one\n"
+              "   keyframe's worth, into the per-block host meshes that MeshChangesSince serves)\n");
 
   std::printf("\nblocks and memory (after %d frames)\n", s.frames);
   std::printf("  %-10s %10s %14s %14s %12s %14s %14s\n", "map", "blocks", "touched/frame", "blocks/s integ",

@@ -54,9 +54,10 @@ __global__ void CollectKernel(CollectParams p) {
   }
 }
 
-__global__ void ResetKernel(GpuVoxel* pool, const int32_t* slots, int n) {
+__global__ void ResetKernel(GpuVoxel* pool, uint8_t* slot_dirty, const int32_t* slots, int n) {
   const int i = blockIdx.x;
   if (i >= n) return;
+  if (threadIdx.x == 0) slot_dirty[slots[i]] = 0;
   GpuVoxel* v = pool + size_t(slots[i]) * kBlockVoxels;
   for (int k = threadIdx.x; k < kBlockVoxels; k += blockDim.x) v[k] = GpuVoxel{0.0f, 0.0f, 0, 0, 0, 0};
 }
@@ -114,7 +115,12 @@ __global__ void __launch_bounds__(kBlockVoxels) IntegrateKernel(IntegrateParams 
   }
   // Every thread reaches this barrier (no early return above).
   const int any = __syncthreads_or(changed);
-  if (x == 0 && y == 0 && z == 0) p.updated[item] = any ? 1 : 0;
+  const int tid = x + kBlockSide * (y + kBlockSide * z);
+  if (any && tid < 8) {
+    // Many blocks may store 1 into one flag: the same value, so no race.
+    const int32_t s = FindSlot(p.table, PackBlock(bx - (tid & 1), by - ((tid >> 1) & 1), bz - ((tid >> 2) & 1)));
+    if (s >= 0) p.slot_dirty[s] = 1;
+  }
 }
 
 }  // namespace
@@ -126,9 +132,9 @@ cudaError_t CollectBlocks(const CollectParams& p, cudaStream_t stream) {
   return cudaGetLastError();
 }
 
-cudaError_t ResetBlocks(GpuVoxel* pool, const int32_t* slots, int n, cudaStream_t stream) {
+cudaError_t ResetBlocks(GpuVoxel* pool, uint8_t* slot_dirty, const int32_t* slots, int n, cudaStream_t stream) {
   if (n <= 0) return cudaSuccess;
-  ResetKernel<<<n, 128, 0, stream>>>(pool, slots, n);
+  ResetKernel<<<n, 128, 0, stream>>>(pool, slot_dirty, slots, n);
   return cudaGetLastError();
 }
 

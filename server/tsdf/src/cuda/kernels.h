@@ -78,12 +78,16 @@ struct CollectParams {
 /// One thread per pixel: every block its truncation band passes through.
 cudaError_t CollectBlocks(const CollectParams& p, cudaStream_t stream);
 
-/// Zeroes the voxels of freshly allocated slots.
-cudaError_t ResetBlocks(GpuVoxel* pool, const int32_t* slots, int n, cudaStream_t stream);
+/// Zeroes the voxels and the mesh-dirty flag of freshly allocated slots.
+cudaError_t ResetBlocks(GpuVoxel* pool, uint8_t* slot_dirty, const int32_t* slots, int n, cudaStream_t stream);
 
 struct IntegrateParams {
   GpuVoxel* pool = nullptr;
-  uint8_t* updated = nullptr;        // per work item: 1 when a voxel changed, else 0
+  /// Per pool slot: set to 1 for the block b - d (d in {0, 1}^3, when
+  /// allocated) of every block b in which a voxel changed: the blocks whose
+  /// meshes read b's voxels (TsdfMap::MarkMeshDirty).
+  uint8_t* slot_dirty = nullptr;
+  HashTableView table{};
   const int32_t* work = nullptr;     // per work item: slot, block x, y, z
   int num_work = 0;
   const float* depth = nullptr;
@@ -97,7 +101,25 @@ cudaError_t IntegrateBlocks(const IntegrateParams& p, cudaStream_t stream);
 
 // ---- ray-casting (raycast.cu) ----
 
+/// Ray start depths per kTileSide x kTileSide tile of pixels, as TsdfMap::Raycast
+/// finds them: for every allocated block, the nearest camera z of its
+/// corners goes (atomically, as float bits clamped at 0) into every tile its
+/// projection may cover. The host clears tiles to kNoTile bytes first.
+constexpr int kTileSide = 4;
+constexpr int kNoTileByte = 0x7f;  // memset byte: 0x7f7f7f7f = 3.4e38f, "no block"
+struct TileStartParams {
+  const uint64_t* keys = nullptr;  // per pool slot: packed block key, or kEmptyKey for a free slot
+  int num_keys = 0;
+  PinholeF camera{};
+  RigidF T_cam_world{};  // rotation R_cw and the camera centre in world coordinates as t (not t_cw)
+  float block_size = 0, min_depth = 0, max_depth = 0;
+  int* tiles = nullptr;  // tiles_x * tiles_y float bits
+  int tiles_x = 0, tiles_y = 0;
+};
+cudaError_t TileStarts(const TileStartParams& p, cudaStream_t stream);
+
 struct RaycastParams {
+  const int* tiles = nullptr;  // from TileStarts (tiles_x = ceil(width / kTileSide))
   HashTableView table{};
   const GpuVoxel* pool = nullptr;
   PinholeF camera{};

@@ -63,6 +63,58 @@ __device__ int BlockCoord(float p, float bs) {
 
 __device__ uint8_t ToByte(float v) { return uint8_t(RoundHalfAway(StdClamp(v, 0.f, 255.f))); }
 
+// TsdfMap::Raycast's tile pass, one thread per pool slot.
+__global__ void TileStartKernel(TileStartParams p) {
+  const int i = blockIdx.x * blockDim.x + threadIdx.x;
+  if (i >= p.num_keys) return;
+  const uint64_t key = p.keys[i];
+  if (key == kEmptyKey) return;
+  constexpr uint64_t kMask = (uint64_t(1) << 21) - 1;
+  const int bx = int(int64_t((key >> 42) & kMask) - kPackOffset);
+  const int by = int(int64_t((key >> 21) & kMask) - kPackOffset);
+  const int bz = int(int64_t(key & kMask) - kPackOffset);
+  const float* R = p.T_cam_world.R;  // R_cw, row-major
+  const float* o = p.T_cam_world.t;  // camera centre (world)
+  const float bs = p.block_size;
+  const Float3 c0 = MatVec(R, float(bx) * bs - o[0], float(by) * bs - o[1], float(bz) * bs - o[2]);
+  const float inf = __int_as_float(0x7f800000);
+  float z_min = inf, z_max = -inf, u_min = inf, u_max = -inf, v_min = inf, v_max = -inf;
+  for (int k = 0; k < 8; ++k) {
+    const float ax = float(k & 1) * bs, ay = float((k >> 1) & 1) * bs, az = float((k >> 2) & 1) * bs;
+    // corner0 + col(0) * ax + col(1) * ay + col(2) * az, summed left to right.
+    const float pcx = ((c0.x + R[0] * ax) + R[1] * ay) + R[2] * az;
+    const float pcy = ((c0.y + R[3] * ax) + R[4] * ay) + R[5] * az;
+    const float pcz = ((c0.z + R[6] * ax) + R[7] * ay) + R[8] * az;
+    z_min = StdMin(z_min, pcz);
+    z_max = StdMax(z_max, pcz);
+    if (pcz > 1e-4f) {
+      const float u = p.camera.fx * pcx / pcz + p.camera.cx, v = p.camera.fy * pcy / pcz + p.camera.cy;
+      u_min = StdMin(u_min, u);
+      u_max = StdMax(u_max, u);
+      v_min = StdMin(v_min, v);
+      v_max = StdMax(v_max, v);
+    }
+  }
+  if (z_max < p.min_depth || z_min >= p.max_depth) return;  // never reached by the march
+  const int W = p.camera.width, H = p.camera.height;
+  int tx0 = 0, tx1 = p.tiles_x - 1, ty0 = 0, ty1 = p.tiles_y - 1;
+  if (z_min > 1e-3f) {  // wholly in front: the corners' bounding box holds its projection
+    if (u_max < -1.0f || v_max < -1.0f || u_min > float(W) || v_min > float(H)) return;
+    // Clamped before the int conversion (the bounds are clamped to the image below anyway).
+    const float big = 1e7f;
+    tx0 = max(0, int(floorf(StdClamp(u_min, -big, big))) - 1) / kTileSide;
+    tx1 = min(W - 1, int(ceilf(StdClamp(u_max, -big, big))) + 1) / kTileSide;
+    ty0 = max(0, int(floorf(StdClamp(v_min, -big, big))) - 1) / kTileSide;
+    ty1 = min(H - 1, int(ceilf(StdClamp(v_max, -big, big))) + 1) / kTileSide;
+  }
+  // Non-negative floats order like their bits as ints; the ray start is
+  // max(min_depth, z - bs / 2) > 0, so clamping z at 0 changes no start.
+  const int bits = __float_as_int(StdMax(z_min, 0.0f));
+  for (int ty = ty0; ty <= ty1; ++ty) {
+    for (int tx = tx0; tx <= tx1; ++tx) atomicMin(&p.tiles[ty * p.tiles_x + tx], bits);
+  }
+}
+
 __global__ void __launch_bounds__(128) RaycastKernel(RaycastParams p) {
   const int x = blockIdx.x * blockDim.x + threadIdx.x;
   const int y = blockIdx.y * blockDim.y + threadIdx.y;
@@ -76,7 +128,12 @@ __global__ void __launch_bounds__(128) RaycastKernel(RaycastParams p) {
   const Float3 dir3 = MatVec(p.T_world_cam.R, rcx, rcy, 1.0f);  // world direction per unit of z-depth
   const float dir[3] = {dir3.x, dir3.y, dir3.z};
 
-  float t = p.min_depth;
+  // The CPU's ray start: half a block before the nearest block of this
+  // pixel's tile, or no march at all where no block covers the tile.
+  const float tile_z = __int_as_float(p.tiles[(y / kTileSide) * ((p.camera.width + kTileSide - 1) / kTileSide) +
+                                              x / kTileSide]);
+  const bool no_block = !(tile_z < 1e38f);
+  float t = no_block ? p.max_depth : StdMax(p.min_depth, tile_z - 0.5f * bs);
   float prev_t = 0, prev_sdf = 0;
   bool has_prev = false;
   float hit = 0;
@@ -163,6 +220,12 @@ __global__ void __launch_bounds__(128) RaycastKernel(RaycastParams p) {
 }
 
 }  // namespace
+
+cudaError_t TileStarts(const TileStartParams& p, cudaStream_t stream) {
+  if (p.num_keys <= 0) return cudaSuccess;
+  TileStartKernel<<<(p.num_keys + 127) / 128, 128, 0, stream>>>(p);
+  return cudaGetLastError();
+}
 
 cudaError_t Raycast(const RaycastParams& p, cudaStream_t stream) {
   const dim3 threads(16, 8);

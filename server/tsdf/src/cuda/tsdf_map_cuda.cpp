@@ -11,6 +11,7 @@
 #include <string>
 
 #include "kernels.h"
+#include "tandem/common/parallel.h"
 #include "tandem/tsdf/internal/mesh_store.h"
 #include "tandem/tsdf/marching_cubes.h"
 
@@ -112,6 +113,42 @@ Status Download(const T* device, size_t n, T* host, cudaStream_t stream) {
   return Sync(stream);
 }
 
+// Page-locked host memory for device-to-host copies (faster DMA, and
+// cudaMemcpyAsync into it is truly asynchronous); grows, never shrinks.
+class PinnedBuffer {
+ public:
+  PinnedBuffer() = default;
+  PinnedBuffer(const PinnedBuffer&) = delete;
+  PinnedBuffer& operator=(const PinnedBuffer&) = delete;
+  ~PinnedBuffer() {
+    if (ptr_) cudaFreeHost(ptr_);
+  }
+  /// At least `bytes` bytes; the old contents are dropped. Growing drains
+  /// the stream first (a queued copy may still target the old memory).
+  Status Reserve(size_t bytes, cudaStream_t stream) {
+    if (bytes <= bytes_) return Status::Ok();
+    const size_t want = std::max(bytes, bytes_ * 3 / 2);
+    TANDEM_RETURN_IF_ERROR(CheckCuda(cudaStreamSynchronize(stream), "cudaStreamSynchronize"));
+    if (ptr_) cudaFreeHost(ptr_);
+    ptr_ = nullptr;
+    bytes_ = 0;
+    TANDEM_RETURN_IF_ERROR(CheckCuda(cudaMallocHost(&ptr_, want), "cudaMallocHost"));
+    bytes_ = want;
+    return Status::Ok();
+  }
+  template <typename T>
+  T* as(size_t byte_offset = 0) const {
+    return reinterpret_cast<T*>(static_cast<char*>(ptr_) + byte_offset);
+  }
+
+ private:
+  void* ptr_ = nullptr;
+  size_t bytes_ = 0;
+};
+
+// Rounds a byte offset up so the next array in a staging buffer is aligned.
+size_t Align16(size_t bytes) { return (bytes + 15) & ~size_t(15); }
+
 Status CheckDevicePointer(const void* p, int device, const char* what) {
   cudaPointerAttributes attr{};
   const cudaError_t err = cudaPointerGetAttributes(&attr, p);
@@ -144,11 +181,14 @@ struct CudaTsdfMap::Buffers {
   DeviceBuffer<uint64_t> keys;
   DeviceBuffer<int32_t> ints;  // slots, work items or block lists
   DeviceBuffer<int32_t> slots;
-  DeviceBuffer<uint8_t> updated;
+  DeviceBuffer<uint8_t> slot_dirty;  // per pool slot (capacity_blocks): mesh dirty, set by the integrate kernel
 
   DeviceBuffer<float> ray_depth;
   DeviceBuffer<Rgb8> ray_color;
   DeviceBuffer<float> ray_normals;
+  DeviceBuffer<uint64_t> slot_keys;  // copy of CudaTsdfMap::slot_keys_
+  DeviceBuffer<int> tiles;           // ray-cast tile starts
+  PinnedBuffer staging;              // device-to-host results
 
   DeviceBuffer<float> mesh_vertices;
   DeviceBuffer<uint8_t> mesh_colors;
@@ -161,8 +201,8 @@ struct CudaTsdfMap::Buffers {
   size_t Bytes() const {
     return pool.bytes() + hash_keys.bytes() + hash_values.bytes() + set_keys.bytes() + set_list.bytes() +
            counters.bytes() + depth.bytes() + color.bytes() + keys.bytes() + ints.bytes() + slots.bytes() +
-           updated.bytes() + ray_depth.bytes() + ray_color.bytes() + ray_normals.bytes() + mesh_vertices.bytes() +
-           mesh_colors.bytes() + mesh_triangles.bytes() + mesh_records.bytes();
+           slot_dirty.bytes() + ray_depth.bytes() + ray_color.bytes() + ray_normals.bytes() + mesh_vertices.bytes() +
+           mesh_colors.bytes() + mesh_triangles.bytes() + mesh_records.bytes() + slot_keys.bytes() + tiles.bytes();
   }
 };
 
@@ -231,6 +271,8 @@ Status CudaTsdfMap::Init() {
   Buffers& b = *buffers_;
   b.capacity_blocks = config_.initial_block_capacity;
   TANDEM_ASSIGN_OR_RETURN(b.pool, DeviceBuffer<Voxel>::Allocate(size_t(b.capacity_blocks) * kVoxelsPerBlock));
+  TANDEM_ASSIGN_OR_RETURN(b.slot_dirty, DeviceBuffer<uint8_t>::Allocate(size_t(b.capacity_blocks)));
+  TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(b.slot_dirty.get(), 0, b.slot_dirty.bytes(), stream_));
   b.hash_capacity = config_.hash_capacity;
   TANDEM_ASSIGN_OR_RETURN(b.hash_keys, DeviceBuffer<uint64_t>::Allocate(size_t(b.hash_capacity)));
   TANDEM_ASSIGN_OR_RETURN(b.hash_values, DeviceBuffer<int32_t>::Allocate(size_t(b.hash_capacity)));
@@ -269,13 +311,27 @@ std::vector<BlockIndex> CudaTsdfMap::BlockIndices() const {
   return out;
 }
 
-int CudaTsdfMap::AllocateSlot() {
+int CudaTsdfMap::AllocateSlot(uint64_t key) {
+  int slot;
   if (!free_slots_.empty()) {
-    const int slot = free_slots_.back();
+    slot = free_slots_.back();
     free_slots_.pop_back();
-    return slot;
+  } else {
+    slot = slots_used_++;
+    slot_keys_.resize(size_t(slots_used_), ci::kEmptyKey);
+    slot_mesh_dirty_.resize(size_t(slots_used_), 0);
   }
-  return slots_used_++;
+  slot_keys_[size_t(slot)] = key;
+  slot_mesh_dirty_[size_t(slot)] = 0;  // as the CPU's AllocateBlock: clean until integrated
+  slot_keys_stale_ = true;
+  return slot;
+}
+
+Status CudaTsdfMap::UploadSlotKeys() {
+  if (!slot_keys_stale_) return Status::Ok();
+  TANDEM_RETURN_IF_ERROR(Upload(&buffers_->slot_keys, slot_keys_, stream_));
+  slot_keys_stale_ = false;
+  return Status::Ok();
 }
 
 void CudaTsdfMap::MarkMeshDirty(const BlockIndex& b) {
@@ -284,7 +340,7 @@ void CudaTsdfMap::MarkMeshDirty(const BlockIndex& b) {
     for (int dy = 0; dy < 2; ++dy) {
       for (int dx = 0; dx < 2; ++dx) {
         auto it = blocks_.find(PackBlock({b.x - dx, b.y - dy, b.z - dz}));
-        if (it != blocks_.end()) it->second.mesh_dirty = true;
+        if (it != blocks_.end()) slot_mesh_dirty_[size_t(it->second.slot)] = 1;
       }
     }
   }
@@ -294,6 +350,9 @@ void CudaTsdfMap::RemoveBlock(uint64_t key) {
   auto it = blocks_.find(key);
   if (it == blocks_.end()) return;
   free_slots_.push_back(it->second.slot);
+  slot_keys_[size_t(it->second.slot)] = ci::kEmptyKey;
+  slot_mesh_dirty_[size_t(it->second.slot)] = 0;
+  slot_keys_stale_ = true;
   blocks_.erase(it);
   const BlockIndex index = UnpackBlock(key);
   auto m = meshes_.find(index);
@@ -307,11 +366,18 @@ Status CudaTsdfMap::EnsurePoolCapacity(int slots) {
   int capacity = std::max(slots, b.capacity_blocks * 2);
   if (config_.max_block_capacity > 0) capacity = std::min(capacity, config_.max_block_capacity);
   TANDEM_ASSIGN_OR_RETURN(DeviceBuffer<Voxel> pool, DeviceBuffer<Voxel>::Allocate(size_t(capacity) * kVoxelsPerBlock));
-  TANDEM_CUDA_RETURN_IF_ERROR(cudaMemcpyAsync(pool.get(), b.pool.get(),
-                                              size_t(slots_used_) * kVoxelsPerBlock * sizeof(Voxel),
-                                              cudaMemcpyDeviceToDevice, stream_));
+  TANDEM_ASSIGN_OR_RETURN(DeviceBuffer<uint8_t> dirty, DeviceBuffer<uint8_t>::Allocate(size_t(capacity)));
+  TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(dirty.get(), 0, dirty.bytes(), stream_));
+  if (slots_used_ > 0) {
+    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemcpyAsync(pool.get(), b.pool.get(),
+                                                size_t(slots_used_) * kVoxelsPerBlock * sizeof(Voxel),
+                                                cudaMemcpyDeviceToDevice, stream_));
+    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemcpyAsync(dirty.get(), b.slot_dirty.get(), size_t(slots_used_),
+                                                cudaMemcpyDeviceToDevice, stream_));
+  }
   TANDEM_RETURN_IF_ERROR(Sync(stream_));  // the old pool is freed next
   b.pool = std::move(pool);
+  b.slot_dirty = std::move(dirty);
   b.capacity_blocks = capacity;
   return Status::Ok();
 }
@@ -428,21 +494,36 @@ StatusOr<IntegrateStats> CudaTsdfMap::Integrate(const float* depth_device, const
   TANDEM_DEVICE_SCOPE(config_.device);
   TANDEM_RETURN_IF_ERROR(CheckDevicePointer(depth_device, config_.device, "depth_device"));
   if (color_device) TANDEM_RETURN_IF_ERROR(CheckDevicePointer(color_device, config_.device, "color_device"));
-  return IntegrateOnDevice(depth_device, reinterpret_cast<const uint8_t*>(color_device), camera, T_world_cam);
+  TANDEM_ASSIGN_OR_RETURN(IntegrateStats stats, IntegrateOnDevice(depth_device, reinterpret_cast<const uint8_t*>(color_device),
+                                                                  camera, T_world_cam));
+  // The caller's buffers may be reused once this returns.
+  TANDEM_RETURN_IF_ERROR(Sync(stream_));
+  return stats;
 }
 
 StatusOr<IntegrateStats> CudaTsdfMap::IntegrateOnDevice(const float* depth, const uint8_t* color,
                                                         const PinholeCamera& camera, const SE3& T_world_cam) {
   Buffers& b = *buffers_;
-  // 1. Blocks in the truncation band (deduplicated on the device), sorted
-  // so slots are assigned deterministically.
+  // 1. Blocks in the truncation band (deduplicated on the device, listed
+  // in no fixed order). Existing ones become work items (slot, x, y, z)
+  // right away; new ones are sorted so slots are assigned deterministically.
   std::vector<uint64_t> touched;
   TANDEM_RETURN_IF_ERROR(CollectTouched(depth, camera, T_world_cam, &touched));
-  std::sort(touched.begin(), touched.end());
   IntegrateStats stats;
   stats.blocks_touched = touched.size();
-  std::vector<uint64_t> fresh, existing;
-  for (uint64_t k : touched) (blocks_.count(k) ? existing : fresh).push_back(k);
+  std::vector<uint64_t> fresh;
+  std::vector<int32_t> work;
+  work.reserve(4 * touched.size());
+  for (uint64_t k : touched) {
+    auto it = blocks_.find(k);
+    if (it == blocks_.end()) {
+      fresh.push_back(k);
+      continue;
+    }
+    const BlockIndex bi = UnpackBlock(k);
+    work.insert(work.end(), {it->second.slot, bi.x, bi.y, bi.z});
+  }
+  std::sort(fresh.begin(), fresh.end());
 
   // 2. The memory budget, as TsdfMap::Integrate; ties in distance go to the
   // lower block index (the CPU map leaves them to hash order).
@@ -458,6 +539,7 @@ StatusOr<IntegrateStats> CudaTsdfMap::IntegrateOnDevice(const float* depth, cons
   if (options_.max_blocks > 0 && blocks_.size() + fresh.size() > size_t(options_.max_blocks)) {
     size_t need = blocks_.size() + fresh.size() - size_t(options_.max_blocks);
     if (options_.budget_policy == BudgetPolicy::kEvictFarthest) {
+      std::sort(touched.begin(), touched.end());  // for the look-ups below
       std::vector<std::pair<float, uint64_t>> candidates;
       for (const auto& kv : blocks_) {
         if (!std::binary_search(touched.begin(), touched.end(), kv.first)) candidates.emplace_back(dist2(kv.first), kv.first);
@@ -511,16 +593,16 @@ StatusOr<IntegrateStats> CudaTsdfMap::IntegrateOnDevice(const float* depth, cons
   std::vector<int32_t> fresh_slots;
   fresh_slots.reserve(fresh.size());
   for (uint64_t k : fresh) {
-    const int slot = AllocateSlot();
-    blocks_[k] = BlockInfo{slot, false};
+    const int slot = AllocateSlot(k);
+    blocks_[k] = BlockInfo{slot};
     fresh_slots.push_back(slot);
   }
   stats.blocks_allocated = fresh.size();
   stats.blocks_evicted = evict.size();
   stats.blocks_refused = refused;
   TANDEM_RETURN_IF_ERROR(Upload(&b.slots, fresh_slots, stream_));
-  TANDEM_CUDA_RETURN_IF_ERROR(ci::ResetBlocks(reinterpret_cast<ci::GpuVoxel*>(b.pool.get()), b.slots.get(),
-                                              int(fresh_slots.size()), stream_));
+  TANDEM_CUDA_RETURN_IF_ERROR(ci::ResetBlocks(reinterpret_cast<ci::GpuVoxel*>(b.pool.get()), b.slot_dirty.get(),
+                                              b.slots.get(), int(fresh_slots.size()), stream_));
   if (rebuild) {
     TANDEM_RETURN_IF_ERROR(RebuildHashTable(hash_capacity));
   } else {
@@ -537,27 +619,26 @@ StatusOr<IntegrateStats> CudaTsdfMap::IntegrateOnDevice(const float* depth, cons
     }
   }
 
-  // 5. Update every voxel of the band's blocks.
-  std::vector<uint64_t> work_keys = existing;
-  work_keys.insert(work_keys.end(), fresh.begin(), fresh.end());
-  if (work_keys.empty()) return stats;
-  std::vector<int32_t> work;
-  work.reserve(4 * work_keys.size());
-  for (uint64_t k : work_keys) {
-    const BlockIndex bi = UnpackBlock(k);
-    work.insert(work.end(), {blocks_.at(k).slot, bi.x, bi.y, bi.z});
+  // 5. Update every voxel of the band's blocks. The kernel marks the mesh
+  // dirtiness on the device (merged in at UpdateMesh), so nothing is read
+  // back: Integrate returns with the update queued on the stream.
+  for (size_t i = 0; i < fresh.size(); ++i) {
+    const BlockIndex bi = UnpackBlock(fresh[i]);
+    work.insert(work.end(), {fresh_slots[i], bi.x, bi.y, bi.z});
   }
+  const size_t num_work = work.size() / 4;
+  if (num_work == 0) return stats;
   TANDEM_RETURN_IF_ERROR(Upload(&b.ints, work, stream_));
-  TANDEM_RETURN_IF_ERROR(Reserve(&b.updated, work_keys.size(), stream_));
   const Eigen::Matrix3f R_wc = T_world_cam.rotation().cast<float>();
   const Vec3f t_wc = T_world_cam.translation().cast<float>();
   const Eigen::Matrix3f R_cw = R_wc.transpose();
   const Vec3f t_cw = -(R_cw * t_wc);
   ci::IntegrateParams p;
   p.pool = reinterpret_cast<ci::GpuVoxel*>(b.pool.get());
-  p.updated = b.updated.get();
+  p.slot_dirty = b.slot_dirty.get();
+  p.table = b.Table();
   p.work = b.ints.get();
-  p.num_work = int(work_keys.size());
+  p.num_work = int(num_work);
   p.depth = depth;
   p.color = color;
   p.camera = ToPinhole(camera);
@@ -569,11 +650,6 @@ StatusOr<IntegrateStats> CudaTsdfMap::IntegrateOnDevice(const float* depth, cons
   p.max_depth = options_.max_depth_m;
   p.max_weight = options_.max_weight;
   TANDEM_CUDA_RETURN_IF_ERROR(ci::IntegrateBlocks(p, stream_));
-  std::vector<uint8_t> updated(work_keys.size(), 0);
-  TANDEM_RETURN_IF_ERROR(Download(b.updated.get(), updated.size(), updated.data(), stream_));
-  for (size_t i = 0; i < work_keys.size(); ++i) {
-    if (updated[i]) MarkMeshDirty(UnpackBlock(work_keys[i]));
-  }
   return stats;
 }
 
@@ -586,8 +662,33 @@ Status CudaTsdfMap::Raycast(const PinholeCamera& camera, const SE3& T_world_cam,
   }
   if (!out.depth) return InvalidArgument("ray-cast output depth is null");
   TANDEM_DEVICE_SCOPE(config_.device);
-  const Buffers& b = *buffers_;
+  Buffers& b = *buffers_;
+  // The tile pass of TsdfMap::Raycast: where each tile's rays can first
+  // meet a block (the march starts there; the result is that of a march
+  // from min_depth_m, as on the CPU).
+  const int tiles_x = (camera.width + ci::kTileSide - 1) / ci::kTileSide;
+  const int tiles_y = (camera.height + ci::kTileSide - 1) / ci::kTileSide;
+  TANDEM_RETURN_IF_ERROR(Reserve(&b.tiles, size_t(tiles_x) * size_t(tiles_y), stream_));
+  TANDEM_CUDA_RETURN_IF_ERROR(
+      cudaMemsetAsync(b.tiles.get(), ci::kNoTileByte, size_t(tiles_x) * size_t(tiles_y) * sizeof(int), stream_));
+  TANDEM_RETURN_IF_ERROR(UploadSlotKeys());
+  if (!blocks_.empty()) {
+    const Eigen::Matrix3f R_cw = T_world_cam.rotation().cast<float>().transpose();
+    ci::TileStartParams tp;
+    tp.keys = b.slot_keys.get();
+    tp.num_keys = slots_used_;
+    tp.camera = ToPinhole(camera);
+    tp.T_cam_world = ToRigid(R_cw, T_world_cam.translation().cast<float>());
+    tp.block_size = options_.block_size_m();
+    tp.min_depth = ro.min_depth_m;
+    tp.max_depth = ro.max_depth_m;
+    tp.tiles = b.tiles.get();
+    tp.tiles_x = tiles_x;
+    tp.tiles_y = tiles_y;
+    TANDEM_CUDA_RETURN_IF_ERROR(ci::TileStarts(tp, stream_));
+  }
   ci::RaycastParams p;
+  p.tiles = b.tiles.get();
   p.table = b.Table();
   p.pool = reinterpret_cast<const ci::GpuVoxel*>(b.pool.get());
   p.camera = ToPinhole(camera);
@@ -617,17 +718,36 @@ StatusOr<RaycastResult> CudaTsdfMap::Raycast(const PinholeCamera& camera, const 
   out.depth = b.ray_depth.get();
   out.color = ro.compute_color ? b.ray_color.get() : nullptr;
   out.normals_world = ro.compute_normals ? b.ray_normals.get() : nullptr;
+  // Staging sized (and so synchronised, if it grows) before the kernels go.
+  const size_t depth_bytes = Align16(n * sizeof(float)), color_bytes = ro.compute_color ? Align16(n * sizeof(Rgb8)) : 0;
+  const size_t normal_bytes = ro.compute_normals ? n * 3 * sizeof(float) : 0;
+  TANDEM_RETURN_IF_ERROR(b.staging.Reserve(depth_bytes + color_bytes + normal_bytes, stream_));
   TANDEM_RETURN_IF_ERROR(Raycast(camera, T_world_cam, ro, out));
+  // All copies queued, then one synchronisation.
+  float* depth_host = b.staging.as<float>();
+  Rgb8* color_host = b.staging.as<Rgb8>(depth_bytes);
+  float* normals_host = b.staging.as<float>(depth_bytes + color_bytes);
+  TANDEM_CUDA_RETURN_IF_ERROR(
+      cudaMemcpyAsync(depth_host, out.depth, n * sizeof(float), cudaMemcpyDeviceToHost, stream_));
+  if (ro.compute_color) {
+    TANDEM_CUDA_RETURN_IF_ERROR(
+        cudaMemcpyAsync(color_host, out.color, n * sizeof(Rgb8), cudaMemcpyDeviceToHost, stream_));
+  }
+  if (ro.compute_normals) {
+    TANDEM_CUDA_RETURN_IF_ERROR(
+        cudaMemcpyAsync(normals_host, out.normals_world, normal_bytes, cudaMemcpyDeviceToHost, stream_));
+  }
+  TANDEM_RETURN_IF_ERROR(Sync(stream_));
   RaycastResult result;
-  result.depth = DepthMap(camera.width, camera.height, 0.0f);
-  TANDEM_RETURN_IF_ERROR(Download(out.depth, n, result.depth.data(), stream_));
+  result.depth = DepthMap(camera.width, camera.height);
+  std::memcpy(result.depth.data(), depth_host, n * sizeof(float));
   if (ro.compute_color) {
     result.color = ImageRgb(camera.width, camera.height);
-    TANDEM_RETURN_IF_ERROR(Download(out.color, n, result.color.data(), stream_));
+    std::memcpy(result.color.data(), color_host, n * sizeof(Rgb8));
   }
   if (ro.compute_normals) {
     result.normals_world = Image<Vec3f>(camera.width, camera.height, Vec3f::Zero());
-    TANDEM_RETURN_IF_ERROR(Download(out.normals_world, 3 * n, result.normals_world.data()->data(), stream_));
+    std::memcpy(result.normals_world.data()->data(), normals_host, normal_bytes);
   }
   return result;
 }
@@ -669,41 +789,73 @@ Status CudaTsdfMap::MeshDirtyBlocks(const std::vector<BlockIndex>& dirty, std::v
     TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_colors, 3 * size_t(totals[0]), stream_));
     TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_triangles, 3 * size_t(totals[1]), stream_));
   }
-  std::vector<int32_t> records(4 * dirty.size());
-  std::vector<float> vertices(3 * size_t(totals[0]));
-  std::vector<uint8_t> colors(3 * size_t(totals[0]));
-  std::vector<int32_t> triangles(3 * size_t(totals[1]));
-  TANDEM_RETURN_IF_ERROR(Download(b.mesh_records.get(), records.size(), records.data(), stream_));
-  TANDEM_RETURN_IF_ERROR(Download(b.mesh_vertices.get(), vertices.size(), vertices.data(), stream_));
-  TANDEM_RETURN_IF_ERROR(Download(b.mesh_colors.get(), colors.size(), colors.data(), stream_));
-  TANDEM_RETURN_IF_ERROR(Download(b.mesh_triangles.get(), triangles.size(), triangles.data(), stream_));
-  for (size_t i = 0; i < dirty.size(); ++i) {
-    const size_t vb = size_t(records[4 * i]), nv = size_t(records[4 * i + 1]);
-    const size_t tb = size_t(records[4 * i + 2]), nt = size_t(records[4 * i + 3]);
-    TriangleMesh& m = (*meshes)[i];
-    m.vertices.resize(nv);
-    m.colors.resize(nv);
-    for (size_t v = 0; v < nv; ++v) {
-      const size_t g = vb + v;
-      m.vertices[v] = Vec3f(vertices[3 * g], vertices[3 * g + 1], vertices[3 * g + 2]);
-      m.colors[v] = Rgb8{colors[3 * g], colors[3 * g + 1], colors[3 * g + 2]};
-    }
-    m.triangles.resize(nt);
-    for (size_t t = 0; t < nt; ++t) {
-      const size_t g = tb + t;
-      m.triangles[t] = Eigen::Vector3i(triangles[3 * g], triangles[3 * g + 1], triangles[3 * g + 2]);
-    }
-  }
+  // Everything into pinned staging with one synchronisation, then the
+  // per-block meshes are cut out of it on the map's worker threads.
+  const size_t nv = size_t(totals[0]), nt = size_t(totals[1]);
+  const size_t records_bytes = Align16(4 * dirty.size() * sizeof(int32_t));
+  const size_t vertex_bytes = Align16(3 * nv * sizeof(float)), color_bytes = Align16(3 * nv);
+  const size_t triangle_bytes = 3 * nt * sizeof(int32_t);
+  TANDEM_RETURN_IF_ERROR(b.staging.Reserve(records_bytes + vertex_bytes + color_bytes + triangle_bytes, stream_));
+  const int32_t* records = b.staging.as<int32_t>();
+  const float* vertices = b.staging.as<float>(records_bytes);
+  const uint8_t* colors = b.staging.as<uint8_t>(records_bytes + vertex_bytes);
+  const int32_t* triangles = b.staging.as<int32_t>(records_bytes + vertex_bytes + color_bytes);
+  auto copy = [&](const void* device, const void* host, size_t bytes) {
+    if (bytes == 0) return Status::Ok();
+    return CheckCuda(cudaMemcpyAsync(const_cast<void*>(host), device, bytes, cudaMemcpyDeviceToHost, stream_),
+                     "cudaMemcpyAsync(mesh to host)");
+  };
+  TANDEM_RETURN_IF_ERROR(copy(b.mesh_records.get(), records, 4 * dirty.size() * sizeof(int32_t)));
+  TANDEM_RETURN_IF_ERROR(copy(b.mesh_vertices.get(), vertices, 3 * nv * sizeof(float)));
+  TANDEM_RETURN_IF_ERROR(copy(b.mesh_colors.get(), colors, 3 * nv));
+  TANDEM_RETURN_IF_ERROR(copy(b.mesh_triangles.get(), triangles, triangle_bytes));
+  TANDEM_RETURN_IF_ERROR(Sync(stream_));
+  static_assert(sizeof(Eigen::Vector3i) == 3 * sizeof(int32_t), "triangles are copied as int triples");
+  ParallelFor(
+      dirty.size(), options_.num_threads,
+      [&](size_t i0, size_t i1) {
+        for (size_t i = i0; i < i1; ++i) {
+          const size_t vb = size_t(records[4 * i]), bnv = size_t(records[4 * i + 1]);
+          const size_t tb = size_t(records[4 * i + 2]), bnt = size_t(records[4 * i + 3]);
+          if (bnt == 0) continue;  // no surface (records of blocks without cubes are all zero)
+          TriangleMesh& m = (*meshes)[i];
+          m.vertices.resize(bnv);
+          m.colors.resize(bnv);
+          m.triangles.resize(bnt);
+          std::memcpy(m.vertices.data()->data(), vertices + 3 * vb, 3 * bnv * sizeof(float));
+          std::memcpy(static_cast<void*>(m.colors.data()), colors + 3 * vb, 3 * bnv);
+          std::memcpy(m.triangles.data()->data(), triangles + 3 * tb, 3 * bnt * sizeof(int32_t));
+        }
+      },
+      256);
   return Status::Ok();
 }
 
 StatusOr<size_t> CudaTsdfMap::TryUpdateMesh() {
   TANDEM_DEVICE_SCOPE(config_.device);
-  std::vector<BlockIndex> dirty;
-  for (const auto& kv : blocks_) {
-    if (kv.second.mesh_dirty) dirty.push_back(UnpackBlock(kv.first));
+  Buffers& b = *buffers_;
+  // The integrate kernel's dirty flags join the host's (which stay set
+  // until meshing succeeds), and are cleared on the device.
+  if (slots_used_ > 0) {
+    const size_t n = size_t(slots_used_);
+    TANDEM_RETURN_IF_ERROR(b.staging.Reserve(n, stream_));
+    TANDEM_CUDA_RETURN_IF_ERROR(
+        cudaMemcpyAsync(b.staging.as<uint8_t>(), b.slot_dirty.get(), n, cudaMemcpyDeviceToHost, stream_));
+    TANDEM_RETURN_IF_ERROR(Sync(stream_));
+    const uint8_t* device_dirty = b.staging.as<uint8_t>();
+    for (size_t s = 0; s < n; ++s) slot_mesh_dirty_[s] |= device_dirty[s];
+    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(b.slot_dirty.get(), 0, n, stream_));
   }
-  std::sort(dirty.begin(), dirty.end());
+  // Live dirty blocks in slot order (deterministic: slots are assigned in
+  // key order).
+  std::vector<BlockIndex> dirty;
+  std::vector<int> dirty_slots;
+  for (size_t s = 0; s < slot_keys_.size(); ++s) {
+    if (slot_mesh_dirty_[s] && slot_keys_[s] != ci::kEmptyKey) {
+      dirty.push_back(UnpackBlock(slot_keys_[s]));
+      dirty_slots.push_back(int(s));
+    }
+  }
   std::vector<BlockIndex> removed;
   for (const auto& kv : meshes_) {
     if (kv.second.version == UINT64_MAX) removed.push_back(kv.first);
@@ -714,11 +866,16 @@ StatusOr<size_t> CudaTsdfMap::TryUpdateMesh() {
   ++generation_;
   for (const BlockIndex& bi : removed) meshes_[bi] = BlockMesh{bi, generation_, {}};
   for (size_t i = 0; i < dirty.size(); ++i) {
-    blocks_[PackBlock(dirty[i])].mesh_dirty = false;
+    slot_mesh_dirty_[size_t(dirty_slots[i])] = 0;
     auto it = meshes_.find(dirty[i]);
     // A block that never had a surface and still has none is not news.
     if (results[i].empty() && (it == meshes_.end() || it->second.mesh.empty())) continue;
-    meshes_[dirty[i]] = BlockMesh{dirty[i], generation_, std::move(results[i])};
+    if (it == meshes_.end()) {
+      meshes_.emplace(dirty[i], BlockMesh{dirty[i], generation_, std::move(results[i])});
+    } else {
+      it->second.version = generation_;
+      it->second.mesh = std::move(results[i]);
+    }
   }
   return dirty.size() + removed.size();
 }
@@ -772,9 +929,12 @@ StatusOr<std::unique_ptr<CudaTsdfMap>> CudaTsdfMap::FromCpu(const TsdfMap& cpu, 
   std::vector<Voxel> voxels(n * kVoxelsPerBlock);
   for (size_t i = 0; i < n; ++i) {
     std::memcpy(voxels.data() + i * kVoxelsPerBlock, cpu.FindBlock(indices[i]), kVoxelsPerBlock * sizeof(Voxel));
-    map->blocks_[PackBlock(indices[i])] = BlockInfo{int(i), true};
+    map->blocks_[PackBlock(indices[i])] = BlockInfo{int(i)};
+    map->slot_keys_.push_back(PackBlock(indices[i]));
+    map->slot_mesh_dirty_.push_back(1);  // meshed at the next UpdateMesh, as after TsdfMap::Load
   }
   map->slots_used_ = int(n);
+  map->slot_keys_stale_ = true;
   if (n > 0) {
     TANDEM_RETURN_IF_ERROR(map->buffers_->pool.CopyFromHost(voxels.data(), voxels.size(), map->stream_));
   }

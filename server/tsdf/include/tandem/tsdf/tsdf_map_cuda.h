@@ -108,12 +108,15 @@ class CudaTsdfMap {
   std::vector<BlockIndex> BlockIndices() const;
 
   /// Fuses a host depth map (and optional colour image of the same size).
-  /// Returns when the update is done (it synchronises stream() to read back
-  /// the touched blocks and which of them changed).
+  /// Synchronises stream() once, to read back the frame's touched blocks;
+  /// returns with the voxel update queued on stream() (the inputs are
+  /// copied, the block list and stats are final; everything that reads the
+  /// map runs after it in stream order, and its errors surface there).
   StatusOr<IntegrateStats> Integrate(const DepthMap& depth, const ImageRgb* color, const PinholeCamera& camera,
                                      const SE3& T_world_cam);
   /// The same from device memory: depth_device holds camera.width *
   /// camera.height floats (row-major), color_device as many Rgb8 or null.
+  /// Returns when the update is done, so the inputs may then be reused.
   StatusOr<IntegrateStats> Integrate(const float* depth_device, const Rgb8* color_device,
                                      const PinholeCamera& camera, const SE3& T_world_cam);
 
@@ -146,9 +149,8 @@ class CudaTsdfMap {
  private:
   struct BlockInfo {
     int slot = 0;
-    bool mesh_dirty = false;
   };
-  struct Buffers;  // device memory (tsdf_map_cuda.cpp)
+  struct Buffers;  // device memory and pinned staging (tsdf_map_cuda.cpp)
 
   CudaTsdfMap(const TsdfOptions& options, const CudaTsdfConfig& config);
   Status Init();
@@ -159,7 +161,9 @@ class CudaTsdfMap {
   Status EnsurePoolCapacity(int slots);
   Status RebuildHashTable(int capacity);
   Status MeshDirtyBlocks(const std::vector<BlockIndex>& dirty, std::vector<TriangleMesh>* meshes);
-  int AllocateSlot();
+  int AllocateSlot(uint64_t key);
+  /// Uploads slot_keys_ when it changed (the ray-cast's tile pass reads it).
+  Status UploadSlotKeys();
   void RemoveBlock(uint64_t key);
   void MarkMeshDirty(const BlockIndex& index);
 
@@ -172,6 +176,11 @@ class CudaTsdfMap {
   // Host mirror of the device table: packed block key -> slot.
   std::unordered_map<uint64_t, BlockInfo> blocks_;
   std::vector<int> free_slots_;
+  std::vector<uint64_t> slot_keys_;  // pool slot -> its key (all ones when free), slots_used_ long
+  // Pool slot -> mesh dirty, as marked on the host (evictions, FromCpu); the
+  // integrate kernel marks a device copy, merged in at UpdateMesh.
+  std::vector<uint8_t> slot_mesh_dirty_;
+  bool slot_keys_stale_ = true;      // the device copy differs
   int slots_used_ = 0;        // high-water mark of slots
   int hash_tombstones_ = 0;   // erased entries still occupying the device table
 
