@@ -257,6 +257,20 @@ TEST_F(CudaTsdfMapTest, SaveLoadRoundTripThroughCpu) {
   EXPECT_EQ(gpu->ExtractMesh().triangles.size(), (*gpu2)->ExtractMesh().triangles.size());
 }
 
+TEST_F(CudaTsdfMapTest, CrowdedTouchedSetGrowsForTheNextFrame) {
+  // ~300 of 512 entries: the frame is fused from the device-made work list
+  // as it is, and the set grows before the next frame's collection.
+  CudaTsdfConfig c;
+  c.touched_capacity = 512;
+  auto cpu = MakeCpu();
+  auto gpu = MakeGpu({}, c);
+  ASSERT_TRUE(gpu);
+  FuseBoth(cpu.get(), gpu.get(), 0, 3);
+  auto back = Download(*gpu);
+  ASSERT_TRUE(back);
+  ExpectSameVoxels(*cpu, *back);
+}
+
 TEST_F(CudaTsdfMapTest, BudgetRefuseAndEvict) {
   TsdfOptions o;
   o.max_blocks = 150;

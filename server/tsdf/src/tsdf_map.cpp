@@ -83,6 +83,26 @@ size_t ParallelChunks(size_t n, int num_threads, size_t grain, Fn&& fn) {
   return workers;
 }
 
+// The ray-cast's step rules, in metres along the ray (raycast.cu repeats
+// them). t advances by the sampled distance to the surface: the voxels hold
+// projective distances truncated at `trunc`, so a positive sample s says
+// the surface is at least about min(s, trunc) ahead; a step of that size
+// lands before it or just behind it (inside the band, where the zero
+// crossing is then found). At least half a voxel, so the march ends.
+inline float SampleStep(float sdf, float vs, float trunc) {
+  return sdf > 0 ? std::max(std::min(sdf, trunc), 0.5f * vs) : 0.5f * vs;
+}
+// Where the trilinear sample failed (one of its 8 voxels unallocated or
+// unobserved), the voxel holding the point, if observed and in front of the
+// surface, bounds the distance the same way less its centre's offset (at
+// most 0.87 voxel); else half a voxel.
+inline float FailedSampleStep(const Voxel* v, float vs, float trunc) {
+  if (v && v->weight > 0 && v->sdf > 0) return std::max(std::min(v->sdf, trunc) - vs, 0.5f * vs);
+  return 0.5f * vs;
+}
+// The ray start before a tile's nearest block corner, in blocks.
+constexpr float kRayStartMargin = 0.05f;
+
 bool FinitePose(const SE3& T) {
   return T.translation().allFinite() && T.quaternion().coeffs().allFinite();
 }
@@ -545,8 +565,9 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
     if (tile_z[w].empty()) continue;
     for (size_t i = 0; i < tile_start.size(); ++i) tile_start[i] = std::min(tile_start[i], tile_z[w][i]);
   }
-  // Half a block before the nearest corner: well clear of rounding.
-  for (float& t : tile_start) t = t == kNone ? kNone : std::max(ro.min_depth_m, t - 0.5f * bs);
+  // A little before the nearest corner (kRayStartMargin blocks, far above
+  // float rounding at any depth the march reaches).
+  for (float& t : tile_start) t = t == kNone ? kNone : std::max(ro.min_depth_m, t - kRayStartMargin * bs);
 
   // Tile by tile: neighbouring rays read the same voxels, which then stay
   // in the nearest cache. A ray's march is one long chain of dependent
@@ -557,7 +578,7 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
   struct Ray {
     int x = 0, y = 0;
     Vec3f dir;  // world direction per unit of z-depth
-    float len = 1, skip_past = 0, unobserved_step = 0;
+    float len = 1, skip_past = 0;
     float t = 0, prev_t = 0, prev_sdf = 0;
     bool has_prev = false;
     int guard = 0;
@@ -578,7 +599,6 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
       r->len = ray_c.norm();
       r->dir = l_R * ray_c;
       r->skip_past = 1e-4f / r->len;
-      r->unobserved_step = 0.5f * l_vs / r->len;
       r->t = t_start;
       r->prev_t = 0;
       r->prev_sdf = 0;
@@ -612,8 +632,13 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
       }
       float sdf;
       if (!reader.Sample(p * l_inv_vs - Vec3f::Constant(0.5f), &sdf, nullptr)) {
+        // Typically just inside a block entered from an empty one (the
+        // sample reaches back into it): the voxel holding p says how far.
         r->has_prev = false;
-        r->t += r->unobserved_step;
+        r->t += FailedSampleStep(reader.At(FloorToInt(p.x() * l_inv_vs), FloorToInt(p.y() * l_inv_vs),
+                                           FloorToInt(p.z() * l_inv_vs)),
+                                 l_vs, l_trunc) /
+                r->len;
         return false;
       }
       if (r->has_prev && r->prev_sdf > 0 && sdf <= 0) {
@@ -623,9 +648,7 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
       r->prev_t = r->t;
       r->prev_sdf = sdf;
       r->has_prev = true;
-      // Step by most of the distance to the surface, at least half a voxel.
-      const float step_m = sdf > 0 ? std::max(0.8f * std::min(sdf, l_trunc), 0.5f * l_vs) : 0.5f * l_vs;
-      r->t += step_m / r->len;
+      r->t += SampleStep(sdf, l_vs, l_trunc) / r->len;
       return false;
     };
     auto finish_ray = [&](const Ray& r, float hit) {

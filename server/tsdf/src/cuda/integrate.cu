@@ -18,10 +18,23 @@ __device__ void InsertTouched(const CollectParams& p, uint64_t key) {
                                                 static_cast<unsigned long long>(key));
       if (prev == kEmptyKey) {
         const int at = atomicAdd(&p.counters[0], 1);
-        if (at < p.list_capacity) {
-          p.list[at] = key;
-        } else {
+        if (at >= p.list_capacity) {
           atomicExch(&p.counters[1], 1);
+          return;
+        }
+        p.list[at] = key;
+        // Existing blocks become integrate work items here, so that only
+        // the new keys travel to the host.
+        const int32_t slot = FindSlot(p.table, key);
+        if (slot >= 0) {
+          const int w = atomicAdd(&p.counters[5], 1);  // < counters[0] <= list_capacity
+          constexpr uint64_t kMask = (uint64_t(1) << 21) - 1;
+          p.work[4 * w] = slot;
+          p.work[4 * w + 1] = int(int64_t((key >> 42) & kMask) - kPackOffset);
+          p.work[4 * w + 2] = int(int64_t((key >> 21) & kMask) - kPackOffset);
+          p.work[4 * w + 3] = int(int64_t(key & kMask) - kPackOffset);
+        } else {
+          p.fresh[atomicAdd(&p.counters[6], 1)] = key;  // likewise in range
         }
         return;
       }

@@ -72,10 +72,16 @@ struct CollectParams {
   int samples = 0;       // ray samples across [d - trunc, d + trunc]
   HashTableView set{};   // the frame's touched-block set (keys only)
   uint64_t* list = nullptr;  // unique touched keys, in insertion order
-  int list_capacity = 0;
-  int* counters = nullptr;  // [0] = keys inserted, [1] = overflow flag
+  int list_capacity = 0;     // also the capacity of work (items) and fresh
+  HashTableView table{};     // the map's block table (read only)
+  int32_t* work = nullptr;   // touched blocks already in the table: slot, block x, y, z
+  uint64_t* fresh = nullptr; // touched keys not in the table
+  /// [0] = keys inserted, [1] = overflow flag, [5] = work items, [6] = fresh keys
+  /// (the host zeroes 0, 1, 5 and 6).
+  int* counters = nullptr;
 };
 /// One thread per pixel: every block its truncation band passes through.
+/// Each distinct block goes once into list and once into work or fresh.
 cudaError_t CollectBlocks(const CollectParams& p, cudaStream_t stream);
 
 /// Zeroes the voxels and the mesh-dirty flag of freshly allocated slots.

@@ -61,6 +61,17 @@ __device__ int BlockCoord(float p, float bs) {
   return fabsf(f) < 1e9f ? int(f) : 0;  // |p| <= max depth in practice
 }
 
+// TsdfMap::Raycast's step rules and start margin (tsdf_map.cpp: SampleStep,
+// FailedSampleStep, kRayStartMargin), in metres along the ray.
+__device__ __forceinline__ float SampleStep(float sdf, float vs, float trunc) {
+  return sdf > 0 ? StdMax(StdMin(sdf, trunc), 0.5f * vs) : 0.5f * vs;
+}
+__device__ __forceinline__ float FailedSampleStep(const GpuVoxel* v, float vs, float trunc) {
+  if (v && v->weight > 0 && v->sdf > 0) return StdMax(StdMin(v->sdf, trunc) - vs, 0.5f * vs);
+  return 0.5f * vs;
+}
+constexpr float kRayStartMargin = 0.05f;
+
 __device__ uint8_t ToByte(float v) { return uint8_t(RoundHalfAway(StdClamp(v, 0.f, 255.f))); }
 
 // TsdfMap::Raycast's tile pass, one thread per pool slot.
@@ -128,12 +139,12 @@ __global__ void __launch_bounds__(128) RaycastKernel(RaycastParams p) {
   const Float3 dir3 = MatVec(p.T_world_cam.R, rcx, rcy, 1.0f);  // world direction per unit of z-depth
   const float dir[3] = {dir3.x, dir3.y, dir3.z};
 
-  // The CPU's ray start: half a block before the nearest block of this
+  // The CPU's ray start: a little before the nearest block of this
   // pixel's tile, or no march at all where no block covers the tile.
   const float tile_z = __int_as_float(p.tiles[(y / kTileSide) * ((p.camera.width + kTileSide - 1) / kTileSide) +
                                               x / kTileSide]);
   const bool no_block = !(tile_z < 1e38f);
-  float t = no_block ? p.max_depth : StdMax(p.min_depth, tile_z - 0.5f * bs);
+  float t = no_block ? p.max_depth : StdMax(p.min_depth, tile_z - kRayStartMargin * bs);
   float prev_t = 0, prev_sdf = 0;
   bool has_prev = false;
   float hit = 0;
@@ -155,8 +166,11 @@ __global__ void __launch_bounds__(128) RaycastKernel(RaycastParams p) {
     }
     float sdf;
     if (!reader.Sample(px * inv_vs - 0.5f, py * inv_vs - 0.5f, pz * inv_vs - 0.5f, &sdf, nullptr)) {
+      // The voxel holding p: its block b is allocated, so p is within the
+      // int range (nearest-voxel rule of the CPU's FailedSampleStep).
+      const GpuVoxel* v = reader.At(int(floorf(px * inv_vs)), int(floorf(py * inv_vs)), int(floorf(pz * inv_vs)));
       has_prev = false;
-      t += 0.5f * vs / len;
+      t += FailedSampleStep(v, vs, trunc) / len;
       continue;
     }
     if (has_prev && prev_sdf > 0 && sdf <= 0) {
@@ -166,9 +180,7 @@ __global__ void __launch_bounds__(128) RaycastKernel(RaycastParams p) {
     prev_t = t;
     prev_sdf = sdf;
     has_prev = true;
-    // Step by most of the distance to the surface, at least half a voxel.
-    const float step_m = sdf > 0 ? StdMax(0.8f * StdMin(sdf, trunc), 0.5f * vs) : 0.5f * vs;
-    t += step_m / len;
+    t += SampleStep(sdf, vs, trunc) / len;
   }
 
   uint8_t rgb_out[3] = {0, 0, 0};

@@ -171,9 +171,13 @@ struct CudaTsdfMap::Buffers {
   int hash_capacity = 0;
   DeviceBuffer<uint64_t> set_keys;  // the frame's touched-block set
   DeviceBuffer<uint64_t> set_list;
+  DeviceBuffer<int32_t> set_work;    // 4 ints per touched block already in the table (integrate work items)
+  DeviceBuffer<uint64_t> set_fresh;  // touched keys not in the table
   int set_capacity = 0;
+  int set_grow_to = 0;  // a larger set for the next frame (set too crowded), or 0
   // [0] touched keys, [1] set overflow, [2] hash insert failures, [3] mesh
-  // vertices, [4] mesh triangles.
+  // vertices, [4] mesh triangles, [5] touched blocks in the table, [6] new
+  // touched blocks.
   DeviceBuffer<int> counters;
 
   DeviceBuffer<float> depth;
@@ -200,6 +204,7 @@ struct CudaTsdfMap::Buffers {
   }
   size_t Bytes() const {
     return pool.bytes() + hash_keys.bytes() + hash_values.bytes() + set_keys.bytes() + set_list.bytes() +
+           set_work.bytes() + set_fresh.bytes() +
            counters.bytes() + depth.bytes() + color.bytes() + keys.bytes() + ints.bytes() + slots.bytes() +
            slot_dirty.bytes() + ray_depth.bytes() + ray_color.bytes() + ray_normals.bytes() + mesh_vertices.bytes() +
            mesh_colors.bytes() + mesh_triangles.bytes() + mesh_records.bytes() + slot_keys.bytes() + tiles.bytes();
@@ -280,6 +285,8 @@ Status CudaTsdfMap::Init() {
   b.set_capacity = config_.touched_capacity;
   TANDEM_ASSIGN_OR_RETURN(b.set_keys, DeviceBuffer<uint64_t>::Allocate(size_t(b.set_capacity)));
   TANDEM_ASSIGN_OR_RETURN(b.set_list, DeviceBuffer<uint64_t>::Allocate(size_t(b.set_capacity)));
+  TANDEM_ASSIGN_OR_RETURN(b.set_work, DeviceBuffer<int32_t>::Allocate(4 * size_t(b.set_capacity)));
+  TANDEM_ASSIGN_OR_RETURN(b.set_fresh, DeviceBuffer<uint64_t>::Allocate(size_t(b.set_capacity)));
   TANDEM_ASSIGN_OR_RETURN(b.counters, DeviceBuffer<int>::Allocate(8));
   TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(b.counters.get(), 0, b.counters.bytes(), stream_));
 
@@ -410,9 +417,28 @@ Status CudaTsdfMap::RebuildHashTable(int capacity) {
   return Status::Ok();
 }
 
-Status CudaTsdfMap::CollectTouched(const float* depth, const PinholeCamera& camera, const SE3& T_world_cam,
-                                   std::vector<uint64_t>* keys) {
+// Replaces the touched-block set and its lists by ones of `capacity`
+// entries (the old contents are dropped).
+Status CudaTsdfMap::GrowTouchedSet(int capacity) {
   Buffers& b = *buffers_;
+  TANDEM_ASSIGN_OR_RETURN(DeviceBuffer<uint64_t> set_keys, DeviceBuffer<uint64_t>::Allocate(size_t(capacity)));
+  TANDEM_ASSIGN_OR_RETURN(DeviceBuffer<uint64_t> set_list, DeviceBuffer<uint64_t>::Allocate(size_t(capacity)));
+  TANDEM_ASSIGN_OR_RETURN(DeviceBuffer<int32_t> set_work, DeviceBuffer<int32_t>::Allocate(4 * size_t(capacity)));
+  TANDEM_ASSIGN_OR_RETURN(DeviceBuffer<uint64_t> set_fresh, DeviceBuffer<uint64_t>::Allocate(size_t(capacity)));
+  TANDEM_RETURN_IF_ERROR(Sync(stream_));  // the old set is freed next
+  b.set_keys = std::move(set_keys);
+  b.set_list = std::move(set_list);
+  b.set_work = std::move(set_work);
+  b.set_fresh = std::move(set_fresh);
+  b.set_capacity = capacity;
+  return Status::Ok();
+}
+
+Status CudaTsdfMap::CollectTouched(const float* depth, const PinholeCamera& camera, const SE3& T_world_cam,
+                                   TouchedBlocks* touched) {
+  Buffers& b = *buffers_;
+  if (b.set_grow_to > b.set_capacity) TANDEM_RETURN_IF_ERROR(GrowTouchedSet(b.set_grow_to));
+  b.set_grow_to = 0;
   const float trunc = options_.truncation_m;
   const float bs = options_.block_size_m();
   ci::CollectParams p;
@@ -424,29 +450,57 @@ Status CudaTsdfMap::CollectTouched(const float* depth, const PinholeCamera& came
   p.truncation = trunc;
   p.block_size = bs;
   p.samples = int(std::ceil(2.0f * trunc / (0.5f * bs))) + 1;
+  p.table = b.Table();
   // Distinct keys cannot exceed pixels * samples: a set twice that size never overflows.
   const size_t bound = size_t(camera.width) * size_t(camera.height) * size_t(p.samples);
+  constexpr size_t kCounterBytes = 16 * sizeof(int);
   for (;;) {
     p.set = {b.set_keys.get(), nullptr, uint32_t(b.set_capacity - 1)};
     p.list = b.set_list.get();
     p.list_capacity = b.set_capacity;
+    p.work = b.set_work.get();
+    p.fresh = b.set_fresh.get();
     p.counters = b.counters.get();
     TANDEM_CUDA_RETURN_IF_ERROR(ci::ClearHashKeys(b.set_keys.get(), size_t(b.set_capacity), stream_));
     TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(b.counters.get(), 0, 2 * sizeof(int), stream_));
+    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(b.counters.get() + 5, 0, 2 * sizeof(int), stream_));
     TANDEM_CUDA_RETURN_IF_ERROR(ci::CollectBlocks(p, stream_));
-    int counters[3] = {0, 0, 0};
-    TANDEM_RETURN_IF_ERROR(Download(b.counters.get(), 3, counters, stream_));
+    // One round trip: the counters and (speculatively) the first new keys,
+    // as many as a few frames like the last ones bring.
+    const size_t guess = std::min(size_t(b.set_capacity), std::max<size_t>(4096, 2 * fresh_hint_));
+    TANDEM_RETURN_IF_ERROR(b.staging.Reserve(kCounterBytes + guess * sizeof(uint64_t), stream_));
+    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemcpyAsync(b.staging.as<int>(), b.counters.get(), 7 * sizeof(int),
+                                                cudaMemcpyDeviceToHost, stream_));
+    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemcpyAsync(b.staging.as<uint64_t>(kCounterBytes), b.set_fresh.get(),
+                                                guess * sizeof(uint64_t), cudaMemcpyDeviceToHost, stream_));
+    TANDEM_RETURN_IF_ERROR(Sync(stream_));
+    int counters[7];
+    std::memcpy(counters, b.staging.as<int>(), sizeof(counters));
     if (counters[2] != 0) {
       return Internal("CUDA TSDF hash table: " + std::to_string(counters[2]) +
                       " block insertions found no free entry (the map is inconsistent)");
     }
     const bool overflow = counters[1] != 0;
+    if (!overflow) {
+      const size_t num_fresh = size_t(counters[6]);
+      if (counters[5] < 0 || num_fresh + size_t(counters[5]) != size_t(counters[0]) ||
+          size_t(counters[0]) > size_t(b.set_capacity)) {
+        return Internal("CUDA TSDF: touched-block counts disagree (" + std::to_string(counters[0]) + " touched, " +
+                        std::to_string(counters[5]) + " in the table, " + std::to_string(num_fresh) + " new)");
+      }
+      touched->num_touched = size_t(counters[0]);
+      touched->num_existing = size_t(counters[5]);
+      const uint64_t* got = b.staging.as<uint64_t>(kCounterBytes);
+      touched->fresh.assign(got, got + std::min(num_fresh, guess));
+      if (num_fresh > guess) {
+        touched->fresh.resize(num_fresh);
+        TANDEM_RETURN_IF_ERROR(Download(b.set_fresh.get() + guess, num_fresh - guess, touched->fresh.data() + guess,
+                                        stream_));
+      }
+      fresh_hint_ = num_fresh;
+    }
     // Keep the set at most half full so probes stay short.
     const bool crowded = size_t(counters[0]) * 2 > size_t(b.set_capacity);
-    if (!overflow) {
-      keys->resize(size_t(counters[0]));
-      TANDEM_RETURN_IF_ERROR(Download(b.set_list.get(), keys->size(), keys->data(), stream_));
-    }
     if (overflow || crowded) {
       if (size_t(b.set_capacity) >= 2 * bound || b.set_capacity >= (1 << 30)) {
         if (overflow) return Internal("CUDA TSDF: the touched-block set overflowed at its largest size");
@@ -456,12 +510,12 @@ Status CudaTsdfMap::CollectTouched(const float* depth, const PinholeCamera& came
       const size_t target = overflow ? 8 * size_t(b.set_capacity) : 4 * size_t(counters[0]);
       int capacity = b.set_capacity;
       while (capacity < (1 << 30) && size_t(capacity) < target) capacity *= 2;
-      TANDEM_ASSIGN_OR_RETURN(DeviceBuffer<uint64_t> set_keys, DeviceBuffer<uint64_t>::Allocate(size_t(capacity)));
-      TANDEM_ASSIGN_OR_RETURN(DeviceBuffer<uint64_t> set_list, DeviceBuffer<uint64_t>::Allocate(size_t(capacity)));
-      TANDEM_RETURN_IF_ERROR(Sync(stream_));  // the old set is freed next
-      b.set_keys = std::move(set_keys);
-      b.set_list = std::move(set_list);
-      b.set_capacity = capacity;
+      if (!overflow) {
+        // This frame's work items are in the current lists: grow before the next frame.
+        b.set_grow_to = capacity;
+        return Status::Ok();
+      }
+      TANDEM_RETURN_IF_ERROR(GrowTouchedSet(capacity));
     }
     if (!overflow) return Status::Ok();
   }
@@ -505,24 +559,14 @@ StatusOr<IntegrateStats> CudaTsdfMap::IntegrateOnDevice(const float* depth, cons
                                                         const PinholeCamera& camera, const SE3& T_world_cam) {
   Buffers& b = *buffers_;
   // 1. Blocks in the truncation band (deduplicated on the device, listed
-  // in no fixed order). Existing ones become work items (slot, x, y, z)
-  // right away; new ones are sorted so slots are assigned deterministically.
-  std::vector<uint64_t> touched;
-  TANDEM_RETURN_IF_ERROR(CollectTouched(depth, camera, T_world_cam, &touched));
+  // in no fixed order). Existing ones became work items (slot, x, y, z) on
+  // the device; only the new keys come back, sorted here so slots are
+  // assigned deterministically.
+  TouchedBlocks touched_blocks;
+  TANDEM_RETURN_IF_ERROR(CollectTouched(depth, camera, T_world_cam, &touched_blocks));
   IntegrateStats stats;
-  stats.blocks_touched = touched.size();
-  std::vector<uint64_t> fresh;
-  std::vector<int32_t> work;
-  work.reserve(4 * touched.size());
-  for (uint64_t k : touched) {
-    auto it = blocks_.find(k);
-    if (it == blocks_.end()) {
-      fresh.push_back(k);
-      continue;
-    }
-    const BlockIndex bi = UnpackBlock(k);
-    work.insert(work.end(), {it->second.slot, bi.x, bi.y, bi.z});
-  }
+  stats.blocks_touched = touched_blocks.num_touched;
+  std::vector<uint64_t> fresh = std::move(touched_blocks.fresh);
   std::sort(fresh.begin(), fresh.end());
 
   // 2. The memory budget, as TsdfMap::Integrate; ties in distance go to the
@@ -539,6 +583,9 @@ StatusOr<IntegrateStats> CudaTsdfMap::IntegrateOnDevice(const float* depth, cons
   if (options_.max_blocks > 0 && blocks_.size() + fresh.size() > size_t(options_.max_blocks)) {
     size_t need = blocks_.size() + fresh.size() - size_t(options_.max_blocks);
     if (options_.budget_policy == BudgetPolicy::kEvictFarthest) {
+      // Only here is the whole touched list needed on the host.
+      std::vector<uint64_t> touched(touched_blocks.num_touched);
+      TANDEM_RETURN_IF_ERROR(Download(b.set_list.get(), touched.size(), touched.data(), stream_));
       std::sort(touched.begin(), touched.end());  // for the look-ups below
       std::vector<std::pair<float, uint64_t>> candidates;
       for (const auto& kv : blocks_) {
@@ -619,16 +666,24 @@ StatusOr<IntegrateStats> CudaTsdfMap::IntegrateOnDevice(const float* depth, cons
     }
   }
 
-  // 5. Update every voxel of the band's blocks. The kernel marks the mesh
-  // dirtiness on the device (merged in at UpdateMesh), so nothing is read
-  // back: Integrate returns with the update queued on the stream.
-  for (size_t i = 0; i < fresh.size(); ++i) {
-    const BlockIndex bi = UnpackBlock(fresh[i]);
-    work.insert(work.end(), {fresh_slots[i], bi.x, bi.y, bi.z});
+  // 5. Update every voxel of the band's blocks. The new blocks' work items
+  // go after the device-made ones. The kernel marks the mesh dirtiness on
+  // the device (merged in at UpdateMesh), so nothing is read back:
+  // Integrate returns with the update queued on the stream.
+  const size_t num_existing = touched_blocks.num_existing;
+  if (!fresh.empty()) {
+    std::vector<int32_t> fresh_work;
+    fresh_work.reserve(4 * fresh.size());
+    for (size_t i = 0; i < fresh.size(); ++i) {
+      const BlockIndex bi = UnpackBlock(fresh[i]);
+      fresh_work.insert(fresh_work.end(), {fresh_slots[i], bi.x, bi.y, bi.z});
+    }
+    // num_existing + fresh <= touched <= set capacity: within set_work.
+    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemcpyAsync(b.set_work.get() + 4 * num_existing, fresh_work.data(),
+                                                fresh_work.size() * sizeof(int32_t), cudaMemcpyHostToDevice, stream_));
   }
-  const size_t num_work = work.size() / 4;
+  const size_t num_work = num_existing + fresh.size();
   if (num_work == 0) return stats;
-  TANDEM_RETURN_IF_ERROR(Upload(&b.ints, work, stream_));
   const Eigen::Matrix3f R_wc = T_world_cam.rotation().cast<float>();
   const Vec3f t_wc = T_world_cam.translation().cast<float>();
   const Eigen::Matrix3f R_cw = R_wc.transpose();
@@ -637,7 +692,7 @@ StatusOr<IntegrateStats> CudaTsdfMap::IntegrateOnDevice(const float* depth, cons
   p.pool = reinterpret_cast<ci::GpuVoxel*>(b.pool.get());
   p.slot_dirty = b.slot_dirty.get();
   p.table = b.Table();
-  p.work = b.ints.get();
+  p.work = b.set_work.get();
   p.num_work = int(num_work);
   p.depth = depth;
   p.color = color;

@@ -108,7 +108,8 @@ class CudaTsdfMap {
   std::vector<BlockIndex> BlockIndices() const;
 
   /// Fuses a host depth map (and optional colour image of the same size).
-  /// Synchronises stream() once, to read back the frame's touched blocks;
+  /// Synchronises stream() once (twice when over 4096 blocks and twice the
+  /// last frame's are new), to read back the frame's new blocks;
   /// returns with the voxel update queued on stream() (the inputs are
   /// copied, the block list and stats are final; everything that reads the
   /// map runs after it in stream order, and its errors surface there).
@@ -156,8 +157,15 @@ class CudaTsdfMap {
   Status Init();
   StatusOr<IntegrateStats> IntegrateOnDevice(const float* depth, const uint8_t* color, const PinholeCamera& camera,
                                              const SE3& T_world_cam);
+  /// The frame's touched blocks: those already in the map are work items
+  /// on the device (set_work), the new keys come back.
+  struct TouchedBlocks {
+    size_t num_touched = 0, num_existing = 0;
+    std::vector<uint64_t> fresh;  // in no fixed order
+  };
   Status CollectTouched(const float* depth, const PinholeCamera& camera, const SE3& T_world_cam,
-                        std::vector<uint64_t>* keys);
+                        TouchedBlocks* touched);
+  Status GrowTouchedSet(int capacity);
   Status EnsurePoolCapacity(int slots);
   Status RebuildHashTable(int capacity);
   Status MeshDirtyBlocks(const std::vector<BlockIndex>& dirty, std::vector<TriangleMesh>* meshes);
@@ -183,6 +191,7 @@ class CudaTsdfMap {
   bool slot_keys_stale_ = true;      // the device copy differs
   int slots_used_ = 0;        // high-water mark of slots
   int hash_tombstones_ = 0;   // erased entries still occupying the device table
+  size_t fresh_hint_ = 0;     // new blocks of the last frame (sizes the speculative read-back)
 
   std::unordered_map<BlockIndex, BlockMesh, BlockIndexHash> meshes_;
   uint64_t generation_ = 0;
