@@ -21,6 +21,7 @@ StatusOr<RunConfig> LoadRunConfig(const std::string& path) {
   TANDEM_RETURN_IF_ERROR(cfg.Get("real_time", &o.real_time));
   TANDEM_RETURN_IF_ERROR(cfg.Get("input_queue_capacity", &o.input_queue_capacity, 1, 64));
   TANDEM_RETURN_IF_ERROR(cfg.Get("smooth_input", &o.smooth_input));
+  TANDEM_RETURN_IF_ERROR(cfg.Get("offline_keyframe_lag", &o.offline_keyframe_lag, 0, 30));
   TANDEM_RETURN_IF_ERROR(cfg.Get("verbose", &o.verbose));
   ConfigReader t = cfg.Section("tracker");
   TANDEM_RETURN_IF_ERROR(t.Get("pyramid_levels", &o.tracker.pyramid_levels, 1, 8));
@@ -40,6 +41,12 @@ StatusOr<RunConfig> LoadRunConfig(const std::string& path) {
   TANDEM_RETURN_IF_ERROR(tr.Get("min_quality", &o.tracer.min_quality, 1.0, 100.0));
   TANDEM_RETURN_IF_ERROR(tr.Get("max_interval_px", &o.tracer.max_interval_px, 0.1, 100.0));
   ConfigReader w = cfg.Section("window");
+  std::string solver = BaSolverName(o.window.solver);
+  TANDEM_RETURN_IF_ERROR(w.GetChoice("solver", &solver, {"ceres", "lm"}));
+  o.window.solver = ParseBaSolver(solver).value();
+  std::string linear_solver = o.window.ceres_sparse_schur ? "sparse_schur" : "dense_schur";
+  TANDEM_RETURN_IF_ERROR(w.GetChoice("ceres_linear_solver", &linear_solver, {"dense_schur", "sparse_schur"}));
+  o.window.ceres_sparse_schur = linear_solver == "sparse_schur";
   TANDEM_RETURN_IF_ERROR(w.Get("max_keyframes", &o.window.max_keyframes, 3, 12));
   TANDEM_RETURN_IF_ERROR(w.Get("target_active_points", &o.window.target_active_points, 50, 100000));
   TANDEM_RETURN_IF_ERROR(w.Get("max_iterations", &o.window.max_iterations, 1, 100));

@@ -16,12 +16,12 @@ void Usage() {
   std::fprintf(stderr,
                "usage: tandem_vo_run --dataset DIR --out traj.txt [--config configs/client/vo.yaml]\n"
                "                     [--keyframes-out kf.txt] [--depth-mode sparse|combined|dense] [--dense-from-gt]\n"
-               "                     [--real-time] [--first N] [--last N] [--quiet]\n");
+               "                     [--real-time] [--solver ceres|lm] [--first N] [--last N] [--quiet]\n");
 }
 }  // namespace
 
 int main(int argc, char** argv) {
-  std::string dataset_dir, out, kf_out, config, depth_mode;
+  std::string dataset_dir, out, kf_out, config, depth_mode, solver;
   bool dense_gt = false, real_time = false, quiet = false;
   size_t first = 0, last = SIZE_MAX;
   for (int i = 1; i < argc; ++i) {
@@ -40,6 +40,7 @@ int main(int argc, char** argv) {
     else if (a == "--depth-mode") depth_mode = next();
     else if (a == "--dense-from-gt") dense_gt = true;
     else if (a == "--real-time") real_time = true;
+    else if (a == "--solver") solver = next();
     else if (a == "--quiet") quiet = true;
     else if (a == "--first") first = std::stoul(next());
     else if (a == "--last") last = std::stoul(next());
@@ -64,6 +65,14 @@ int main(int argc, char** argv) {
       return 2;
     }
     cfg->vo.depth_mode = *m;
+  }
+  if (!solver.empty()) {
+    auto b = vo::ParseBaSolver(solver);
+    if (!b.ok()) {
+      std::fprintf(stderr, "error: --solver: %s\n", b.status().message().c_str());
+      return 2;
+    }
+    cfg->vo.window.solver = *b;
   }
   if (real_time) cfg->vo.real_time = true;
   if (quiet) cfg->vo.verbose = false;

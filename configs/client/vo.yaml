@@ -5,6 +5,7 @@
 depth_mode: sparse         # tracker depth: sparse (DSO) | combined (sparse first, dense elsewhere; TANDEM) | dense
 real_time: false           # true: never block the tracker, drop frames when behind (live camera)
 input_queue_capacity: 2    # frames waiting for the tracker
+offline_keyframe_lag: 2    # offline: frames tracked against the old reference while a keyframe is optimized (0 = wait at once)
 smooth_input: true         # 3x3 binomial pre-filter (removes aliasing of rendered images)
 verbose: true              # log initialisation, keyframes, tracking loss
 
@@ -28,13 +29,15 @@ tracer:                    # epipolar search of immature points
   min_quality: 3.0         # second-best / best energy needed to activate
   max_interval_px: 8.0     # search interval needed to activate
 
-window:                    # windowed photometric bundle adjustment (LM, Schur complement on inverse depths)
+window:                    # windowed photometric bundle adjustment (inverse depths eliminated first, Schur complement)
+  solver: ceres            # ceres (Ceres Solver, the default) | lm (the project's own Levenberg-Marquardt, for comparison)
+  ceres_linear_solver: dense_schur  # dense_schur | sparse_schur (both eliminate the inverse depths first)
   max_keyframes: 7         # keyframes in the window
   target_active_points: 2000  # active points over the window
-  max_iterations: 6        # LM iterations per keyframe (accepted or rejected)
+  max_iterations: 6        # solver iterations per keyframe (accepted or rejected)
   max_solver_time_s: 0.25  # time limit per optimization (real-time mode only; offline runs are iteration-limited)
   huber_threshold: 9.0     # per pattern pixel
-  num_threads: 1           # reserved: the BA is single-threaded (the tracker owns the other core)
+  num_threads: 1           # Ceres threads (the own LM is single-threaded); in real time the tracker owns the other core
 
 keyframe:                  # DSO's keyframe criteria
   translation_flow_px: 25.0  # translation-only RMS flow that alone makes a keyframe

@@ -39,6 +39,13 @@ RunOutput RunVo(const testing::TestSequence& seq, VoOptions opt, bool dense_gt, 
   return out;
 }
 
+// Seed 1, 120 frames, in-memory rendering: measured 1.9 mm (Ceres) and
+// 1.8 mm (own LM) over all 120 poses, the initialisation frames included
+// (0.94 mm over the 107 poses after it before they got poses); bound 2x.
+constexpr double kSeed1Bound = 0.004;
+// Seed 3 photometric, 120 frames: measured 15.0 mm; bound 2x.
+constexpr double kSeed3PhotometricBound = 0.03;
+
 double Ate(const testing::TestSequence& seq, const Trajectory& est) {
   Trajectory gt;
   for (const auto& f : seq.frames) gt.push_back({f.timestamp, f.T_world_cam});
@@ -51,12 +58,13 @@ TEST(voVisualOdometry, TracksSyntheticSequence) {
   const auto seq = testing::RenderTestSequence(1, 120);
   const RunOutput r = RunVo(seq, VoOptions{}, false);
   EXPECT_EQ(r.stats.resets, 0u);
-  EXPECT_GT(r.est.size(), 95u);
+  EXPECT_EQ(r.stats.init_failures, 0u);
+  // Every frame has a pose, the initialisation frames included.
+  EXPECT_EQ(r.est.size(), seq.frames.size());
   const double ate = Ate(seq, r.est);
   RecordProperty("ate_um", int(ate * 1e6));
-  // Measured 0.94 mm (seed 1, 120 frames, in-memory rendering; 42 mm before
-  // the BA's robust residuals and persistent outliers); bound about 3x.
-  EXPECT_LT(ate, 0.003) << "ATE " << ate;
+  // Measured with the Ceres BA: see kSeed1Bound.
+  EXPECT_LT(ate, kSeed1Bound) << "ATE " << ate;
   // The window messages: each has the newest keyframe last and at most 7 members.
   ASSERT_GT(r.messages.size(), 5u);
   for (const KeyframeMessage& m : r.messages) {
@@ -69,16 +77,19 @@ TEST(voVisualOdometry, TracksSyntheticSequence) {
 }
 
 // Seeds that lost tracking before the pose re-expression fix (seed 3: 20
-// resets in 300 frames; seed 4 photometric: 4), 120 frames each.
+// resets in 300 frames; seed 4 photometric: 4) and the one whose
+// initialisation failed for 45 frames (seed 3 photometric: its start is
+// mostly rotation), 120 frames each.
 TEST(voVisualOdometry, TracksSeveralSeedsWithoutReset) {
   struct Case {
     uint64_t seed;
     bool photometric;
     double max_ate_m;
   };
-  // Measured (offline runs are repeatable): seed 3 15.6 mm, seed 4
-  // photometric 1.4 mm; bounds about 2.5x.
-  for (const Case& c : {Case{3, false, 0.04}, Case{4, true, 0.004}}) {
+  // Measured with the Ceres BA (offline runs are repeatable): seed 3
+  // 29.6 mm, seed 4 photometric 2.2 mm, seed 3 photometric 15.0 mm; bounds
+  // about 2x.
+  for (const Case& c : {Case{3, false, 0.06}, Case{4, true, 0.005}, Case{3, true, kSeed3PhotometricBound}}) {
     const auto seq = testing::RenderTestSequence(c.seed, 120, c.photometric);
     PhotometricCalibration calib;
     if (c.photometric)
@@ -87,12 +98,51 @@ TEST(voVisualOdometry, TracksSeveralSeedsWithoutReset) {
                   .value();
     const RunOutput r = RunVo(seq, VoOptions{}, false, calib);
     EXPECT_EQ(r.stats.resets, 0u) << "seed " << c.seed;
-    EXPECT_GT(r.est.size(), 95u) << "seed " << c.seed;
+    EXPECT_EQ(r.stats.init_failures, 0u) << "seed " << c.seed;
+    EXPECT_GT(r.est.size(), 110u) << "seed " << c.seed;
     const double ate = Ate(seq, r.est);
     std::printf("seed %d%s: ATE %.4f m, %zu poses, %zu keyframes\n", int(c.seed), c.photometric ? " photometric" : "",
                 ate, r.est.size(), r.stats.keyframes);
     EXPECT_LT(ate, c.max_ate_m) << "seed " << c.seed;
   }
+}
+
+// Offline runs are repeatable (the tracker takes a new keyframe's
+// reference at a fixed frame; Ceres' elimination order does not depend on
+// heap addresses): two runs give the same trajectory to the last bit.
+TEST(voVisualOdometry, OfflineRunsAreRepeatable) {
+  const auto seq = testing::RenderTestSequence(2, 60);
+  const RunOutput a = RunVo(seq, VoOptions{}, false);
+  const RunOutput b = RunVo(seq, VoOptions{}, false);
+  ASSERT_EQ(a.est.size(), b.est.size());
+  ASSERT_GT(a.est.size(), 40u);
+  for (size_t i = 0; i < a.est.size(); ++i) {
+    EXPECT_EQ(a.est[i].timestamp, b.est[i].timestamp);
+    EXPECT_EQ((a.est[i].T_world_cam.translation() - b.est[i].T_world_cam.translation()).norm(), 0.0) << "pose " << i;
+  }
+}
+
+// The Ceres BA (default) and the own Levenberg-Marquardt reach the same
+// accuracy on the same sequence (seed 1: 1.9 and 1.8 mm).
+TEST(voVisualOdometry, CeresAndOwnSolverAgree) {
+  const auto seq = testing::RenderTestSequence(1, 120);
+  VoOptions opt;
+  opt.window.solver = BaSolver::kCeres;
+  const RunOutput ceres = RunVo(seq, opt, false);
+  opt.window.solver = BaSolver::kOwnLm;
+  const RunOutput lm = RunVo(seq, opt, false);
+  const double ate_ceres = Ate(seq, ceres.est), ate_lm = Ate(seq, lm.est);
+  std::printf("ATE ceres %.4f m, own LM %.4f m\n", ate_ceres, ate_lm);
+  EXPECT_EQ(ceres.stats.resets + lm.stats.resets, 0u);
+  EXPECT_LT(ate_ceres, kSeed1Bound);
+  EXPECT_LT(ate_lm, kSeed1Bound);
+}
+
+TEST(voVisualOdometry, RejectsUnknownSolverName) {
+  EXPECT_TRUE(ParseBaSolver("ceres").ok());
+  const auto bad = ParseBaSolver("gauss");
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.status().message().find("gauss"), std::string::npos) << bad.status().message();
 }
 
 TEST(voVisualOdometry, DenseGroundTruthDepthIsAtLeastAsAccurate) {

@@ -35,6 +35,7 @@ struct Initializer::Impl {
   std::vector<cv::Mat> first_pyr, last_pyr;
   std::vector<cv::Point2f> first_pts, cur_pts;
   std::vector<uint8_t> alive;
+  std::vector<std::vector<cv::Point2f>> history;  // corners in each frame tried, in order
 };
 
 Initializer::Initializer(const PinholeCamera& camera, const InitializerOptions& options) : impl_(new Impl) {
@@ -52,6 +53,7 @@ void Initializer::Reset(const ImageF& first) {
   s.last_pyr = s.first_pyr;
   s.cur_pts = s.first_pts;
   s.alive.assign(s.first_pts.size(), 1);
+  s.history.clear();
   frames_tried_ = 0;
 }
 
@@ -76,15 +78,18 @@ Initializer::State Initializer::AddFrame(const ImageF& frame, InitializerResult*
     n_alive += s.alive[i];
   }
   s.cur_pts = next;
+  s.history.push_back(next);
   if (n_alive < s.options.min_points) {
     *message = "lost the initialisation corners (" + std::to_string(n_alive) + " left)";
     return State::kFailed;
   }
   std::vector<cv::Point2f> p0, p1;
+  std::vector<size_t> original;
   for (size_t i = 0; i < next.size(); ++i)
     if (s.alive[i]) {
       p0.push_back(s.first_pts[i]);
       p1.push_back(next[i]);
+      original.push_back(i);
     }
   std::vector<double> flow;
   for (size_t i = 0; i < p0.size(); ++i) flow.push_back(cv::norm(p1[i] - p0[i]));
@@ -103,8 +108,12 @@ Initializer::State Initializer::AddFrame(const ImageF& frame, InitializerResult*
     *message = "no essential matrix";
     return frames_tried_ >= s.options.max_frames ? State::kFailed : State::kCollecting;
   }
+  // recoverPose overwrites the mask with the points that pass the cheirality check.
+  const cv::Mat inl_ransac = inl.clone();
   cv::Mat R, t, tri;
-  const int good = cv::recoverPose(E, p0, p1, s.K, R, t, 50.0, inl, tri);
+  // Points up to 1000 baselines away count (OpenCV's usual 50 rejects most
+  // of a room seen over the few centimetres of an initialisation baseline).
+  const int good = cv::recoverPose(E, p0, p1, s.K, R, t, 1000.0, inl, tri);
   Eigen::Matrix3d Re;
   Eigen::Vector3d te;
   cv::cv2eigen(R, Re);
@@ -118,7 +127,7 @@ Initializer::State Initializer::AddFrame(const ImageF& frame, InitializerResult*
     derot.push_back(std::hypot(q.x() / q.z() - p1[i].x, q.y() / q.z() - p1[i].y));
   }
   if (derot.size() < size_t(s.options.min_points) || good < s.options.min_points ||
-      double(good) < s.options.min_inlier_ratio * p0.size()) {
+      double(good) < s.options.min_inlier_ratio * cv::countNonZero(inl_ransac)) {
     *message = "two-view geometry unreliable (" + std::to_string(good) + " of " + std::to_string(p0.size()) +
                " corners consistent)";
     return frames_tried_ >= s.options.max_frames ? State::kFailed : State::kCollecting;
@@ -130,15 +139,18 @@ Initializer::State Initializer::AddFrame(const ImageF& frame, InitializerResult*
     return frames_tried_ >= s.options.max_frames ? State::kFailed : State::kCollecting;
   }
   result->points.clear();
+  result->T_intermediate_first.clear();
   std::vector<float> depths;
+  std::vector<size_t> point_corner;  // corner index of each point
   for (int i = 0; i < tri.cols; ++i) {
     if (!inl.at<uint8_t>(i)) continue;
     const double w = tri.at<double>(3, i);
     if (std::abs(w) < 1e-12) continue;
     const double z = tri.at<double>(2, i) / w;
-    if (z <= 0 || z > 50.0) continue;
+    if (z <= 0 || z > 1000.0) continue;
     result->points.push_back({p0[i].x, p0[i].y, float(z)});
     depths.push_back(float(z));
+    point_corner.push_back(original[size_t(i)]);
   }
   if (depths.size() < size_t(s.options.min_points)) {
     *message = "too few triangulated points (" + std::to_string(depths.size()) + ")";
@@ -148,6 +160,34 @@ Initializer::State Initializer::AddFrame(const ImageF& frame, InitializerResult*
   const double scale = 1.0 / depths[depths.size() / 2];
   for (auto& p : result->points) p.depth *= float(scale);
   result->T_cur_first = SE3(Re, te * scale);
+  // The frames in between: PnP of their corners against the points, from
+  // the pose interpolated between the first and the current frame.
+  std::vector<cv::Point3f> X;
+  for (const auto& p : result->points)
+    X.emplace_back(float((p.u - s.camera.cx) / s.camera.fx * p.depth), float((p.v - s.camera.cy) / s.camera.fy * p.depth),
+                   p.depth);
+  const size_t n_between = s.history.empty() ? 0 : s.history.size() - 1;
+  for (size_t k = 0; k < n_between; ++k) {
+    std::vector<cv::Point2f> uv;
+    for (size_t i : point_corner) uv.push_back(s.history[k][i]);
+    const double f = double(k + 1) / double(n_between + 1);
+    const SE3 guess = SE3::Exp(f * result->T_cur_first.Log());
+    cv::Mat rvec, tvec, Rg;
+    cv::eigen2cv(Eigen::Matrix3d(guess.rotation()), Rg);
+    cv::Rodrigues(Rg, rvec);
+    cv::eigen2cv(Eigen::Vector3d(guess.translation()), tvec);
+    SE3 T = guess;
+    if (X.size() >= 6 && cv::solvePnP(X, uv, s.K, cv::noArray(), rvec, tvec, true, cv::SOLVEPNP_ITERATIVE)) {
+      cv::Mat Rm;
+      cv::Rodrigues(rvec, Rm);
+      Eigen::Matrix3d Rk;
+      Eigen::Vector3d tk;
+      cv::cv2eigen(Rm, Rk);
+      cv::cv2eigen(tvec, tk);
+      if (Rk.allFinite() && tk.allFinite()) T = SE3(Eigen::Quaterniond(Rk).normalized(), tk);
+    }
+    result->T_intermediate_first.push_back(T);
+  }
   return State::kSucceeded;
 }
 

@@ -22,6 +22,8 @@ Status VoOptions::Validate() const {
   TANDEM_RETURN_IF_ERROR(window.Validate());
   TANDEM_RETURN_IF_ERROR(initializer.Validate());
   if (input_queue_capacity < 1) return InvalidArgument("input_queue_capacity must be >= 1");
+  if (offline_keyframe_lag < 0 || offline_keyframe_lag > 30)
+    return InvalidArgument("offline_keyframe_lag must lie in [0, 30]");
   if (!(kf_translation_flow_px > 0 && kf_flow_px > 0 && kf_log_brightness > 0))
     return InvalidArgument("keyframe.* thresholds must be > 0");
   if (!(kf_rmse_factor > 1)) return InvalidArgument("keyframe.rmse_factor must be > 1");
@@ -32,6 +34,11 @@ Status VoOptions::Validate() const {
 namespace {
 
 using Clock = std::chrono::steady_clock;
+std::string Ms(double ms) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.0f ms", ms);
+  return buf;
+}
 double MsSince(Clock::time_point t) { return std::chrono::duration<double, std::milli>(Clock::now() - t).count(); }
 double ThreadCpuMs() {
   timespec ts{};
@@ -117,11 +124,14 @@ struct VisualOdometry::Impl {
   ImageF init_first_image;
   size_t init_first_index = 0;
   double init_first_timestamp = 0, init_first_exposure = 0;
+  std::vector<std::pair<size_t, double>> init_frames;  // frames given to the initializer (index, stamp)
+  std::vector<SE3> init_T_between;                     // their poses once it succeeded (T_frame_first)
   std::shared_ptr<const Reference> tracked_ref;
   SE3 T_last_ref, T_last_prev;
   AffineTransfer last_transfer;
   double last_rmse = -1, first_rmse = -1;
   bool have_last = false;
+  int kf_wait_countdown = -1;  // offline: frames until the pending keyframe is waited for
 
   void Log(const char* fmt, ...) __attribute__((format(printf, 2, 3))) {
     if (!opt.verbose) return;
@@ -134,6 +144,7 @@ struct VisualOdometry::Impl {
   }
 
   void PushJob(MapperJob job, bool must) {
+    const JobType type = job.type;
     ++mapper_pending;
     bool pushed = true;
     if (must || !opt.real_time) {
@@ -142,7 +153,16 @@ struct VisualOdometry::Impl {
       pushed = jobs.TryPush(std::move(job));
     }
     if (!pushed) --mapper_pending;
-    if (!opt.real_time) WaitMapperIdle();
+    // Offline: trace jobs run beside the tracking of the next frames (they
+    // touch only the mapper's immature points); a keyframe is waited for
+    // keyframe_lag frames later (tracking goes on against the previous
+    // reference meanwhile), at a fixed frame, so runs stay repeatable.
+    if (!opt.real_time && type != JobType::kTrace) {
+      if (type == JobType::kKeyframe && opt.offline_keyframe_lag > 0)
+        kf_wait_countdown = opt.offline_keyframe_lag;
+      else
+        WaitMapperIdle();
+    }
   }
   void WaitMapperIdle() {
     std::unique_lock<std::mutex> lock(idle_mutex);
@@ -163,9 +183,13 @@ struct VisualOdometry::Impl {
     init_first_timestamp = f.timestamp;
     init_first_exposure = f.exposure;
     init_started = true;
+    init_frames.clear();
   }
 
   void ProcessFrame(InputFrame f) {
+    if (kf_wait_countdown == 0) WaitMapperIdle();
+    const bool kf_pending = kf_wait_countdown > 0;
+    if (kf_wait_countdown >= 0) --kf_wait_countdown;
     const auto t0 = Clock::now();
     const double cpu0 = ThreadCpuMs();
     ImageF img = calib.Apply(f.gray);
@@ -194,7 +218,8 @@ struct VisualOdometry::Impl {
         std::lock_guard<std::mutex> lock(state_mutex);
         ref = reference;
       }
-      if (ref && ref != tracked_ref) {
+      // Offline, a pending keyframe's reference is taken only at its fixed frame.
+      if (ref && ref != tracked_ref && !kf_pending) {
         auto it = ref->keyframe_poses.find(tracked_ref->keyframe_id);
         const SE3 T_w_old = it != ref->keyframe_poses.end() ? it->second : tracked_ref->T_world_kf;
         // T_frame_new = T_frame_old * T_old_world * T_world_new.
@@ -234,6 +259,7 @@ struct VisualOdometry::Impl {
       tracked_ref.reset();
       have_last = false;
       init_started = false;
+      kf_wait_countdown = -1;
       StartInit(f, std::move(pyr));
       return;
     }
@@ -255,7 +281,8 @@ struct VisualOdometry::Impl {
                          r.flow_px / (opt.kf_flow_px * norm) + std::abs(std::log(r.transfer.alpha)) / opt.kf_log_brightness;
     // The rmse criterion has a floor: right after a keyframe the residual of
     // near-noise-free images is tiny and would trigger it at once.
-    const bool make_kf = score >= 1.0 || r.rmse > opt.kf_rmse_factor * std::max(first_rmse, 4.0);
+    const bool make_kf =
+        !kf_pending && (score >= 1.0 || r.rmse > opt.kf_rmse_factor * std::max(first_rmse, 4.0));
     MapperJob job;
     job.type = make_kf ? JobType::kKeyframe : JobType::kTrace;
     job.pyramid = std::move(pyr);
@@ -288,7 +315,10 @@ struct VisualOdometry::Impl {
     InitializerResult res;
     std::string msg;
     const Initializer::State s = initializer->AddFrame(f.gray, &res, &msg);
-    if (s == Initializer::State::kCollecting) return;
+    if (s == Initializer::State::kCollecting) {
+      init_frames.emplace_back(f.index, f.timestamp);
+      return;
+    }
     if (s == Initializer::State::kFailed) {
       Log("initialisation failed from frame %zu: %s; retrying from frame %zu", init_first_index, msg.c_str(), f.index);
       {
@@ -311,6 +341,7 @@ struct VisualOdometry::Impl {
     job.first_index = init_first_index;
     job.first_timestamp = init_first_timestamp;
     job.first_exposure = init_first_exposure;
+    init_T_between = res.T_intermediate_first;
     job.init = std::move(res);
     init_started = false;
     PushJob(std::move(job), true);
@@ -322,10 +353,16 @@ struct VisualOdometry::Impl {
     last_transfer = {};
     first_rmse = last_rmse = -1;
     if (tracked_ref) {
-      records.push_back({init_first_index, init_first_timestamp, tracked_ref->keyframe_id - 1, SE3()});
+      // The first keyframe, the frames in between (their initialisation
+      // poses, PnP against the first keyframe) and the second keyframe.
+      const int first_id = tracked_ref->keyframe_id - 1;
+      records.push_back({init_first_index, init_first_timestamp, first_id, SE3()});
+      for (size_t k = 0; k < init_frames.size() && k < init_T_between.size(); ++k)
+        records.push_back({init_frames[k].first, init_frames[k].second, first_id, init_T_between[k].inverse()});
       records.push_back({f.index, f.timestamp, tracked_ref->keyframe_id, SE3()});
-      stats.frames_tracked += 2;
+      stats.frames_tracked += 2 + std::min(init_frames.size(), init_T_between.size());
     }
+    init_frames.clear();
   }
 
   // ---------------- mapping thread ----------------
@@ -506,13 +543,18 @@ struct VisualOdometry::Impl {
     if (opt.verbose)
       Log("keyframe %d (frame %zu): %d points, %d residuals, %.1f%% outliers, cost/res %.1f -> %.1f (%d it)%s, "
           "jump %.3f (%.1f%% of depth) %.2f deg, a %.3f -> %.3f, b %.1f -> %.1f, energy th %.0f, BA %.0f ms, "
-          "window %zu",
+          "window %zu%s",
           newest.id, newest.frame_index, os.num_points, os.num_residuals,
           100.0 * os.num_outliers_removed / std::max(1, os.num_residuals),
           os.initial_cost / std::max(1, os.num_residuals), os.final_cost / std::max(1, os.num_residuals),
           os.iterations, os.rolled_back ? " ROLLED BACK" : "", os.newest_jump, 100 * os.newest_jump_fraction,
           os.newest_rotation_deg, os.newest_light_before.a, os.newest_light_after.a, os.newest_light_before.b,
-          os.newest_light_after.b, os.newest_energy_threshold, os.solve_ms, window.keyframes().size());
+          os.newest_light_after.b, os.newest_energy_threshold, os.solve_ms, window.keyframes().size(),
+          opt.window.solver == BaSolver::kCeres
+              ? (" (ceres: preprocess " + Ms(os.ceres_preprocess_ms) + ", jacobians " + Ms(os.ceres_jacobian_ms) +
+                 ", residuals " + Ms(os.ceres_residual_ms) + ", linear " + Ms(os.ceres_linear_ms) + ")")
+                    .c_str()
+              : "");
     if (cb) cb(msg);
   }
 };

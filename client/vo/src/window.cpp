@@ -8,6 +8,7 @@
 #include <map>
 
 #include <Eigen/Eigenvalues>
+#include <ceres/ceres.h>
 
 #include "tandem/vo/coarse_tracker.h"
 
@@ -20,6 +21,14 @@ SE3 Keyframe::T_world_cam() const {
 void Keyframe::SetPose(const SE3& T) {
   const Eigen::Quaterniond& q = T.quaternion();
   pose = {T.translation().x(), T.translation().y(), T.translation().z(), q.x(), q.y(), q.z(), q.w()};
+}
+
+const char* BaSolverName(BaSolver solver) { return solver == BaSolver::kCeres ? "ceres" : "lm"; }
+
+StatusOr<BaSolver> ParseBaSolver(const std::string& name) {
+  if (name == "ceres") return BaSolver::kCeres;
+  if (name == "lm") return BaSolver::kOwnLm;
+  return InvalidArgument("unknown BA solver '" + name + "' (expected ceres or lm)");
 }
 
 Status WindowOptions::Validate() const {
@@ -39,39 +48,102 @@ namespace {
 
 constexpr double kAnchorWeight = 1e8;
 
+SE3 PoseFromParams(const double* p) {
+  return SE3(Eigen::Quaterniond(p[6], p[3], p[4], p[5]), Vec3(p[0], p[1], p[2]));
+}
+void PoseToParams(const SE3& T, double* p) {
+  const Eigen::Quaterniond& q = T.quaternion();
+  p[0] = T.translation().x();
+  p[1] = T.translation().y();
+  p[2] = T.translation().z();
+  p[3] = q.x();
+  p[4] = q.y();
+  p[5] = q.z();
+  p[6] = q.w();
+}
+
+/// T_world_cam in 7 ambient numbers (t, q), perturbed on the right:
+/// T Exp(delta). The cost functions write the tangent Jacobian into the
+/// first six ambient columns (the seventh is zero), so the Plus Jacobian is
+/// [I; 0] (the VINS-Mono convention) and Ceres' product with it is exact.
+class SE3Manifold : public ceres::Manifold {
+ public:
+  int AmbientSize() const override { return 7; }
+  int TangentSize() const override { return 6; }
+  bool Plus(const double* x, const double* delta, double* x_plus_delta) const override {
+    PoseToParams(PoseFromParams(x) * SE3::Exp(Eigen::Map<const Vec6>(delta)), x_plus_delta);
+    return true;
+  }
+  bool PlusJacobian(const double*, double* jacobian) const override {
+    Eigen::Map<Eigen::Matrix<double, 7, 6, Eigen::RowMajor>> J(jacobian);
+    J.setZero();
+    J.topRows<6>().setIdentity();
+    return true;
+  }
+  bool Minus(const double* y, const double* x, double* y_minus_x) const override {
+    Eigen::Map<Vec6> out(y_minus_x);
+    out = (PoseFromParams(x).inverse() * PoseFromParams(y)).Log();
+    return true;
+  }
+  bool MinusJacobian(const double*, double* jacobian) const override {
+    Eigen::Map<Eigen::Matrix<double, 6, 7, Eigen::RowMajor>> J(jacobian);
+    J.setZero();
+    J.leftCols<6>().setIdentity();
+    return true;
+  }
+};
+
+/// How the per-pixel Huber loss reaches the solver.
+enum class RobustForm {
+  /// Iteratively reweighted: sqrt(hw) w r with the Huber weight hw at the
+  /// current estimate (the own LM, which linearizes once per accepted step).
+  kIrls,
+  /// The residual sign(r) w sqrt(rho(r)) with rho the Huber function, so that
+  /// the solver's cost 0.5 |f|^2 is exactly half DSO's energy and its
+  /// Gauss-Newton model matches the cost (Ceres' trust-region ratio needs
+  /// that). Ceres' own LossFunction would act on the sum over the pattern,
+  /// not on each pixel as DSO does, hence the Huber inside the residual.
+  kSqrtHuber,
+};
+
 /// Photometric residuals of one point's pattern in one target keyframe.
 /// Parameters: host pose (7), target pose (7), host light (2), target
 /// light (2), inverse depth (1).
 ///
 /// Robustness as DSO: each pattern pixel's residual r carries a gradient
 /// weight w (host and target gradients, DSO's outlierTHSumComponent) and a
-/// Huber weight hw(r) evaluated at the current estimate (iteratively
-/// reweighted); the solver sees sqrt(hw) w r. DSO's energy of the pattern,
-/// sum w^2 hw (2 - hw) r^2, is what the outlier thresholds refer to.
-class PhotometricCost {
+/// Huber loss rho(r) (r^2 inside, 2k|r| - k^2 outside); DSO's energy of the
+/// pattern, sum w^2 rho(r), is what the outlier thresholds refer to.
+///
+/// First-estimate Jacobians: when `host_lin` / `target_lin` are given (the
+/// keyframe's fixed linearization point), the geometric part of the
+/// Jacobians is evaluated there; residuals and image gradients always at
+/// the current parameters.
+class PhotometricCost : public ceres::SizedCostFunction<kPatternSize, 7, 7, 2, 2, 1> {
  public:
   static constexpr double kGradientWeightC = 50.0 * 50.0;
 
   PhotometricCost(const ActivePoint& p, const Keyframe& host, const Keyframe& target, double huber,
-                  double oob_residual)
-      : point_(p), target_(target), huber_(huber), oob_(oob_residual) {
+                  double oob_energy, RobustForm form, const double* host_lin, const double* target_lin)
+      : point_(p), target_(target), huber_(huber), form_(form), host_lin_(host_lin), target_lin_(target_lin) {
     const PinholeCamera& c = host.pyramid.camera[0];
     ray_ = Vec3((p.u - c.cx) / c.fx, (p.v - c.cy) / c.fy, 1.0);
     exposure_ratio_ = (host.exposure > 0 && target.exposure > 0) ? target.exposure / host.exposure : 1.0;
+    // Outside the target image each pixel contributes the same constant,
+    // oob_energy over the pattern, and no gradient.
+    oob_residual_ = std::sqrt(std::max(0.0, oob_energy) / kPatternSize);
   }
 
-  bool Evaluate(double const* const* params, double* residuals, double** jacobians) const {
+  bool Evaluate(double const* const* params, double* residuals, double** jacobians) const override {
     return EvaluateWithEnergy(params, residuals, jacobians, nullptr);
   }
 
   /// As Evaluate; `energy` (may be null) receives DSO's energy of the
   /// pattern, or +inf when the point leaves the target image.
   bool EvaluateWithEnergy(double const* const* params, double* residuals, double** jacobians, double* energy) const {
-    const Eigen::Quaterniond q_wh = Eigen::Map<const Eigen::Quaterniond>(params[0] + 3).normalized();
-    const Eigen::Quaterniond q_wt = Eigen::Map<const Eigen::Quaterniond>(params[1] + 3).normalized();
-    const Mat3 R_wt_T = q_wt.toRotationMatrix().transpose();
-    const Mat3 R = R_wt_T * q_wh.toRotationMatrix();
-    const Vec3 t = R_wt_T * (Eigen::Map<const Vec3>(params[0]) - Eigen::Map<const Vec3>(params[1]));
+    Mat3 R;
+    Vec3 t;
+    RelativePose(params[0], params[1], &R, &t);
     const double ah = params[2][0], bh = params[2][1], at = params[3][0], bt = params[3][1];
     const double rho = params[4][0];
     const Vec3 p_h = ray_ / rho;
@@ -82,7 +154,7 @@ class PhotometricCost {
     const int W = c.width, H = c.height;
     const bool inside = rho > 0 && Z > 1e-3 && u > 4 && v > 4 && u < W - 5 && v < H - 5;
     if (!inside) {
-      for (int i = 0; i < kPatternSize; ++i) residuals[i] = oob_;
+      for (int i = 0; i < kPatternSize; ++i) residuals[i] = oob_residual_;
       if (energy) *energy = std::numeric_limits<double>::infinity();
       constexpr int kBlockSizes[5] = {7, 7, 2, 2, 1};
       if (jacobians)
@@ -93,17 +165,26 @@ class PhotometricCost {
     const double alpha = std::exp(at - ah) * exposure_ratio_;
     // The geometric Jacobian is taken at the point's centre and shared by
     // the pattern (as DSO does): du/d(host pose), du/d(target pose), du/drho.
-    Eigen::Matrix<double, 2, 3> du_dp;
-    du_dp << c.fx / Z, 0, -c.fx * p_t.x() / (Z * Z), 0, c.fy / Z, -c.fy * p_t.y() / (Z * Z);
     Eigen::Matrix<double, 2, 6> du_dh, du_dt;
     Eigen::Vector2d du_drho;
     if (jacobians) {
+      Mat3 R_lin = R;
+      Vec3 t_lin = t;
+      if (host_lin_ || target_lin_)
+        RelativePose(host_lin_ ? host_lin_ : params[0], target_lin_ ? target_lin_ : params[1], &R_lin, &t_lin);
+      Vec3 q = R_lin * p_h + t_lin;
+      if (!(q.z() > 1e-3)) {  // the linearization point sees it behind: use the current one
+        R_lin = R;
+        q = p_t;
+      }
+      Eigen::Matrix<double, 2, 3> du_dp;
+      du_dp << c.fx / q.z(), 0, -c.fx * q.x() / (q.z() * q.z()), 0, c.fy / q.z(), -c.fy * q.y() / (q.z() * q.z());
       Eigen::Matrix<double, 3, 6> dp_dh, dp_dt;
-      dp_dt << -Mat3::Identity(), Hat(p_t);
-      dp_dh << R, -R * Hat(p_h);
+      dp_dt << -Mat3::Identity(), Hat(q);
+      dp_dh << R_lin, -R_lin * Hat(p_h);
       du_dh = du_dp * dp_dh;
       du_dt = du_dp * dp_dt;
-      du_drho = du_dp * (R * (-ray_ / (rho * rho)));
+      du_drho = du_dp * (R_lin * (-ray_ / (rho * rho)));
     }
     double e_sum = 0;
     for (int i = 0; i < kPatternSize; ++i) {
@@ -114,9 +195,20 @@ class PhotometricCost {
       const double w = 0.5 * (w_target + point_.weight[i]);
       const double ar = std::abs(r);
       const double hw = ar < huber_ ? 1.0 : huber_ / ar;
-      e_sum += w * w * hw * (2 - hw) * r * r;
-      const double sw = w * std::sqrt(hw);
-      residuals[i] = sw * r;
+      const double e = w * w * hw * (2 - hw) * r * r;
+      e_sum += e;
+      double sw;  // d(residual)/dr
+      if (form_ == RobustForm::kIrls) {
+        sw = w * std::sqrt(hw);
+        residuals[i] = sw * r;
+      } else if (ar < huber_) {
+        sw = w;
+        residuals[i] = w * r;
+      } else {
+        const double root = std::sqrt(2 * huber_ * ar - huber_ * huber_);
+        residuals[i] = (r < 0 ? -w : w) * root;
+        sw = w * huber_ / root;
+      }
       if (!jacobians) continue;
       const double gx = sw * s.gx, gy = sw * s.gy;
       if (jacobians[0]) {
@@ -144,13 +236,87 @@ class PhotometricCost {
   }
 
  private:
+  /// T_target_host = T_world_target^-1 T_world_host from two 7-number poses.
+  static void RelativePose(const double* host, const double* target, Mat3* R, Vec3* t) {
+    const Eigen::Quaterniond q_wh = Eigen::Map<const Eigen::Quaterniond>(host + 3).normalized();
+    const Eigen::Quaterniond q_wt = Eigen::Map<const Eigen::Quaterniond>(target + 3).normalized();
+    const Mat3 R_wt_T = q_wt.toRotationMatrix().transpose();
+    *R = R_wt_T * q_wh.toRotationMatrix();
+    *t = R_wt_T * (Eigen::Map<const Vec3>(host) - Eigen::Map<const Vec3>(target));
+  }
+
   const ActivePoint& point_;
   const Keyframe& target_;
   double huber_;
-  double oob_;
+  RobustForm form_;
+  const double* host_lin_;
+  const double* target_lin_;
+  double oob_residual_ = 0;
   Vec3 ray_;
   double exposure_ratio_ = 1.0;
 };
+
+/// The marginalization prior as a Ceres cost on the poses and affine
+/// parameters of its keyframes: r = S^1/2 V^T dx + S^-1/2 V^T b with
+/// H = V S V^T, so 0.5 |r|^2 = 0.5 dx^T H dx + b^T dx + const. Its
+/// linearization point (the keyframes' T0, a0, b0) is fixed; the Jacobian
+/// of dx = Log(T0^-1 T) with respect to the right perturbation is taken as
+/// the identity (dx stays small).
+class PriorCost : public ceres::CostFunction {
+ public:
+  explicit PriorCost(const MarginalizationPrior& prior) : prior_(prior) {
+    const int n = int(prior.b.size());
+    Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> es(0.5 * (prior.H + prior.H.transpose()));
+    const Eigen::VectorXd s = es.eigenvalues();
+    const double eps = std::max(1e-8, 1e-12 * s.maxCoeff());
+    std::vector<int> keep;
+    for (int i = 0; i < n; ++i)
+      if (s[i] > eps) keep.push_back(i);
+    J_.resize(int(keep.size()), n);
+    r0_.resize(int(keep.size()));
+    for (size_t k = 0; k < keep.size(); ++k) {
+      const int i = keep[k];
+      J_.row(int(k)) = std::sqrt(s[i]) * es.eigenvectors().col(i).transpose();
+      r0_[int(k)] = es.eigenvectors().col(i).dot(prior.b) / std::sqrt(s[i]);
+    }
+    set_num_residuals(int(keep.size()));
+    for (size_t k = 0; k < prior.keyframe_ids.size(); ++k) {
+      mutable_parameter_block_sizes()->push_back(7);
+      mutable_parameter_block_sizes()->push_back(2);
+    }
+  }
+  bool Evaluate(double const* const* params, double* residuals, double** jacobians) const override {
+    const int nk = int(prior_.keyframe_ids.size());
+    Eigen::VectorXd dx(8 * nk);
+    for (int k = 0; k < nk; ++k) {
+      dx.segment<6>(8 * k) = (prior_.T0[k].inverse() * PoseFromParams(params[2 * k])).Log();
+      dx[8 * k + 6] = params[2 * k + 1][0] - prior_.light0[k].a;
+      dx[8 * k + 7] = params[2 * k + 1][1] - prior_.light0[k].b;
+    }
+    const int m = num_residuals();
+    Eigen::Map<Eigen::VectorXd>(residuals, m) = J_ * dx + r0_;
+    if (!jacobians) return true;
+    for (int k = 0; k < nk; ++k) {
+      if (jacobians[2 * k]) {
+        Eigen::Map<Eigen::Matrix<double, Eigen::Dynamic, 7, Eigen::RowMajor>> J(jacobians[2 * k], m, 7);
+        J.leftCols<6>() = J_.middleCols<6>(8 * k);
+        J.col(6).setZero();
+      }
+      if (jacobians[2 * k + 1]) {
+        Eigen::Map<Eigen::Matrix<double, Eigen::Dynamic, 2, Eigen::RowMajor>> J(jacobians[2 * k + 1], m, 2);
+        J = J_.middleCols<2>(8 * k + 6);
+      }
+    }
+    return true;
+  }
+
+ private:
+  const MarginalizationPrior& prior_;
+  Eigen::MatrixXd J_;
+  Eigen::VectorXd r0_;
+};
+
+const double* LinPose(const Keyframe& kf) { return kf.has_linearization_point ? kf.pose_lin.data() : nullptr; }
 
 bool ProjectsInto(const ActivePoint& p, const Keyframe& host, const Keyframe& target, const SE3& T_th,
                   Eigen::Vector2d* uv, double* depth) {
@@ -180,6 +346,9 @@ void Window::Add(std::unique_ptr<Keyframe> kf) {
     prior_.light0 = {kf->affine()};
     prior_.H = Eigen::MatrixXd::Identity(8, 8) * kAnchorWeight;
     prior_.b = Eigen::VectorXd::Zero(8);
+    kf->has_linearization_point = true;
+    kf->pose_lin = kf->pose;
+    kf->light_lin = kf->light;
   }
   keyframes_.push_back(std::move(kf));
 }
@@ -321,6 +490,8 @@ OptimizationStats Window::Optimize() {
   };
   std::map<const Keyframe*, int> slot;
   for (size_t k = 0; k < keyframes_.size(); ++k) slot[keyframes_[k].get()] = int(k);
+  const bool use_ceres = options_.solver == BaSolver::kCeres;
+  const RobustForm form = use_ceres ? RobustForm::kSqrtHuber : RobustForm::kIrls;
   std::vector<Res> residuals;
   auto evaluate = [](const Res& r, double* res, double** jac, double* energy) {
     const double* params[5] = {r.host->pose.data(), r.target->pose.data(), r.host->light.data(),
@@ -343,9 +514,10 @@ OptimizationStats Window::Optimize() {
         Eigen::Vector2d uv;
         double d;
         if (!ProjectsInto(p, *host, *target, T_th, &uv, &d)) continue;
-        Res r{std::make_unique<PhotometricCost>(p, *host, *target, options_.huber_threshold, 0.0), &p, host.get(),
-              target.get(), slot.at(host.get()), slot.at(target.get()),
-              std::max(host->energy_threshold, target->energy_threshold)};
+        const double threshold = std::max(host->energy_threshold, target->energy_threshold);
+        Res r{std::make_unique<PhotometricCost>(p, *host, *target, options_.huber_threshold, threshold, form,
+                                                LinPose(*host), LinPose(*target)),
+              &p, host.get(), target.get(), slot.at(host.get()), slot.at(target.get()), threshold};
         double res[kPatternSize];
         evaluate(r, res, nullptr, &r.energy);
         r.use = std::isfinite(r.energy) && r.energy < 2.0 * r.threshold;
@@ -360,165 +532,250 @@ OptimizationStats Window::Optimize() {
   }
   st.num_residuals = int(residuals.size());
 
-  // Levenberg-Marquardt on [per keyframe: pose tangent (right), a, b] and
-  // the inverse depths, the latter eliminated by the Schur complement.
-  const int nf = int(keyframes_.size());
-  const int n = 8 * nf;
-  std::vector<int> prior_slot;
-  for (int id : prior_.keyframe_ids)
-    for (int k = 0; k < nf; ++k)
-      if (keyframes_[k]->id == id) prior_slot.push_back(k);
-  // Prior state: dx from its linearisation point, energy 0.5 dx'H dx + b'dx.
-  auto prior_dx = [&]() {
-    Eigen::VectorXd dx(8 * prior_slot.size());
-    for (size_t k = 0; k < prior_slot.size(); ++k) {
-      const Keyframe& kf = *keyframes_[prior_slot[k]];
-      dx.segment<6>(8 * k) = (prior_.T0[k].inverse() * kf.T_world_cam()).Log();
-      dx[8 * k + 6] = kf.light[0] - prior_.light0[k].a;
-      dx[8 * k + 7] = kf.light[1] - prior_.light0[k].b;
+  if (use_ceres) {
+    // One residual block per (point, target keyframe); the inverse depths
+    // form elimination group 0, poses and affine parameters group 1.
+    ceres::Problem::Options po;
+    po.cost_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+    po.manifold_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+    po.enable_fast_removal = false;
+    po.disable_all_safety_checks = true;
+    ceres::Problem problem(po);
+    SE3Manifold manifold;
+    auto ordering = std::make_shared<ceres::ParameterBlockOrdering>();
+    // The parameters live in one array for the solve: Ceres orders the
+    // blocks of a group by address, so this keeps the elimination order (and
+    // the floating-point sums) the same from run to run.
+    const size_t nkf = keyframes_.size();
+    std::vector<double> x(9 * nkf + blocks.size());
+    auto pose_of = [&](size_t k) { return x.data() + 7 * k; };
+    auto light_of = [&](size_t k) { return x.data() + 7 * nkf + 2 * k; };
+    auto idepth_of = [&](size_t b) { return x.data() + 9 * nkf + b; };
+    for (size_t k = 0; k < nkf; ++k) {
+      std::copy(keyframes_[k]->pose.begin(), keyframes_[k]->pose.end(), pose_of(k));
+      std::copy(keyframes_[k]->light.begin(), keyframes_[k]->light.end(), light_of(k));
+      problem.AddParameterBlock(pose_of(k), 7, &manifold);
+      problem.AddParameterBlock(light_of(k), 2);
+      ordering->AddElementToGroup(pose_of(k), 1);
+      ordering->AddElementToGroup(light_of(k), 1);
     }
-    return dx;
-  };
-  auto total_energy = [&]() {
-    double e = 0;
-    double res[kPatternSize];
-    for (const PointBlock& pb : blocks)
+    for (size_t b = 0; b < blocks.size(); ++b) {
+      const PointBlock& pb = blocks[b];
+      *idepth_of(b) = pb.point->idepth;
+      problem.AddParameterBlock(idepth_of(b), 1);
+      problem.SetParameterLowerBound(idepth_of(b), 0, 1e-4);
+      ordering->AddElementToGroup(idepth_of(b), 0);
       for (size_t i = pb.begin; i < pb.end; ++i) {
         const Res& r = residuals[i];
         if (!r.use) continue;
-        double en;
-        evaluate(r, res, nullptr, &en);
-        e += 0.5 * std::min(en, r.threshold);
+        problem.AddResidualBlock(r.cost.get(), nullptr, pose_of(r.host_slot), pose_of(r.target_slot),
+                                 light_of(r.host_slot), light_of(r.target_slot), idepth_of(b));
       }
+    }
+    std::unique_ptr<PriorCost> prior_cost;
     if (!prior_.empty()) {
-      const Eigen::VectorXd dx = prior_dx();
-      e += 0.5 * dx.dot(prior_.H * dx) + prior_.b.dot(dx);
+      std::vector<double*> prior_blocks;
+      for (int id : prior_.keyframe_ids)
+        for (size_t k = 0; k < nkf; ++k)
+          if (keyframes_[k]->id == id) {
+            prior_blocks.push_back(pose_of(k));
+            prior_blocks.push_back(light_of(k));
+          }
+      prior_cost = std::make_unique<PriorCost>(prior_);
+      problem.AddResidualBlock(prior_cost.get(), nullptr, prior_blocks);
     }
-    return e;
-  };
-  struct PointSystem {
-    double Hpp = 0, bp = 0;
-    Eigen::Matrix<double, Eigen::Dynamic, 1> Hfp;  // n
-  };
-  std::vector<PointSystem> point_sys(blocks.size());
-  Eigen::MatrixXd Hff(n, n);
-  Eigen::VectorXd bf(n);
-  auto linearize = [&]() {
-    Hff.setZero();
-    bf.setZero();
-    double res[kPatternSize];
-    Eigen::Matrix<double, kPatternSize, 7, Eigen::RowMajor> Jh, Jt;
-    Eigen::Matrix<double, kPatternSize, 2, Eigen::RowMajor> Lh, Lt;
-    Eigen::Matrix<double, kPatternSize, 1> Jr;
-    double* jac[5] = {Jh.data(), Jt.data(), Lh.data(), Lt.data(), Jr.data()};
-    Eigen::Matrix<double, kPatternSize, 8> Fh, Ft;
-    for (size_t b = 0; b < blocks.size(); ++b) {
-      PointSystem& ps = point_sys[b];
-      ps.Hpp = ps.bp = 0;
-      ps.Hfp = Eigen::VectorXd::Zero(n);
-      for (size_t i = blocks[b].begin; i < blocks[b].end; ++i) {
-        const Res& r = residuals[i];
-        if (!r.use) continue;
-        double en;
-        evaluate(r, res, jac, &en);
-        if (!(en <= r.threshold)) continue;
-        const Eigen::Map<const Eigen::Matrix<double, kPatternSize, 1>> rv(res);
-        Fh << Jh.leftCols<6>(), Lh;
-        Ft << Jt.leftCols<6>(), Lt;
-        const int h = 8 * r.host_slot, t = 8 * r.target_slot;
-        Hff.block<8, 8>(h, h).noalias() += Fh.transpose() * Fh;
-        Hff.block<8, 8>(h, t).noalias() += Fh.transpose() * Ft;
-        Hff.block<8, 8>(t, h).noalias() += Ft.transpose() * Fh;
-        Hff.block<8, 8>(t, t).noalias() += Ft.transpose() * Ft;
-        bf.segment<8>(h).noalias() += Fh.transpose() * rv;
-        bf.segment<8>(t).noalias() += Ft.transpose() * rv;
-        ps.Hfp.segment<8>(h).noalias() += Fh.transpose() * Jr;
-        ps.Hfp.segment<8>(t).noalias() += Ft.transpose() * Jr;
-        ps.Hpp += Jr.squaredNorm();
-        ps.bp += Jr.dot(rv);
-      }
+    ceres::Solver::Options so;
+    so.linear_solver_type = options_.ceres_sparse_schur ? ceres::SPARSE_SCHUR : ceres::DENSE_SCHUR;
+    so.linear_solver_ordering = ordering;
+    so.max_num_iterations = options_.max_iterations;
+    if (options_.use_time_limit) so.max_solver_time_in_seconds = options_.max_solver_time_s;
+    so.function_tolerance = 1e-4;
+    // Damping as the own LM: lambda = 1 / radius starts at 1e-2 and stays
+    // >= 1e-3 (less lets the steps drift along the scale null space).
+    so.initial_trust_region_radius = 1e2;
+    so.max_trust_region_radius = 1e3;
+    so.num_threads = options_.num_threads;
+    // With bounds (idepth > 0) Ceres follows each trust-region step with a
+    // projected line search that evaluates Jacobians again (2x the cost per
+    // iteration); the steps are projected onto the bounds without it too.
+    so.max_num_line_search_step_size_iterations = 0;
+    so.minimizer_progress_to_stdout = false;
+    so.logging_type = ceres::SILENT;
+    ceres::Solver::Summary summary;
+    ceres::Solve(so, &problem, &summary);
+    for (size_t k = 0; k < nkf; ++k) {
+      std::copy(pose_of(k), pose_of(k) + 7, keyframes_[k]->pose.begin());
+      std::copy(light_of(k), light_of(k) + 2, keyframes_[k]->light.begin());
     }
-    if (!prior_.empty()) {
-      const Eigen::VectorXd g = prior_.H * prior_dx() + prior_.b;
-      for (size_t k = 0; k < prior_slot.size(); ++k) {
-        bf.segment<8>(8 * prior_slot[k]) += g.segment<8>(8 * k);
-        for (size_t l = 0; l < prior_slot.size(); ++l)
-          Hff.block<8, 8>(8 * prior_slot[k], 8 * prior_slot[l]) += prior_.H.block<8, 8>(8 * k, 8 * l);
-      }
-    }
-  };
-  auto apply = [&](const Eigen::VectorXd& dxf, const std::vector<double>& dp) {
-    for (int k = 0; k < nf; ++k) {
-      Keyframe& kf = *keyframes_[k];
-      kf.SetPose(kf.T_world_cam() * SE3::Exp(dxf.segment<6>(8 * k)));
-      kf.light[0] += dxf[8 * k + 6];
-      kf.light[1] += dxf[8 * k + 7];
-    }
-    for (size_t b = 0; b < blocks.size(); ++b) blocks[b].point->idepth = std::max(1e-4, blocks[b].point->idepth + dp[b]);
-  };
-  const double time_limit_ms = options_.use_time_limit ? 1e3 * options_.max_solver_time_s : 1e30;
-  double energy = total_energy();
-  st.initial_cost = energy;
-  double lambda = 1e-2;
-  bool relinearize = true;
-  std::vector<double> dp(blocks.size());
-  for (int it = 0; it < options_.max_iterations; ++it) {
-    if (std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count() > time_limit_ms) break;
-    if (relinearize) linearize();
-    // Damped Schur complement onto the keyframe variables.
-    Eigen::MatrixXd A = Hff;
-    Eigen::VectorXd g = bf;
-    for (int i = 0; i < n; ++i) A(i, i) = A(i, i) * (1 + lambda) + 1e-9;
-    for (size_t b = 0; b < blocks.size(); ++b) {
-      const PointSystem& ps = point_sys[b];
-      if (ps.Hpp <= 0) continue;
-      const double inv = 1.0 / (ps.Hpp * (1 + lambda) + 1e-12);
-      // Only the (at most nf) 8-blocks that the point touches are non-zero.
-      std::vector<int> touched;
+    for (size_t b = 0; b < blocks.size(); ++b) blocks[b].point->idepth = *idepth_of(b);
+    st.initial_cost = summary.initial_cost;
+    st.final_cost = summary.IsSolutionUsable() ? summary.final_cost : std::numeric_limits<double>::infinity();
+    st.iterations = summary.num_successful_steps + summary.num_unsuccessful_steps;
+    st.ceres_preprocess_ms = 1e3 * summary.preprocessor_time_in_seconds;
+    st.ceres_jacobian_ms = 1e3 * summary.jacobian_evaluation_time_in_seconds;
+    st.ceres_residual_ms = 1e3 * summary.residual_evaluation_time_in_seconds;
+    st.ceres_linear_ms = 1e3 * summary.linear_solver_time_in_seconds;
+  } else {
+    // Levenberg-Marquardt on [per keyframe: pose tangent (right), a, b] and
+    // the inverse depths, the latter eliminated by the Schur complement.
+    const int nf = int(keyframes_.size());
+    const int n = 8 * nf;
+    std::vector<int> prior_slot;
+    for (int id : prior_.keyframe_ids)
       for (int k = 0; k < nf; ++k)
-        if (ps.Hfp.segment<8>(8 * k).squaredNorm() > 0) touched.push_back(k);
-      for (int k : touched) {
-        g.segment<8>(8 * k) -= ps.Hfp.segment<8>(8 * k) * (ps.bp * inv);
-        for (int l : touched)
-          A.block<8, 8>(8 * k, 8 * l).noalias() -= ps.Hfp.segment<8>(8 * k) * ps.Hfp.segment<8>(8 * l).transpose() * inv;
+        if (keyframes_[k]->id == id) prior_slot.push_back(k);
+    // Prior state: dx from its linearisation point, energy 0.5 dx'H dx + b'dx.
+    auto prior_dx = [&]() {
+      Eigen::VectorXd dx(8 * prior_slot.size());
+      for (size_t k = 0; k < prior_slot.size(); ++k) {
+        const Keyframe& kf = *keyframes_[prior_slot[k]];
+        dx.segment<6>(8 * k) = (prior_.T0[k].inverse() * kf.T_world_cam()).Log();
+        dx[8 * k + 6] = kf.light[0] - prior_.light0[k].a;
+        dx[8 * k + 7] = kf.light[1] - prior_.light0[k].b;
       }
-    }
-    const Eigen::VectorXd dxf = -A.ldlt().solve(g);
-    if (!dxf.allFinite()) break;
-    for (size_t b = 0; b < blocks.size(); ++b) {
-      const PointSystem& ps = point_sys[b];
-      dp[b] = ps.Hpp > 0 ? -(ps.bp + ps.Hfp.dot(dxf)) / (ps.Hpp * (1 + lambda) + 1e-12) : 0.0;
-    }
-    // Trial step; undone when the energy does not decrease.
-    std::vector<std::array<double, 7>> pose_prev;
-    std::vector<std::array<double, 2>> light_prev;
-    std::vector<double> idepth_prev;
-    for (auto& kf : keyframes_) {
-      pose_prev.push_back(kf->pose);
-      light_prev.push_back(kf->light);
-    }
-    for (const PointBlock& pb : blocks) idepth_prev.push_back(pb.point->idepth);
-    apply(dxf, dp);
-    const double e_new = total_energy();
-    ++st.iterations;
-      if (std::isfinite(e_new) && e_new < energy) {
-      const double decrease = (energy - e_new) / std::max(energy, 1e-12);
-      energy = e_new;
-      lambda = std::max(1e-3, lambda * 0.5);
-      relinearize = true;
-      if (decrease < 1e-4) break;
-    } else {
+      return dx;
+    };
+    auto total_energy = [&]() {
+      double e = 0;
+      double res[kPatternSize];
+      for (const PointBlock& pb : blocks)
+        for (size_t i = pb.begin; i < pb.end; ++i) {
+          const Res& r = residuals[i];
+          if (!r.use) continue;
+          double en;
+          evaluate(r, res, nullptr, &en);
+          e += 0.5 * std::min(en, r.threshold);
+        }
+      if (!prior_.empty()) {
+        const Eigen::VectorXd dx = prior_dx();
+        e += 0.5 * dx.dot(prior_.H * dx) + prior_.b.dot(dx);
+      }
+      return e;
+    };
+    struct PointSystem {
+      double Hpp = 0, bp = 0;
+      Eigen::Matrix<double, Eigen::Dynamic, 1> Hfp;  // n
+    };
+    std::vector<PointSystem> point_sys(blocks.size());
+    Eigen::MatrixXd Hff(n, n);
+    Eigen::VectorXd bf(n);
+    auto linearize = [&]() {
+      Hff.setZero();
+      bf.setZero();
+      double res[kPatternSize];
+      Eigen::Matrix<double, kPatternSize, 7, Eigen::RowMajor> Jh, Jt;
+      Eigen::Matrix<double, kPatternSize, 2, Eigen::RowMajor> Lh, Lt;
+      Eigen::Matrix<double, kPatternSize, 1> Jr;
+      double* jac[5] = {Jh.data(), Jt.data(), Lh.data(), Lt.data(), Jr.data()};
+      Eigen::Matrix<double, kPatternSize, 8> Fh, Ft;
+      for (size_t b = 0; b < blocks.size(); ++b) {
+        PointSystem& ps = point_sys[b];
+        ps.Hpp = ps.bp = 0;
+        ps.Hfp = Eigen::VectorXd::Zero(n);
+        for (size_t i = blocks[b].begin; i < blocks[b].end; ++i) {
+          const Res& r = residuals[i];
+          if (!r.use) continue;
+          double en;
+          evaluate(r, res, jac, &en);
+          if (!(en <= r.threshold)) continue;
+          const Eigen::Map<const Eigen::Matrix<double, kPatternSize, 1>> rv(res);
+          Fh << Jh.leftCols<6>(), Lh;
+          Ft << Jt.leftCols<6>(), Lt;
+          const int h = 8 * r.host_slot, t = 8 * r.target_slot;
+          Hff.block<8, 8>(h, h).noalias() += Fh.transpose() * Fh;
+          Hff.block<8, 8>(h, t).noalias() += Fh.transpose() * Ft;
+          Hff.block<8, 8>(t, h).noalias() += Ft.transpose() * Fh;
+          Hff.block<8, 8>(t, t).noalias() += Ft.transpose() * Ft;
+          bf.segment<8>(h).noalias() += Fh.transpose() * rv;
+          bf.segment<8>(t).noalias() += Ft.transpose() * rv;
+          ps.Hfp.segment<8>(h).noalias() += Fh.transpose() * Jr;
+          ps.Hfp.segment<8>(t).noalias() += Ft.transpose() * Jr;
+          ps.Hpp += Jr.squaredNorm();
+          ps.bp += Jr.dot(rv);
+        }
+      }
+      if (!prior_.empty()) {
+        const Eigen::VectorXd g = prior_.H * prior_dx() + prior_.b;
+        for (size_t k = 0; k < prior_slot.size(); ++k) {
+          bf.segment<8>(8 * prior_slot[k]) += g.segment<8>(8 * k);
+          for (size_t l = 0; l < prior_slot.size(); ++l)
+            Hff.block<8, 8>(8 * prior_slot[k], 8 * prior_slot[l]) += prior_.H.block<8, 8>(8 * k, 8 * l);
+        }
+      }
+    };
+    auto apply = [&](const Eigen::VectorXd& dxf, const std::vector<double>& dp) {
       for (int k = 0; k < nf; ++k) {
-        keyframes_[k]->pose = pose_prev[k];
-        keyframes_[k]->light = light_prev[k];
+        Keyframe& kf = *keyframes_[k];
+        kf.SetPose(kf.T_world_cam() * SE3::Exp(dxf.segment<6>(8 * k)));
+        kf.light[0] += dxf[8 * k + 6];
+        kf.light[1] += dxf[8 * k + 7];
       }
-      for (size_t b = 0; b < blocks.size(); ++b) blocks[b].point->idepth = idepth_prev[b];
-      lambda *= 8;
-      relinearize = false;
-      if (lambda > 1e4) break;
+      for (size_t b = 0; b < blocks.size(); ++b) blocks[b].point->idepth = std::max(1e-4, blocks[b].point->idepth + dp[b]);
+    };
+    const double time_limit_ms = options_.use_time_limit ? 1e3 * options_.max_solver_time_s : 1e30;
+    double energy = total_energy();
+    st.initial_cost = energy;
+    double lambda = 1e-2;
+    bool relinearize = true;
+    std::vector<double> dp(blocks.size());
+    for (int it = 0; it < options_.max_iterations; ++it) {
+      if (std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count() > time_limit_ms) break;
+      if (relinearize) linearize();
+      // Damped Schur complement onto the keyframe variables.
+      Eigen::MatrixXd A = Hff;
+      Eigen::VectorXd g = bf;
+      for (int i = 0; i < n; ++i) A(i, i) = A(i, i) * (1 + lambda) + 1e-9;
+      for (size_t b = 0; b < blocks.size(); ++b) {
+        const PointSystem& ps = point_sys[b];
+        if (ps.Hpp <= 0) continue;
+        const double inv = 1.0 / (ps.Hpp * (1 + lambda) + 1e-12);
+        // Only the (at most nf) 8-blocks that the point touches are non-zero.
+        std::vector<int> touched;
+        for (int k = 0; k < nf; ++k)
+          if (ps.Hfp.segment<8>(8 * k).squaredNorm() > 0) touched.push_back(k);
+        for (int k : touched) {
+          g.segment<8>(8 * k) -= ps.Hfp.segment<8>(8 * k) * (ps.bp * inv);
+          for (int l : touched)
+            A.block<8, 8>(8 * k, 8 * l).noalias() -= ps.Hfp.segment<8>(8 * k) * ps.Hfp.segment<8>(8 * l).transpose() * inv;
+        }
+      }
+      const Eigen::VectorXd dxf = -A.ldlt().solve(g);
+      if (!dxf.allFinite()) break;
+      for (size_t b = 0; b < blocks.size(); ++b) {
+        const PointSystem& ps = point_sys[b];
+        dp[b] = ps.Hpp > 0 ? -(ps.bp + ps.Hfp.dot(dxf)) / (ps.Hpp * (1 + lambda) + 1e-12) : 0.0;
+      }
+      // Trial step; undone when the energy does not decrease.
+      std::vector<std::array<double, 7>> pose_prev;
+      std::vector<std::array<double, 2>> light_prev;
+      std::vector<double> idepth_prev;
+      for (auto& kf : keyframes_) {
+        pose_prev.push_back(kf->pose);
+        light_prev.push_back(kf->light);
+      }
+      for (const PointBlock& pb : blocks) idepth_prev.push_back(pb.point->idepth);
+      apply(dxf, dp);
+      const double e_new = total_energy();
+      ++st.iterations;
+        if (std::isfinite(e_new) && e_new < energy) {
+        const double decrease = (energy - e_new) / std::max(energy, 1e-12);
+        energy = e_new;
+        lambda = std::max(1e-3, lambda * 0.5);
+        relinearize = true;
+        if (decrease < 1e-4) break;
+      } else {
+        for (int k = 0; k < nf; ++k) {
+          keyframes_[k]->pose = pose_prev[k];
+          keyframes_[k]->light = light_prev[k];
+        }
+        for (size_t b = 0; b < blocks.size(); ++b) blocks[b].point->idepth = idepth_prev[b];
+        lambda *= 8;
+        relinearize = false;
+        if (lambda > 1e4) break;
+      }
     }
+    st.final_cost = energy;
   }
-  st.final_cost = energy;
 
   // Plausibility of the result; otherwise the previous estimate is restored.
   const SE3 T_newest_after = newest.T_world_cam();
@@ -659,7 +916,9 @@ std::unique_ptr<Keyframe> Window::Marginalize(int index) {
       Eigen::Vector2d uv;
       double d;
       if (!ProjectsInto(p, *m, *target, T_th, &uv, &d)) continue;
-      PhotometricCost cost(p, *m, *target, options_.huber_threshold, 0.0);
+      PhotometricCost cost(p, *m, *target, options_.huber_threshold, 0.0,
+                           options_.solver == BaSolver::kCeres ? RobustForm::kSqrtHuber : RobustForm::kIrls,
+                           LinPose(*m), LinPose(*target));
       const double* params[5] = {m->pose.data(), target->pose.data(), m->light.data(), target->light.data(), &p.idepth};
       Eigen::Matrix<double, kPatternSize, 1> r;
       Eigen::Matrix<double, kPatternSize, 7, Eigen::RowMajor> Jh, Jt;
@@ -709,13 +968,28 @@ std::unique_ptr<Keyframe> Window::Marginalize(int index) {
   const Eigen::Matrix<double, 8, 8> Hmm_inv = es.eigenvectors() * inv.asDiagonal() * es.eigenvectors().transpose();
   MarginalizationPrior next;
   next.H = Hrr - Hrm * Hmm_inv * Hrm.transpose();
-  next.b = br - Hrm * Hmm_inv * bm;
+  next.b = br - Hrm * Hmm_inv * bm;  // the gradient at the current estimate
+  // First-estimate Jacobians: keyframes already in the prior keep their
+  // linearization point, the others get the current estimate as theirs for
+  // good. The prior is expressed at those points: b0 = b - H dx(current).
+  Eigen::VectorXd dx_now = Eigen::VectorXd::Zero(nk);
+  int k = 0;
   for (const auto& kf : keyframes_) {
     if (kf.get() == m) continue;
+    if (!kf->has_linearization_point) {
+      kf->has_linearization_point = true;
+      kf->pose_lin = kf->pose;
+      kf->light_lin = kf->light;
+    }
     next.keyframe_ids.push_back(kf->id);
-    next.T0.push_back(kf->T_world_cam());
-    next.light0.push_back(kf->affine());
+    next.T0.push_back(PoseFromParams(kf->pose_lin.data()));
+    next.light0.push_back({kf->light_lin[0], kf->light_lin[1]});
+    dx_now.segment<6>(8 * k) = (next.T0.back().inverse() * kf->T_world_cam()).Log();
+    dx_now[8 * k + 6] = kf->light[0] - kf->light_lin[0];
+    dx_now[8 * k + 7] = kf->light[1] - kf->light_lin[1];
+    ++k;
   }
+  next.b -= next.H * dx_now;
   prior_ = std::move(next);
   std::unique_ptr<Keyframe> out = std::move(keyframes_[index]);
   keyframes_.erase(keyframes_.begin() + index);

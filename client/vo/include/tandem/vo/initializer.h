@@ -2,7 +2,8 @@
 // are tracked (KLT) into later frames until the parallax left after
 // removing the rotation is large enough; then the essential matrix gives
 // the relative pose, the inlier corners are triangulated, and the scale is
-// fixed so that their median depth is 1. Too little or purely rotational
+// fixed so that their median depth is 1; the frames in between get their
+// poses from their tracked corners (PnP). Too little or purely rotational
 // motion is reported and the caller restarts from a later frame.
 #pragma once
 
@@ -21,7 +22,7 @@ struct InitializerOptions {
   int num_features = 500;          ///< corners detected in the first frame
   double min_parallax_px = 18.0;   ///< median de-rotated flow needed (px at 640x480)
   int max_frames = 45;             ///< frames tried before restarting from a later first frame
-  double min_inlier_ratio = 0.5;   ///< essential-matrix inliers among tracked corners
+  double min_inlier_ratio = 0.5;   ///< share of the essential-matrix inliers in front of both cameras
   int min_points = 60;             ///< triangulated inliers needed
   Status Validate() const;
 };
@@ -33,6 +34,10 @@ struct InitializerResult {
     float depth;  ///< z-depth in the first frame (scaled)
   };
   std::vector<Point> points;
+  /// Poses of the frames between the first and the current one, in the
+  /// order given (T_frame_first, same scale), from their tracked corners and
+  /// the triangulated points (PnP); identity where PnP found none.
+  std::vector<SE3> T_intermediate_first;
 };
 
 class Initializer {

@@ -2,8 +2,10 @@
 // newest keyframe) and a mapping thread (point tracing, keyframes, windowed
 // bundle adjustment, marginalization), connected by bounded queues. The
 // tracker never waits for the mapper in real-time mode (frames are dropped
-// when it falls behind the input); offline mode processes every frame and
-// waits for the mapper after each, which makes runs reproducible.
+// when it falls behind the input), so runs differ with thread timing.
+// Offline mode processes every frame; the mapper traces points beside the
+// tracker and the tracker waits for each keyframe's optimization at a fixed
+// frame (offline_keyframe_lag frames later), which makes runs repeatable.
 //
 // Outputs: the pose of every tracked frame and of every keyframe (TUM
 // trajectories, VO scale), and a KeyframeMessage each time the window
@@ -42,6 +44,10 @@ struct VoOptions {
   DepthMode depth_mode = DepthMode::kSparse;
   bool real_time = false;        ///< never block the tracker; drop frames when behind
   int input_queue_capacity = 2;  ///< frames waiting for the tracker
+  /// Offline mode: frames tracked against the previous reference while the
+  /// mapper optimizes a new keyframe (0 = wait at once). A fixed count, so
+  /// offline runs stay repeatable.
+  int offline_keyframe_lag = 2;
   bool smooth_input = true;      ///< 3x3 binomial pre-filter (see SmoothBinomial3)
   /// Keyframe criteria (DSO), in px at 640x480 (scaled with w + h): a new
   /// keyframe when translation_flow / kf_translation_flow_px + flow /

@@ -1,15 +1,33 @@
 // The sliding window of keyframes and its windowed photometric bundle
-// adjustment (DSO sec. 2.2-2.3), solved by Levenberg-Marquardt with the
-// inverse depths eliminated by the Schur complement (as DSO): keyframe poses
-// (T_world_cam), affine brightness (a, b) and the inverse depths of active
-// points, on Huber-robust residuals of the 8-pixel pattern. Old keyframes
-// leave by marginalization: their residuals (and the points they host) are
-// linearized and Schur-complemented into a Gaussian prior on the remaining
-// keyframes (H, b), added to the reduced system (as in DSO and VINS-Mono).
+// adjustment (DSO sec. 2.2-2.3): keyframe poses (T_world_cam), affine
+// brightness (a, b) and the inverse depths of active points, on
+// Huber-robust residuals of the 8-pixel pattern, one residual block per
+// (point, target keyframe).
+//
+// Two solvers share the residuals, the outlier rules and the prior:
+//  - BaSolver::kCeres (default, the design): a ceres::Problem with
+//    parameter blocks pose (7 numbers, SE(3) manifold, right perturbation),
+//    affine (a, b) and inverse depth; analytic Jacobians
+//    (ceres::SizedCostFunction); the inverse depths are eliminated first
+//    (DENSE_SCHUR or SPARSE_SCHUR with an explicit elimination ordering).
+//  - BaSolver::kOwnLm: the project's Levenberg-Marquardt with the Schur
+//    complement on the inverse depths (kept for comparison; see
+//    tandem_bench_vo --compare-solvers).
+//
+// Old keyframes leave by marginalization: the residuals of the points they
+// host are linearized and Schur-complemented, with the keyframe's own
+// variables, into a linear prior E(x) = 0.5 dx^T H dx + b^T dx on the
+// remaining keyframes (DSO, VINS-Mono); in Ceres it is one cost function.
+// First-estimate Jacobians: a keyframe that enters the prior keeps that
+// linearization point for good; the geometric Jacobians of every residual
+// that involves it are evaluated there (residuals and image gradients at the
+// current estimate, as DSO), so the prior and the residuals agree on the
+// unobservable directions (gauge and scale).
 #pragma once
 
 #include <array>
 #include <memory>
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
@@ -46,6 +64,11 @@ struct Keyframe {
   /// updates poses on the right, T Exp(delta).
   std::array<double, 7> pose{0, 0, 0, 0, 0, 0, 1};
   std::array<double, 2> light{0, 0};
+  /// First-estimate linearization point, fixed once the keyframe enters the
+  /// marginalization prior (has_linearization_point).
+  bool has_linearization_point = false;
+  std::array<double, 7> pose_lin{0, 0, 0, 0, 0, 0, 1};
+  std::array<double, 2> light_lin{0, 0};
   std::vector<ImmaturePoint> immature;
   std::vector<ActivePoint> points;
   /// Residual energy (sum over the pattern, DSO's Huber energy) above which
@@ -58,7 +81,16 @@ struct Keyframe {
   AffineLight affine() const { return {light[0], light[1]}; }
 };
 
+/// Which solver runs the windowed bundle adjustment.
+enum class BaSolver { kCeres, kOwnLm };
+const char* BaSolverName(BaSolver solver);
+StatusOr<BaSolver> ParseBaSolver(const std::string& name);
+
 struct WindowOptions {
+  BaSolver solver = BaSolver::kCeres;  ///< ceres (default) | lm (own Levenberg-Marquardt)
+  /// Ceres' linear solver: DENSE_SCHUR (false) or SPARSE_SCHUR (true);
+  /// both eliminate the inverse depths first.
+  bool ceres_sparse_schur = false;
   int max_keyframes = 7;              ///< window size (DSO: 7)
   int target_active_points = 2000;    ///< active points over the window
   int max_iterations = 6;             ///< LM iterations (accepted or not) per keyframe
@@ -85,13 +117,16 @@ struct WindowOptions {
   double max_newest_rotation_deg = 5.0;
   double min_points_fraction = 0.05;  ///< keyframes with fewer of their points visible leave
   double max_brightness_ratio = 0.7;  ///< keyframes whose exp(a) ratio to the newest is below this leave
-  int num_threads = 1;                ///< reserved (the BA is single-threaded)
+  /// Ceres threads (Jacobian evaluation, Schur elimination); the own LM is
+  /// single-threaded. The tracker owns a core in real-time mode.
+  int num_threads = 1;
   Status Validate() const;
 };
 
 /// The linear prior of marginalized keyframes on the remaining ones:
 /// E(x) = 0.5 dx^T H dx + b^T dx, dx = [Log(T0^-1 T), a - a0, b - b0] per
-/// keyframe (8 dims each, in `keyframe_ids` order).
+/// keyframe (8 dims each, in `keyframe_ids` order). T0, (a0, b0) are the
+/// keyframes' first-estimate linearization points (Keyframe::pose_lin).
 struct MarginalizationPrior {
   std::vector<int> keyframe_ids;
   std::vector<SE3> T0;
@@ -110,6 +145,9 @@ struct OptimizationStats {
   bool rolled_back = false;       ///< the result was rejected, the previous estimate restored
   double solve_ms = 0;
   double solve_cpu_ms = 0;        ///< thread CPU time of the whole Optimize()
+  /// Ceres' own breakdown (wall ms; 0 with the own LM): problem
+  /// preprocessing, Jacobian and residual evaluation, linear solves.
+  double ceres_preprocess_ms = 0, ceres_jacobian_ms = 0, ceres_residual_ms = 0, ceres_linear_ms = 0;
   /// Change of the newest keyframe by the optimization: translation (VO
   /// units, and as a fraction of the median depth of the points it sees),
   /// rotation (deg), and its affine brightness before and after.
