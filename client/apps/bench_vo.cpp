@@ -1,7 +1,7 @@
 // tandem_bench_vo: timings and accuracy of the client VO (640x480).
 //
 //   tandem_bench_vo --dataset DIR [--dataset DIR ...] [--config FILE] [--frames N]
-//                   [--mode timing|solvers|accuracy] [--runs N] [--run-mode offline|real-time]
+//                   [--mode timing|solvers|accuracy] [--runs N] [--run-mode threaded|real-time|offline]
 //
 // timing (default), per dataset: coarse tracking ms/frame, BA ms/keyframe,
 //   frames/s end to end, offline (every frame; the tracker waits for the
@@ -10,10 +10,12 @@
 // solvers: the same offline run with the Ceres BA and with the own
 //   Levenberg-Marquardt, in this process one after the other: BA ms per
 //   keyframe (wall and thread CPU), ATE, frames/s. Ceres/LM ratios last.
-// accuracy: N runs per dataset (default 5) in --run-mode (default real-time:
-//   the deployment mode, whose runs differ through thread timing; offline
-//   runs are repeatable, so their N runs are identical): ATE (Sim(3)) per
-//   run, mean and spread; a run with a reset or under 80 % of the frames
+// accuracy: N runs per dataset (default 5) in --run-mode: threaded (default:
+//   tracker and BA concurrent, the tracker never waits for the BA, every
+//   frame processed; runs differ through thread timing), real-time (the
+//   same at 30 Hz input with frame drops: on a machine busy with other work
+//   it measures the machine) or offline (repeatable: N identical runs):
+//   ATE (Sim(3)) per run, mean and spread; a run with a reset or under 80 % of the frames
 //   tracked is a failure, listed and left out of the mean. A dataset without
 //   motion (ground truth within 1 cm, or none: EuRoC static) gets the
 //   tracker-only motion check instead (the VO rightly refuses to initialise
@@ -103,7 +105,7 @@ double StaticMotion(const Dataset& ds, const vo::VoOptions& opt) {
 int Usage() {
   std::fprintf(stderr,
                "usage: tandem_bench_vo --dataset DIR [--dataset DIR ...] [--config FILE] [--frames N]\n"
-               "                       [--mode timing|solvers|accuracy] [--runs N] [--run-mode offline|real-time]\n");
+               "                       [--mode timing|solvers|accuracy] [--runs N] [--run-mode threaded|real-time|offline]\n");
   return 2;
 }
 
@@ -111,7 +113,7 @@ int Usage() {
 
 int main(int argc, char** argv) {
   std::vector<std::string> dataset_dirs;
-  std::string config, mode = "timing", run_mode = "real-time";
+  std::string config, mode = "timing", run_mode = "threaded";
   size_t frames = 300;
   int runs = 5;
   for (int i = 1; i < argc; ++i) {
@@ -134,8 +136,8 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "--mode must be timing, solvers or accuracy (got '%s')\n", mode.c_str());
     return 2;
   }
-  if (run_mode != "offline" && run_mode != "real-time") {
-    std::fprintf(stderr, "--run-mode must be offline or real-time (got '%s')\n", run_mode.c_str());
+  if (run_mode != "offline" && run_mode != "real-time" && run_mode != "threaded") {
+    std::fprintf(stderr, "--run-mode must be threaded, real-time or offline (got '%s')\n", run_mode.c_str());
     return 2;
   }
   if (runs < 1 || runs > 100) {
@@ -209,6 +211,7 @@ int main(int argc, char** argv) {
       for (int k = 0; k < runs; ++k) {
         vo::app::RunConfig c = *cfg;
         c.vo.real_time = run_mode == "real-time";
+        if (run_mode == "threaded") c.vo.offline_keyframe_lag = -1;
         auto r = RunOnce(dataset, c, frames);
         if (!r.ok()) {
           std::fprintf(stderr, "error: %s\n", r.status().ToString().c_str());

@@ -6,10 +6,12 @@
 #
 #   client/apps/vo_accuracy_table.sh [BUILD_DIR] [WORK_DIR]
 #
-# Env: RUNS (default 5), FRAMES (300), RUN_MODE (real-time | offline;
-# default real-time: the deployment mode, 30 Hz input, tracker and BA on
-# their own threads, so runs differ through thread timing; offline runs are
-# repeatable and their runs identical), SEEDS ("1 2 3 4 5"), LOWTEX_SEEDS ("1").
+# Env: RUNS (default 5), FRAMES (300), RUN_MODE (threaded | real-time |
+# offline; default threaded: tracker and BA on their own threads, the tracker
+# never waits for the BA, no frame dropped, so runs differ through thread
+# timing; real-time adds 30 Hz input with frame drops, which on a machine
+# busy with other work measures the machine; offline runs are repeatable and
+# their runs identical), SEEDS ("1 2 3 4 5"), LOWTEX_SEEDS ("1").
 # Sequences are rendered into WORK_DIR (default /tmp/tandem_vo_accuracy) once.
 set -euo pipefail
 root="$(cd "$(dirname "$0")/../.." && pwd)"
@@ -17,7 +19,7 @@ build="${1:-$root/build}"
 work="${2:-/tmp/tandem_vo_accuracy}"
 runs="${RUNS:-5}"
 frames="${FRAMES:-300}"
-run_mode="${RUN_MODE:-real-time}"
+run_mode="${RUN_MODE:-threaded}"
 seeds="${SEEDS:-1 2 3 4 5}"
 lowtex_seeds="${LOWTEX_SEEDS:-1}"
 render="$build/common/render/tandem_render_sequence"

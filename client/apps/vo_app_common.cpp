@@ -21,7 +21,7 @@ StatusOr<RunConfig> LoadRunConfig(const std::string& path) {
   TANDEM_RETURN_IF_ERROR(cfg.Get("real_time", &o.real_time));
   TANDEM_RETURN_IF_ERROR(cfg.Get("input_queue_capacity", &o.input_queue_capacity, 1, 64));
   TANDEM_RETURN_IF_ERROR(cfg.Get("smooth_input", &o.smooth_input));
-  TANDEM_RETURN_IF_ERROR(cfg.Get("offline_keyframe_lag", &o.offline_keyframe_lag, 0, 30));
+  TANDEM_RETURN_IF_ERROR(cfg.Get("offline_keyframe_lag", &o.offline_keyframe_lag, -1, 30));
   TANDEM_RETURN_IF_ERROR(cfg.Get("verbose", &o.verbose));
   ConfigReader t = cfg.Section("tracker");
   TANDEM_RETURN_IF_ERROR(t.Get("pyramid_levels", &o.tracker.pyramid_levels, 1, 8));

@@ -5,7 +5,8 @@
 depth_mode: sparse         # tracker depth: sparse (DSO) | combined (sparse first, dense elsewhere; TANDEM) | dense
 real_time: false           # true: never block the tracker, drop frames when behind (live camera)
 input_queue_capacity: 2    # frames waiting for the tracker
-offline_keyframe_lag: 2    # offline: frames tracked against the old reference while a keyframe is optimized (0 = wait at once)
+offline_keyframe_lag: 2    # offline: frames tracked against the old reference while a keyframe is optimized (0 = wait at once;
+                           # -1 = never wait: threaded, no frame dropped, runs differ through thread timing)
 smooth_input: true         # 3x3 binomial pre-filter (removes aliasing of rendered images)
 verbose: true              # log initialisation, keyframes, tracking loss
 

@@ -22,8 +22,8 @@ Status VoOptions::Validate() const {
   TANDEM_RETURN_IF_ERROR(window.Validate());
   TANDEM_RETURN_IF_ERROR(initializer.Validate());
   if (input_queue_capacity < 1) return InvalidArgument("input_queue_capacity must be >= 1");
-  if (offline_keyframe_lag < 0 || offline_keyframe_lag > 30)
-    return InvalidArgument("offline_keyframe_lag must lie in [0, 30]");
+  if (offline_keyframe_lag < -1 || offline_keyframe_lag > 30)
+    return InvalidArgument("offline_keyframe_lag must lie in [-1, 30]");
   if (!(kf_translation_flow_px > 0 && kf_flow_px > 0 && kf_log_brightness > 0))
     return InvalidArgument("keyframe.* thresholds must be > 0");
   if (!(kf_rmse_factor > 1)) return InvalidArgument("keyframe.rmse_factor must be > 1");
@@ -132,6 +132,7 @@ struct VisualOdometry::Impl {
   double last_rmse = -1, first_rmse = -1;
   bool have_last = false;
   int kf_wait_countdown = -1;  // offline: frames until the pending keyframe is waited for
+  bool kf_unadopted = false;   // threaded offline: a keyframe whose reference has not arrived yet
 
   void Log(const char* fmt, ...) __attribute__((format(printf, 2, 3))) {
     if (!opt.verbose) return;
@@ -157,9 +158,12 @@ struct VisualOdometry::Impl {
     // touch only the mapper's immature points); a keyframe is waited for
     // keyframe_lag frames later (tracking goes on against the previous
     // reference meanwhile), at a fixed frame, so runs stay repeatable.
+    // offline_keyframe_lag < 0: never waited for (threaded, not repeatable).
     if (!opt.real_time && type != JobType::kTrace) {
       if (type == JobType::kKeyframe && opt.offline_keyframe_lag > 0)
         kf_wait_countdown = opt.offline_keyframe_lag;
+      else if (type == JobType::kKeyframe && opt.offline_keyframe_lag < 0)
+        kf_unadopted = true;
       else
         WaitMapperIdle();
     }
@@ -229,6 +233,7 @@ struct VisualOdometry::Impl {
         last_transfer = {last_transfer.alpha / to_new.alpha,
                          last_transfer.beta - last_transfer.alpha * to_new.beta / to_new.alpha};
         tracked_ref = ref;
+        kf_unadopted = false;
         first_rmse = -1;
         last_rmse = -1;
       }
@@ -260,6 +265,7 @@ struct VisualOdometry::Impl {
       have_last = false;
       init_started = false;
       kf_wait_countdown = -1;
+      kf_unadopted = false;
       StartInit(f, std::move(pyr));
       return;
     }
@@ -282,7 +288,7 @@ struct VisualOdometry::Impl {
     // The rmse criterion has a floor: right after a keyframe the residual of
     // near-noise-free images is tiny and would trigger it at once.
     const bool make_kf =
-        !kf_pending && (score >= 1.0 || r.rmse > opt.kf_rmse_factor * std::max(first_rmse, 4.0));
+        !kf_pending && !kf_unadopted && (score >= 1.0 || r.rmse > opt.kf_rmse_factor * std::max(first_rmse, 4.0));
     MapperJob job;
     job.type = make_kf ? JobType::kKeyframe : JobType::kTrace;
     job.pyramid = std::move(pyr);

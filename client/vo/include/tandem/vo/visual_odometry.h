@@ -46,7 +46,9 @@ struct VoOptions {
   int input_queue_capacity = 2;  ///< frames waiting for the tracker
   /// Offline mode: frames tracked against the previous reference while the
   /// mapper optimizes a new keyframe (0 = wait at once). A fixed count, so
-  /// offline runs stay repeatable.
+  /// offline runs stay repeatable. -1: never wait, take the new reference
+  /// when the mapper has it (threaded as in real time, but no frame is
+  /// dropped; runs differ through thread timing).
   int offline_keyframe_lag = 2;
   bool smooth_input = true;      ///< 3x3 binomial pre-filter (see SmoothBinomial3)
   /// Keyframe criteria (DSO), in px at 640x480 (scaled with w + h): a new
