@@ -226,6 +226,50 @@ TEST_F(CudaTsdfMapTest, MeshesMatchCpuIncludingVersions) {
   EXPECT_EQ(mesh.vertices.size(), cpu->ExtractMesh().vertices.size());
 }
 
+// UpdateMesh after every frame: the CUDA map's block meshes are views into
+// one chunk per UpdateMesh (mostly re-meshed chunks are compacted into owned
+// meshes), so the store mixes many chunks and owned meshes. Every delta and
+// the exported mesh must still match the CPU's, versions included.
+TEST_F(CudaTsdfMapTest, PerFrameMeshDeltasMatchCpu) {
+  auto cpu = MakeCpu();
+  auto gpu = MakeGpu();
+  ASSERT_TRUE(gpu);
+  std::vector<uint64_t> generations = {0};
+  const size_t num_views = SphereViews().size();
+  for (size_t round = 0; round < 2; ++round) {
+    for (size_t i = 0; i < num_views; ++i) {
+      FuseBoth(cpu.get(), gpu.get(), i, i + 1);
+      ASSERT_EQ(gpu->UpdateMesh(), cpu->UpdateMesh()) << "round " << round << " view " << i;
+      ASSERT_TRUE(gpu->last_error().ok()) << gpu->last_error().ToString();
+      ASSERT_EQ(gpu->generation(), cpu->generation());
+      generations.push_back(gpu->generation());
+    }
+  }
+  for (uint64_t since : generations) {
+    const MeshDelta a = cpu->MeshChangesSince(since), b = gpu->MeshChangesSince(since);
+    ASSERT_EQ(a.generation, b.generation);
+    ASSERT_EQ(a.blocks.size(), b.blocks.size()) << "since " << since;
+    size_t identical = 0;
+    for (size_t k = 0; k < a.blocks.size(); ++k) {
+      ASSERT_EQ(a.blocks[k].index, b.blocks[k].index);
+      EXPECT_EQ(a.blocks[k].version, b.blocks[k].version);
+      const TriangleMesh& x = a.blocks[k].mesh;
+      const TriangleMesh& y = b.blocks[k].mesh;
+      bool same = x.vertices.size() == y.vertices.size() && x.triangles.size() == y.triangles.size() &&
+                  y.colors.size() == y.vertices.size() && x.triangles == y.triangles;
+      for (size_t v = 0; same && v < x.vertices.size(); ++v) same = (x.vertices[v] - y.vertices[v]).norm() < 1e-5f;
+      identical += same;
+    }
+    // As MeshesMatchCpuIncludingVersions: float rounding may move a crossing
+    // in a handful of blocks.
+    EXPECT_GE(identical * 1000, a.blocks.size() * 995) << "since " << since;
+  }
+  const TriangleMesh mc = cpu->ExtractMesh(), mg = gpu->ExtractMesh();
+  EXPECT_TRUE(mg.Validate().ok());
+  EXPECT_GT(mg.triangles.size(), 1000u);
+  EXPECT_LE(std::abs(double(mc.triangles.size()) - double(mg.triangles.size())), 0.005 * double(mc.triangles.size()));
+}
+
 TEST_F(CudaTsdfMapTest, SaveLoadRoundTripThroughCpu) {
   auto gpu = MakeGpu();
   ASSERT_TRUE(gpu);

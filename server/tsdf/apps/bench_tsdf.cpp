@@ -205,7 +205,7 @@ Summary Summarise(std::vector<double> v) {
 struct RunResult {
   std::string name;
   bool ran = false;
-  std::vector<double> integrate_ms, raycast_ms, mesh_ms, block_coords_ms;
+  std::vector<double> integrate_ms, raycast_ms, mesh_ms, delta_ms, block_coords_ms;
   double blocks_touched = 0, blocks_remeshed = 0;  // summed over the measured frames
   size_t num_blocks = 0, bytes_per_block = 0, total_bytes = 0;
   bool has_mesh = true;
@@ -299,10 +299,16 @@ class OursRunner : public Runner {
     t0 = Clock::now();
     const size_t remeshed = map_->UpdateMesh();
     const double mesh_ms = MsSince(t0);
+    // What a viewer then fetches: the blocks changed since the last delta.
+    t0 = Clock::now();
+    const MeshDelta delta = map_->MeshChangesSince(last_generation_);
+    const double delta_ms = MsSince(t0);
+    last_generation_ = delta.generation;
     if (MeasuredFrame(s_, i)) {
       r->integrate_ms.push_back(integrate_ms);
       r->raycast_ms.push_back(raycast_ms);
       r->mesh_ms.push_back(mesh_ms);
+      r->delta_ms.push_back(delta_ms);
       r->blocks_touched += double(stats->blocks_touched);
       r->blocks_remeshed += double(remeshed);
     }
@@ -323,6 +329,7 @@ class OursRunner : public Runner {
 
  private:
   std::unique_ptr<Map> map_;
+  uint64_t last_generation_ = 0;  // of the last mesh delta
   const Settings& s_;
   const Sequence& seq_;
 };
@@ -573,9 +580,13 @@ void PrintTable(const std::vector<const RunResult*>& runs, const Settings& s) {
   for (const RunResult* r : runs) {
     if (r->has_mesh) PrintRow("incremental mesh", *r, &RunResult::mesh_ms);
   }
+  for (const RunResult* r : runs) {
+    if (r->has_mesh && !r->delta_ms.empty()) PrintRow("MeshChangesSince", *r, &RunResult::delta_ms);
+  }
   std::printf("  (integrate: one frame fused, CUDA stream drained; ray-cast: depth + colour at the frame's pose, on the\n"
               "   host; incremental mesh: UpdateMesh after that frame = marching cubes of the blocks it changed, one\n"
-              "   keyframe's worth, into the per-block host meshes that MeshChangesSince serves)\n");
+              "   keyframe's worth, into the host mesh store (CUDA: one chunk, block meshes are views into it);\n"
+              "   MeshChangesSince: then the delta since the previous frame's, copied out as per-block meshes)\n");
 
   std::printf("\nblocks and memory (after %d frames)\n", s.frames);
   std::printf("  %-10s %10s %14s %14s %12s %14s %14s\n", "map", "blocks", "touched/frame", "blocks/s integ",

@@ -808,45 +808,96 @@ size_t TsdfMap::UpdateMesh() {
   ParallelChunks(dirty.size(), options_.num_threads, 16, [&](size_t, size_t i0, size_t i1) {
     for (size_t i = i0; i < i1; ++i) results[i] = MeshBlock(dirty[i]);
   });
-  for (const BlockIndex& b : removed) meshes_[b] = BlockMesh{b, generation_, {}};
+  for (const BlockIndex& b : removed) {
+    internal::StoredMesh& m = meshes_[b];
+    m.Clear();
+    m.version = generation_;
+  }
   for (size_t i = 0; i < dirty.size(); ++i) {
     slot_state_[dirty_slots[i]] = kSlotClean;
     auto it = meshes_.find(dirty[i]);
     // A block that never had a surface and still has none is not news.
-    if (results[i].empty() && (it == meshes_.end() || it->second.mesh.empty())) continue;
-    BlockMesh fresh{dirty[i], generation_, std::move(results[i])};
-    if (it == meshes_.end()) {
-      meshes_.emplace(dirty[i], std::move(fresh));
-    } else {
-      it->second = std::move(fresh);
-    }
+    if (results[i].empty() && (it == meshes_.end() || it->second.empty())) continue;
+    internal::StoredMesh& m = it == meshes_.end() ? meshes_[dirty[i]] : it->second;
+    m.Clear();
+    m.version = generation_;
+    m.mesh = std::move(results[i]);
   }
   return dirty.size() + removed.size();
 }
 
 namespace internal {
 
+TriangleMesh StoredMesh::Materialize() const {
+  if (!chunk) return mesh;
+  TriangleMesh m;
+  m.vertices.resize(num_vertices);
+  m.colors.resize(num_vertices);
+  m.triangles.resize(num_triangles);
+  static_assert(sizeof(Eigen::Vector3f) == 3 * sizeof(float) && sizeof(Rgb8) == 3 &&
+                    sizeof(Eigen::Vector3i) == 3 * sizeof(int32_t),
+                "chunk arrays are copied as packed triples");
+  if (num_vertices > 0) {
+    std::memcpy(m.vertices.data()->data(), chunk->vertices + 3 * size_t(first_vertex),
+                3 * size_t(num_vertices) * sizeof(float));
+    std::memcpy(static_cast<void*>(m.colors.data()), chunk->colors + 3 * size_t(first_vertex), 3 * size_t(num_vertices));
+  }
+  if (num_triangles > 0) {
+    std::memcpy(m.triangles.data()->data(), chunk->triangles + 3 * size_t(first_triangle),
+                3 * size_t(num_triangles) * sizeof(int32_t));
+  }
+  return m;
+}
+
 MeshDelta MeshStoreChangesSince(const MeshStore& store, uint64_t generation, uint64_t since) {
   MeshDelta d;
   d.generation = generation;
+  std::vector<std::pair<BlockIndex, const StoredMesh*>> picked;
   for (const auto& kv : store) {
-    const BlockMesh& m = kv.second;
+    const StoredMesh& m = kv.second;
     if (m.version == UINT64_MAX || m.version <= since) continue;
-    if (since == 0 && m.mesh.empty()) continue;
-    d.blocks.push_back(m);
+    if (since == 0 && m.empty()) continue;
+    picked.emplace_back(kv.first, &m);
   }
-  std::sort(d.blocks.begin(), d.blocks.end(), [](const BlockMesh& a, const BlockMesh& b) { return a.index < b.index; });
+  std::sort(picked.begin(), picked.end(),
+            [](const std::pair<BlockIndex, const StoredMesh*>& a, const std::pair<BlockIndex, const StoredMesh*>& b) {
+              return a.first < b.first;
+            });
+  d.blocks.resize(picked.size());
+  for (size_t i = 0; i < picked.size(); ++i) {
+    d.blocks[i].index = picked[i].first;
+    d.blocks[i].version = picked[i].second->version;
+    d.blocks[i].mesh = picked[i].second->Materialize();
+  }
   return d;
 }
 
 TriangleMesh MeshStoreExtract(const MeshStore& store) {
   std::vector<BlockIndex> order;
   for (const auto& kv : store) {
-    if (kv.second.version != UINT64_MAX && !kv.second.mesh.empty()) order.push_back(kv.first);
+    if (kv.second.version != UINT64_MAX && !kv.second.empty()) order.push_back(kv.first);
   }
   std::sort(order.begin(), order.end());
+  // Reserved up front: TriangleMesh::Append reserves exactly what it needs,
+  // which would reallocate (and copy everything so far) at every block.
+  size_t nv = 0, nt = 0;
+  for (const BlockIndex& b : order) {
+    const StoredMesh& m = store.at(b);
+    nv += m.chunk ? m.num_vertices : m.mesh.vertices.size();
+    nt += m.chunk ? m.num_triangles : m.mesh.triangles.size();
+  }
   TriangleMesh out;
-  for (const BlockIndex& b : order) out.Append(store.at(b).mesh);
+  out.vertices.reserve(nv);
+  out.colors.reserve(nv);
+  out.triangles.reserve(nt);
+  for (const BlockIndex& b : order) {
+    const StoredMesh& m = store.at(b);
+    if (m.chunk) {
+      out.Append(m.Materialize());
+    } else {
+      out.Append(m.mesh);
+    }
+  }
   return out;
 }
 

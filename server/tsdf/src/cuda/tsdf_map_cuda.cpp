@@ -8,10 +8,10 @@
 #include <cmath>
 #include <cstddef>
 #include <cstring>
+#include <mutex>
 #include <string>
 
 #include "kernels.h"
-#include "tandem/common/parallel.h"
 #include "tandem/tsdf/internal/mesh_store.h"
 #include "tandem/tsdf/marching_cubes.h"
 
@@ -149,6 +149,67 @@ class PinnedBuffer {
 // Rounds a byte offset up so the next array in a staging buffer is aligned.
 size_t Align16(size_t bytes) { return (bytes + 15) & ~size_t(15); }
 
+// Free page-locked buffers for mesh chunks, shared by a map and its chunks
+// (a chunk may outlive nothing but the map's store; the pool outlives both).
+// Keeps at most kMaxFree buffers; the smallest go first.
+class PinnedPool {
+ public:
+  static constexpr size_t kMaxFree = 4;
+  ~PinnedPool() {
+    for (const auto& f : free_) cudaFreeHost(f.first);
+  }
+  /// A buffer of at least `need` bytes: a free one that fits, else a new one
+  /// 1.5x as large (so a slowly growing need reuses buffers).
+  Status Take(size_t need, void** ptr, size_t* bytes) {
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      size_t best = free_.size();
+      for (size_t i = 0; i < free_.size(); ++i) {
+        if (free_[i].second >= need && (best == free_.size() || free_[i].second < free_[best].second)) best = i;
+      }
+      if (best < free_.size()) {
+        *ptr = free_[best].first;
+        *bytes = free_[best].second;
+        free_.erase(free_.begin() + std::ptrdiff_t(best));
+        return Status::Ok();
+      }
+    }
+    const size_t want = std::max<size_t>(need + need / 2, size_t(1) << 20);
+    *ptr = nullptr;
+    TANDEM_RETURN_IF_ERROR(CheckCuda(cudaHostAlloc(ptr, want, cudaHostAllocPortable), "cudaHostAlloc(mesh chunk)"));
+    *bytes = want;
+    return Status::Ok();
+  }
+  void Return(void* ptr, size_t bytes) {
+    std::lock_guard<std::mutex> lock(mutex_);
+    free_.emplace_back(ptr, bytes);
+    if (free_.size() > kMaxFree) {
+      auto smallest = std::min_element(free_.begin(), free_.end(),
+                                       [](const auto& a, const auto& b) { return a.second < b.second; });
+      cudaFreeHost(smallest->first);
+      free_.erase(smallest);
+    }
+  }
+
+ private:
+  std::mutex mutex_;
+  std::vector<std::pair<void*, size_t>> free_;
+};
+
+// One UpdateMesh's block meshes in page-locked memory: per-block records
+// (first vertex, vertices, first triangle, triangles), then vertices,
+// colours and triangles. Block meshes in the store are views into it.
+struct PinnedMeshChunk : internal::MeshChunk {
+  std::shared_ptr<PinnedPool> pool;
+  void* ptr = nullptr;
+  size_t capacity = 0;
+  size_t used_bytes = 0;
+  mutable size_t num_views = 0;  // views the store took when it was filled (set once, then)
+  ~PinnedMeshChunk() override {
+    if (ptr) pool->Return(ptr, capacity);
+  }
+};
+
 Status CheckDevicePointer(const void* p, int device, const char* what) {
   cudaPointerAttributes attr{};
   const cudaError_t err = cudaPointerGetAttributes(&attr, p);
@@ -193,6 +254,9 @@ struct CudaTsdfMap::Buffers {
   DeviceBuffer<uint64_t> slot_keys;  // copy of CudaTsdfMap::slot_keys_
   DeviceBuffer<int> tiles;           // ray-cast tile starts
   PinnedBuffer staging;              // device-to-host results
+  std::shared_ptr<PinnedPool> mesh_pool = std::make_shared<PinnedPool>();
+  // Chunks made by UpdateMesh (views in the store keep them alive).
+  std::vector<std::weak_ptr<const PinnedMeshChunk>> mesh_chunks;
 
   DeviceBuffer<float> mesh_vertices;
   DeviceBuffer<uint8_t> mesh_colors;
@@ -241,6 +305,7 @@ CudaTsdfMap::CudaTsdfMap(const TsdfOptions& options, const CudaTsdfConfig& confi
 CudaTsdfMap::~CudaTsdfMap() {
   DeviceScope scope(config_.device);
   if (stream_) cudaStreamSynchronize(stream_);
+  meshes_.clear();   // returns the mesh chunks to the pool
   buffers_.reset();  // before the owned stream goes
 }
 
@@ -363,7 +428,10 @@ void CudaTsdfMap::RemoveBlock(uint64_t key) {
   blocks_.erase(it);
   const BlockIndex index = UnpackBlock(key);
   auto m = meshes_.find(index);
-  if (m != meshes_.end()) m->second.version = UINT64_MAX;  // "removed, pending", as the CPU map
+  if (m != meshes_.end()) {
+    m->second.version = UINT64_MAX;  // "removed, pending", as the CPU map
+    removed_pending_.push_back(index);
+  }
   MarkMeshDirty(index);
 }
 
@@ -807,9 +875,12 @@ StatusOr<RaycastResult> CudaTsdfMap::Raycast(const PinholeCamera& camera, const 
   return result;
 }
 
-Status CudaTsdfMap::MeshDirtyBlocks(const std::vector<BlockIndex>& dirty, std::vector<TriangleMesh>* meshes) {
+Status CudaTsdfMap::MeshDirtyBlocks(const std::vector<BlockIndex>& dirty,
+                                    std::shared_ptr<const internal::MeshChunk>* chunk_out,
+                                    const int32_t** records_out) {
   Buffers& b = *buffers_;
-  meshes->assign(dirty.size(), TriangleMesh());
+  chunk_out->reset();
+  *records_out = nullptr;
   if (dirty.empty()) return Status::Ok();
   std::vector<int32_t> blocks;
   blocks.reserve(3 * dirty.size());
@@ -844,46 +915,74 @@ Status CudaTsdfMap::MeshDirtyBlocks(const std::vector<BlockIndex>& dirty, std::v
     TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_colors, 3 * size_t(totals[0]), stream_));
     TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_triangles, 3 * size_t(totals[1]), stream_));
   }
-  // Everything into pinned staging with one synchronisation, then the
-  // per-block meshes are cut out of it on the map's worker threads.
+  // Records and the compacted vertices / colours / triangles of all blocks
+  // go into one page-locked chunk (from the map's pool) with one
+  // synchronisation; the store's block meshes become views into it.
   const size_t nv = size_t(totals[0]), nt = size_t(totals[1]);
   const size_t records_bytes = Align16(4 * dirty.size() * sizeof(int32_t));
   const size_t vertex_bytes = Align16(3 * nv * sizeof(float)), color_bytes = Align16(3 * nv);
   const size_t triangle_bytes = 3 * nt * sizeof(int32_t);
-  TANDEM_RETURN_IF_ERROR(b.staging.Reserve(records_bytes + vertex_bytes + color_bytes + triangle_bytes, stream_));
-  const int32_t* records = b.staging.as<int32_t>();
-  const float* vertices = b.staging.as<float>(records_bytes);
-  const uint8_t* colors = b.staging.as<uint8_t>(records_bytes + vertex_bytes);
-  const int32_t* triangles = b.staging.as<int32_t>(records_bytes + vertex_bytes + color_bytes);
+  auto chunk = std::make_shared<PinnedMeshChunk>();
+  chunk->pool = b.mesh_pool;
+  chunk->used_bytes = records_bytes + vertex_bytes + color_bytes + triangle_bytes;
+  TANDEM_RETURN_IF_ERROR(b.mesh_pool->Take(chunk->used_bytes, &chunk->ptr, &chunk->capacity));
+  char* base = static_cast<char*>(chunk->ptr);
+  int32_t* records = reinterpret_cast<int32_t*>(base);
+  chunk->vertices = reinterpret_cast<const float*>(base + records_bytes);
+  chunk->colors = reinterpret_cast<const uint8_t*>(base + records_bytes + vertex_bytes);
+  chunk->triangles = reinterpret_cast<const int32_t*>(base + records_bytes + vertex_bytes + color_bytes);
   auto copy = [&](const void* device, const void* host, size_t bytes) {
     if (bytes == 0) return Status::Ok();
     return CheckCuda(cudaMemcpyAsync(const_cast<void*>(host), device, bytes, cudaMemcpyDeviceToHost, stream_),
                      "cudaMemcpyAsync(mesh to host)");
   };
-  TANDEM_RETURN_IF_ERROR(copy(b.mesh_records.get(), records, 4 * dirty.size() * sizeof(int32_t)));
-  TANDEM_RETURN_IF_ERROR(copy(b.mesh_vertices.get(), vertices, 3 * nv * sizeof(float)));
-  TANDEM_RETURN_IF_ERROR(copy(b.mesh_colors.get(), colors, 3 * nv));
-  TANDEM_RETURN_IF_ERROR(copy(b.mesh_triangles.get(), triangles, triangle_bytes));
-  TANDEM_RETURN_IF_ERROR(Sync(stream_));
-  static_assert(sizeof(Eigen::Vector3i) == 3 * sizeof(int32_t), "triangles are copied as int triples");
-  ParallelFor(
-      dirty.size(), options_.num_threads,
-      [&](size_t i0, size_t i1) {
-        for (size_t i = i0; i < i1; ++i) {
-          const size_t vb = size_t(records[4 * i]), bnv = size_t(records[4 * i + 1]);
-          const size_t tb = size_t(records[4 * i + 2]), bnt = size_t(records[4 * i + 3]);
-          if (bnt == 0) continue;  // no surface (records of blocks without cubes are all zero)
-          TriangleMesh& m = (*meshes)[i];
-          m.vertices.resize(bnv);
-          m.colors.resize(bnv);
-          m.triangles.resize(bnt);
-          std::memcpy(m.vertices.data()->data(), vertices + 3 * vb, 3 * bnv * sizeof(float));
-          std::memcpy(static_cast<void*>(m.colors.data()), colors + 3 * vb, 3 * bnv);
-          std::memcpy(m.triangles.data()->data(), triangles + 3 * tb, 3 * bnt * sizeof(int32_t));
-        }
-      },
-      256);
+  Status st = copy(b.mesh_records.get(), records, 4 * dirty.size() * sizeof(int32_t));
+  if (st.ok()) st = copy(b.mesh_vertices.get(), chunk->vertices, 3 * nv * sizeof(float));
+  if (st.ok()) st = copy(b.mesh_colors.get(), chunk->colors, 3 * nv);
+  if (st.ok()) st = copy(b.mesh_triangles.get(), chunk->triangles, triangle_bytes);
+  if (st.ok()) st = Sync(stream_);
+  if (!st.ok()) {
+    cudaStreamSynchronize(stream_);  // no copy may still target the chunk when it goes back to the pool
+    return st;
+  }
+  *records_out = records;
+  *chunk_out = chunk;
   return Status::Ok();
+}
+
+void CudaTsdfMap::CompactMeshChunks() {
+  // A chunk whose views are mostly gone (re-meshed blocks) still holds all
+  // its memory. When such chunks together hold at least as much as the
+  // newest chunk, their remaining views are copied into owned meshes (one
+  // pass over the store), which frees them. Copies stay within a quarter of
+  // what was emitted; held memory within about 4x the live views.
+  Buffers& b = *buffers_;
+  std::vector<const internal::MeshChunk*> sparse;
+  size_t sparse_bytes = 0, newest_bytes = 0;
+  std::vector<std::weak_ptr<const PinnedMeshChunk>> alive;
+  for (const auto& w : b.mesh_chunks) {
+    std::shared_ptr<const PinnedMeshChunk> c = w.lock();
+    if (!c) continue;
+    alive.push_back(w);
+    newest_bytes = c->used_bytes;
+    const size_t views = size_t(c.use_count()) - 1;  // less the one held here
+    if (4 * views < c->num_views) {
+      sparse.push_back(c.get());
+      sparse_bytes += c->used_bytes;
+    }
+  }
+  b.mesh_chunks.swap(alive);
+  if (sparse.empty() || sparse_bytes < newest_bytes) return;
+  std::sort(sparse.begin(), sparse.end());
+  for (auto& kv : meshes_) {
+    internal::StoredMesh& m = kv.second;
+    if (!m.chunk || !std::binary_search(sparse.begin(), sparse.end(), m.chunk.get())) continue;
+    TriangleMesh owned = m.Materialize();
+    const uint64_t version = m.version;
+    m.Clear();
+    m.version = version;
+    m.mesh = std::move(owned);
+  }
 }
 
 StatusOr<size_t> CudaTsdfMap::TryUpdateMesh() {
@@ -911,27 +1010,57 @@ StatusOr<size_t> CudaTsdfMap::TryUpdateMesh() {
       dirty_slots.push_back(int(s));
     }
   }
+  // The store's "removed, pending" entries (the CPU map finds them by a
+  // scan; here RemoveBlock lists them; a block removed twice is listed
+  // twice, hence the dedup).
   std::vector<BlockIndex> removed;
-  for (const auto& kv : meshes_) {
-    if (kv.second.version == UINT64_MAX) removed.push_back(kv.first);
+  removed.reserve(removed_pending_.size());
+  for (const BlockIndex& bi : removed_pending_) {
+    auto it = meshes_.find(bi);
+    if (it != meshes_.end() && it->second.version == UINT64_MAX) removed.push_back(bi);
   }
-  if (dirty.empty() && removed.empty()) return size_t(0);
-  std::vector<TriangleMesh> results;
-  TANDEM_RETURN_IF_ERROR(MeshDirtyBlocks(dirty, &results));
+  std::sort(removed.begin(), removed.end());
+  removed.erase(std::unique(removed.begin(), removed.end()), removed.end());
+  if (dirty.empty() && removed.empty()) {
+    removed_pending_.clear();
+    return size_t(0);
+  }
+  std::shared_ptr<const internal::MeshChunk> chunk;
+  const int32_t* records = nullptr;
+  TANDEM_RETURN_IF_ERROR(MeshDirtyBlocks(dirty, &chunk, &records));
   ++generation_;
-  for (const BlockIndex& bi : removed) meshes_[bi] = BlockMesh{bi, generation_, {}};
+  for (const BlockIndex& bi : removed) {
+    internal::StoredMesh& m = meshes_[bi];
+    m.Clear();
+    m.version = generation_;
+  }
+  removed_pending_.clear();
+  size_t views = 0;
   for (size_t i = 0; i < dirty.size(); ++i) {
     slot_mesh_dirty_[size_t(dirty_slots[i])] = 0;
+    const int32_t* r = records + 4 * i;  // first vertex, vertices, first triangle, triangles
+    const bool has_surface = r[3] > 0;  // records of blocks without cubes are all zero
     auto it = meshes_.find(dirty[i]);
     // A block that never had a surface and still has none is not news.
-    if (results[i].empty() && (it == meshes_.end() || it->second.mesh.empty())) continue;
-    if (it == meshes_.end()) {
-      meshes_.emplace(dirty[i], BlockMesh{dirty[i], generation_, std::move(results[i])});
-    } else {
-      it->second.version = generation_;
-      it->second.mesh = std::move(results[i]);
-    }
+    if (!has_surface && (it == meshes_.end() || it->second.empty())) continue;
+    internal::StoredMesh& m = it == meshes_.end() ? meshes_[dirty[i]] : it->second;
+    m.Clear();
+    m.version = generation_;
+    if (!has_surface) continue;
+    m.chunk = chunk;
+    m.first_vertex = uint32_t(r[0]);
+    m.num_vertices = uint32_t(r[1]);
+    m.first_triangle = uint32_t(r[2]);
+    m.num_triangles = uint32_t(r[3]);
+    ++views;
   }
+  if (chunk && views > 0) {
+    auto pinned = std::static_pointer_cast<const PinnedMeshChunk>(chunk);
+    pinned->num_views = views;
+    b.mesh_chunks.push_back(pinned);
+  }
+  chunk.reset();  // a chunk without views goes back to the pool now
+  CompactMeshChunks();
   return dirty.size() + removed.size();
 }
 

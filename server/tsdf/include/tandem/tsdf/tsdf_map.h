@@ -18,6 +18,7 @@
 #include "tandem/common/mesh.h"
 #include "tandem/common/status.h"
 #include "tandem/tsdf/internal/block_hash.h"
+#include "tandem/tsdf/internal/mesh_store.h"
 #include "tandem/tsdf/types.h"
 
 namespace tandem::tsdf {
@@ -124,7 +125,7 @@ class TsdfMap {
   std::vector<BlockIndex> slot_block_;  // pool slot -> its block
   std::vector<uint8_t> slot_state_;     // pool slot -> SlotState
   std::vector<int> free_slots_;
-  std::unordered_map<BlockIndex, BlockMesh, BlockIndexHash> meshes_;
+  internal::MeshStore meshes_;
   uint64_t generation_ = 0;
 };
 

@@ -168,7 +168,13 @@ class CudaTsdfMap {
   Status GrowTouchedSet(int capacity);
   Status EnsurePoolCapacity(int slots);
   Status RebuildHashTable(int capacity);
-  Status MeshDirtyBlocks(const std::vector<BlockIndex>& dirty, std::vector<TriangleMesh>* meshes);
+  /// Meshes the blocks on the device and copies all their meshes into one
+  /// page-locked chunk; records (4 ints per block: first vertex, vertices,
+  /// first triangle, triangles) point into it.
+  Status MeshDirtyBlocks(const std::vector<BlockIndex>& dirty, std::shared_ptr<const internal::MeshChunk>* chunk,
+                         const int32_t** records);
+  /// Frees mostly-unused mesh chunks (their last views become owned meshes).
+  void CompactMeshChunks();
   int AllocateSlot(uint64_t key);
   /// Uploads slot_keys_ when it changed (the ray-cast's tile pass reads it).
   Status UploadSlotKeys();
@@ -193,7 +199,8 @@ class CudaTsdfMap {
   int hash_tombstones_ = 0;   // erased entries still occupying the device table
   size_t fresh_hint_ = 0;     // new blocks of the last frame (sizes the speculative read-back)
 
-  std::unordered_map<BlockIndex, BlockMesh, BlockIndexHash> meshes_;
+  internal::MeshStore meshes_;
+  std::vector<BlockIndex> removed_pending_;  // store entries RemoveBlock marked "removed, pending"
   uint64_t generation_ = 0;
   Status last_error_;
 };
