@@ -210,6 +210,26 @@ struct PinnedMeshChunk : internal::MeshChunk {
   }
 };
 
+// A CUDA event without timing, created on first use.
+class Event {
+ public:
+  Event() = default;
+  Event(const Event&) = delete;
+  Event& operator=(const Event&) = delete;
+  ~Event() {
+    if (event_) cudaEventDestroy(event_);
+  }
+  StatusOr<cudaEvent_t> Get() {
+    if (!event_) {
+      TANDEM_RETURN_IF_ERROR(CheckCuda(cudaEventCreateWithFlags(&event_, cudaEventDisableTiming), "cudaEventCreate"));
+    }
+    return event_;
+  }
+
+ private:
+  cudaEvent_t event_ = nullptr;
+};
+
 Status CheckDevicePointer(const void* p, int device, const char* what) {
   cudaPointerAttributes attr{};
   const cudaError_t err = cudaPointerGetAttributes(&attr, p);
@@ -255,6 +275,7 @@ struct CudaTsdfMap::Buffers {
   DeviceBuffer<int> tiles;           // ray-cast tile starts
   PinnedBuffer staging;              // device-to-host results
   std::shared_ptr<PinnedPool> mesh_pool = std::make_shared<PinnedPool>();
+  Event mesh_records_ready;  // the mesh records are on the host (the rest of the chunk may still be copying)
   // Chunks made by UpdateMesh (views in the store keep them alive).
   std::vector<std::weak_ptr<const PinnedMeshChunk>> mesh_chunks;
 
@@ -936,11 +957,17 @@ Status CudaTsdfMap::MeshDirtyBlocks(const std::vector<BlockIndex>& dirty,
     return CheckCuda(cudaMemcpyAsync(const_cast<void*>(host), device, bytes, cudaMemcpyDeviceToHost, stream_),
                      "cudaMemcpyAsync(mesh to host)");
   };
-  Status st = copy(b.mesh_records.get(), records, 4 * dirty.size() * sizeof(int32_t));
+  // The records first, then an event: the caller builds the views from
+  // them while the rest copies, and synchronises the stream before anyone
+  // reads the chunk.
+  StatusOr<cudaEvent_t> ready = b.mesh_records_ready.Get();
+  Status st = ready.status();
+  if (st.ok()) st = copy(b.mesh_records.get(), records, 4 * dirty.size() * sizeof(int32_t));
+  if (st.ok()) st = CheckCuda(cudaEventRecord(*ready, stream_), "cudaEventRecord");
   if (st.ok()) st = copy(b.mesh_vertices.get(), chunk->vertices, 3 * nv * sizeof(float));
   if (st.ok()) st = copy(b.mesh_colors.get(), chunk->colors, 3 * nv);
   if (st.ok()) st = copy(b.mesh_triangles.get(), chunk->triangles, triangle_bytes);
-  if (st.ok()) st = Sync(stream_);
+  if (st.ok()) st = CheckCuda(cudaEventSynchronize(*ready), "cudaEventSynchronize");
   if (!st.ok()) {
     cudaStreamSynchronize(stream_);  // no copy may still target the chunk when it goes back to the pool
     return st;
@@ -1058,6 +1085,20 @@ StatusOr<size_t> CudaTsdfMap::TryUpdateMesh() {
     auto pinned = std::static_pointer_cast<const PinnedMeshChunk>(chunk);
     pinned->num_views = views;
     b.mesh_chunks.push_back(pinned);
+  }
+  // The chunk's vertices, colours and triangles have landed; until here
+  // only the records were read.
+  const Status copied = Sync(stream_);
+  if (!copied.ok()) {
+    // The views are there but their data may not be: drop them, and mesh
+    // these blocks again next time.
+    if (chunk) {
+      for (auto& kv : meshes_) {
+        if (kv.second.chunk == chunk) kv.second.Clear();
+      }
+    }
+    for (int slot : dirty_slots) slot_mesh_dirty_[size_t(slot)] = 1;
+    return copied;
   }
   chunk.reset();  // a chunk without views goes back to the pool now
   CompactMeshChunks();

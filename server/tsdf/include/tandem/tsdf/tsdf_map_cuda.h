@@ -170,7 +170,9 @@ class CudaTsdfMap {
   Status RebuildHashTable(int capacity);
   /// Meshes the blocks on the device and copies all their meshes into one
   /// page-locked chunk; records (4 ints per block: first vertex, vertices,
-  /// first triangle, triangles) point into it.
+  /// first triangle, triangles) point into it. Returns when the records are
+  /// on the host; the rest may still be copying (synchronise the stream
+  /// before reading the chunk).
   Status MeshDirtyBlocks(const std::vector<BlockIndex>& dirty, std::shared_ptr<const internal::MeshChunk>* chunk,
                          const int32_t** records);
   /// Frees mostly-unused mesh chunks (their last views become owned meshes).
