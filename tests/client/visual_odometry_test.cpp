@@ -151,10 +151,13 @@ TEST(voVisualOdometry, DenseGroundTruthDepthIsAtLeastAsAccurate) {
   const double ate_sparse = Ate(seq, RunVo(seq, opt, false).est);
   opt.depth_mode = DepthMode::kCombined;
   const double ate_dense = Ate(seq, RunVo(seq, opt, true).est);
-  RecordProperty("ate_sparse_mm", int(ate_sparse * 1000));
-  RecordProperty("ate_combined_mm", int(ate_dense * 1000));
-  // "At least as accurate", with 1 mm of slack for run-to-run noise.
-  EXPECT_LE(ate_dense, ate_sparse + 0.001) << "sparse " << ate_sparse << " combined " << ate_dense;
+  RecordProperty("ate_sparse_um", int(ate_sparse * 1e6));
+  RecordProperty("ate_combined_um", int(ate_dense * 1e6));
+  std::printf("ATE sparse %.5f m, combined with ground-truth depth %.5f m\n", ate_sparse, ate_dense);
+  // "At least as accurate". Measured (offline runs are repeatable): sparse
+  // 1.92 mm, combined 1.90 mm; 15 % slack for the sensitivity of a run to
+  // any change of its inputs (was 1 mm, half the error itself).
+  EXPECT_LE(ate_dense, 1.15 * ate_sparse) << "sparse " << ate_sparse << " combined " << ate_dense;
 }
 
 TEST(voVisualOdometry, StaticEurocFramesGiveNoMotion) {
