@@ -5,13 +5,16 @@
 #
 #   deploy/install-deps.sh            # everything needed to build and test
 #   deploy/install-deps.sh --bench    # also Open3D (only the TSDF benchmark uses it)
+#   deploy/install-deps.sh --fuzz     # also clang-14 + libFuzzer (only tests/fuzz/run_fuzzer.sh uses them)
 set -euo pipefail
 
 want_bench=0
+want_fuzz=0
 for arg in "$@"; do
   case "$arg" in
     --bench) want_bench=1 ;;
-    -h|--help) sed -n 2,8p "$0"; exit 0 ;;
+    --fuzz) want_fuzz=1 ;;
+    -h|--help) sed -n 2,9p "$0"; exit 0 ;;
     *) echo "install-deps.sh: unknown option '$arg' (try --help)" >&2; exit 2 ;;
   esac
 done
@@ -30,8 +33,10 @@ pkgs=(
   libtorch-dev
   libdraco-dev
   cyclonedds-dev cyclonedds-tools
+  openssl
 )
 [ "$want_bench" = 1 ] && pkgs+=(libopen3d-dev)
+[ "$want_fuzz" = 1 ] && pkgs+=(clang-14 libclang-rt-14-dev)
 
 missing=()
 for p in "${pkgs[@]}"; do

@@ -30,6 +30,7 @@ void Usage() {
       "                     [--out traj.txt] [--session-file FILE] [--keyframes-out FILE] [--depth-mode M]\n"
       "                     [--voxel-size V] [--real-time] [--first N] [--last N] [--rates-every S]\n"
       "                     [--finish-timeout S] [--quiet]\n"
+      "                     [--tls-ca FILE [--tls-cert FILE --tls-key FILE] [--tls-server-name NAME]]\n"
       "  --server         the tandem_server to stream to\n"
       "  --dataset        EuRoC / TUM RGB-D / synthetic folder\n"
       "  --send-depth     send the dataset's depth with every keyframe (rescaled to VO scale). Until the\n"
@@ -41,7 +42,10 @@ void Usage() {
       "  --keyframes-out  the keyframe ids of this run, one per line\n"
       "  --depth-mode     sparse | combined | dense: how the tracker uses the rendered depth coming back\n"
       "  --voxel-size     the session's TSDF voxel in VO units (0 = server default)\n"
-      "  --rates-every    seconds between rate lines on stderr (0 = none; default 1)\n");
+      "  --rates-every    seconds between rate lines on stderr (0 = none; default 1)\n"
+      "  --tls-ca         connect with TLS: the CA that signed the server's certificate (else insecure)\n"
+      "  --tls-cert/--tls-key  client certificate + key, for a server that requires them (tls.client_ca_file)\n"
+      "  --tls-server-name the name in the server's certificate, when it is not the --server host\n");
 }
 
 std::atomic<bool> g_stop{false};
@@ -92,6 +96,7 @@ int main(int argc, char** argv) {
   bool send_depth = false, real_time = false, quiet = false;
   double voxel = 0, rates_every = 1.0, finish_timeout = 60;
   size_t first = 0, last = SIZE_MAX;
+  net::ChannelSecurity security;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto next = [&]() -> std::string {
@@ -109,6 +114,10 @@ int main(int argc, char** argv) {
       else if (a == "--session-file") session_file = next();
       else if (a == "--keyframes-out") kf_out = next();
       else if (a == "--depth-mode") depth_mode = next();
+      else if (a == "--tls-ca") security.ca_file = next();
+      else if (a == "--tls-cert") security.cert_file = next();
+      else if (a == "--tls-key") security.key_file = next();
+      else if (a == "--tls-server-name") security.server_name = next();
       else if (a == "--send-depth") send_depth = true;
       else if (a == "--real-time") real_time = true;
       else if (a == "--quiet") quiet = true;
@@ -171,6 +180,8 @@ int main(int argc, char** argv) {
   net::ClientOptions co;
   co.server_address = server;
   co.voxel_size = voxel;
+  co.security = security;
+  std::printf("connecting to %s: %s\n", server.c_str(), security.Describe().c_str());
   co.client_name = "tandem_client " + std::filesystem::path(dataset_dir).filename().string();
   auto client_or = net::MappingClient::Create(co, K);
   if (!client_or.ok()) {
@@ -274,14 +285,18 @@ int main(int argc, char** argv) {
   }
   std::printf("frames %zu in %.1f s (%.1f frames/s); keyframes %llu new + %llu already stored, acknowledged %llu, "
               "resent %llu, rejected %llu, dropped %llu; windows %llu (coalesced %llu), fused %llu, skipped %llu; "
-              "depths %llu, rtt mean %.0f ms; up %s (%s/s), down %s (%s/s); reconnects %llu\n",
+              "final status %llu of %llu keyframes; depths %llu, rtt mean %.0f ms; up %s (%s/s), down %s (%s/s); "
+              "reconnects %llu\n",
               fed, vo_s, double(fed) / vo_s, static_cast<unsigned long long>(s.keyframes_added),
               static_cast<unsigned long long>(s.keyframes_already_stored),
               static_cast<unsigned long long>(s.keyframes_acknowledged),
               static_cast<unsigned long long>(s.keyframes_resent), static_cast<unsigned long long>(s.keyframes_rejected),
               static_cast<unsigned long long>(s.keyframes_dropped), static_cast<unsigned long long>(s.windows_added),
               static_cast<unsigned long long>(s.windows_coalesced), static_cast<unsigned long long>(s.fused),
-              static_cast<unsigned long long>(s.skipped), static_cast<unsigned long long>(s.depths_received),
+              static_cast<unsigned long long>(s.skipped),
+              static_cast<unsigned long long>(s.keyframes_with_final_status),
+              static_cast<unsigned long long>(s.keyframes_added + s.keyframes_already_stored),
+              static_cast<unsigned long long>(s.depths_received),
               s.depth_rtt_ms_mean, net::HumanBytes(double(s.bytes_up)).c_str(),
               net::HumanBytes(double(s.bytes_up) / total_s).c_str(), net::HumanBytes(double(s.bytes_down)).c_str(),
               net::HumanBytes(double(s.bytes_down) / total_s).c_str(), static_cast<unsigned long long>(s.reconnects));

@@ -26,7 +26,11 @@ void Usage() {
                "usage: tandem_viewer (--server HOST:PORT --session ID --token T | --dds [--domain N] [--topic NAME]\n"
                "                      [--interface ADDR] --session ID) [--out mesh.ply] [--every N] [--obj]\n"
                "                      [--quiet] [--exit-at-blocks N] [--timeout S]\n"
+               "                      [--tls-ca FILE [--tls-cert FILE --tls-key FILE] [--tls-server-name NAME]]\n"
                "  --server/--token  gRPC: SubscribeMesh with the session's viewer token\n"
+               "  --tls-ca          gRPC over TLS: the CA that signed the server's certificate (else insecure)\n"
+               "  --tls-cert/--tls-key  client certificate + key, for a server that requires them (tls.client_ca_file)\n"
+               "  --tls-server-name the name in the server's certificate, when it is not the --server host\n"
                "  --dds             DDS: the server's mesh topic (server.yaml dds.enabled); --interface 127.0.0.1\n"
                "                    keeps DDS on this host (else CYCLONEDDS_URI / Cyclone defaults)\n"
                "  --out             mesh file written on exit and every --every seconds (default mesh.ply)\n"
@@ -57,6 +61,7 @@ Status WriteMesh(const net::MeshAssembler& assembler, double step, const std::st
 
 int main(int argc, char** argv) {
   std::string server, session, token, topic = "tandem/mesh_blocks", iface, out;
+  net::ChannelSecurity security;
   bool use_dds = false, obj = false, quiet = false;
   int domain = 0;
   double every = 0, timeout = 0;
@@ -74,6 +79,10 @@ int main(int argc, char** argv) {
       if (a == "--server") server = next();
       else if (a == "--session") session = next();
       else if (a == "--token") token = next();
+      else if (a == "--tls-ca") security.ca_file = next();
+      else if (a == "--tls-cert") security.cert_file = next();
+      else if (a == "--tls-key") security.key_file = next();
+      else if (a == "--tls-server-name") security.server_name = next();
       else if (a == "--dds") use_dds = true;
       else if (a == "--domain") domain = std::stoi(next());
       else if (a == "--topic") topic = next();
@@ -97,6 +106,10 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
+  if (use_dds && security.tls()) {
+    std::fprintf(stderr, "tandem_viewer: --tls-* apply to gRPC (--server), not to --dds\n");
+    return 2;
+  }
   if (session.empty() || (use_dds == !server.empty()) || (!use_dds && token.empty())) {
     Usage();
     return 2;
@@ -106,7 +119,7 @@ int main(int argc, char** argv) {
   std::signal(SIGTERM, OnSignal);
 
   net::MeshAssembler assembler;
-  std::atomic<double> step{0.0};
+  std::atomic<double> step{0.0};  // DDS: from the samples (gRPC: the follower's, from the stream)
   std::mutex print_mutex;
   std::unique_ptr<net::GrpcMeshFollower> follower;
 #ifdef TANDEM_HAVE_DDS
@@ -146,13 +159,15 @@ int main(int argc, char** argv) {
     o.server_address = server;
     o.session_id = session;
     o.token = token;
+    o.security = security;
+    std::printf("connecting to %s: %s\n", server.c_str(), security.Describe().c_str());
+    std::fflush(stdout);
     auto f = net::GrpcMeshFollower::Create(o, &assembler);
     if (!f.ok()) {
       std::fprintf(stderr, "tandem_viewer: %s\n", f.status().ToString().c_str());
       return 1;
     }
     follower = std::move(*f);
-    step = follower->lattice_step();
     follower->SetUpdateCallback([&](const net::MeshUpdateInfo& u) {
       if (quiet) return;
       std::lock_guard<std::mutex> lock(print_mutex);
@@ -187,7 +202,7 @@ int main(int argc, char** argv) {
     if (every > 0 && std::chrono::duration<double>(std::chrono::steady_clock::now() - last_write).count() >= every) {
       last_write = std::chrono::steady_clock::now();
       size_t tris = 0;
-      Status w = WriteMesh(assembler, step, out, obj, &tris);
+      Status w = WriteMesh(assembler, follower ? follower->lattice_step() : step.load(), out, obj, &tris);
       if (w.ok() && !quiet) std::printf("[%6.2fs] wrote %s (%zu triangles)\n", elapsed(), out.c_str(), tris);
     }
     std::fflush(stdout);
@@ -197,7 +212,7 @@ int main(int argc, char** argv) {
   subscriber.reset();
 #endif
   size_t tris = 0;
-  Status w = WriteMesh(assembler, step, out, obj, &tris);
+  Status w = WriteMesh(assembler, follower ? follower->lattice_step() : step.load(), out, obj, &tris);
   if (w.ok()) {
     std::printf("wrote %s: %zu blocks, %zu triangles, %s of Draco\n", out.c_str(), assembler.num_blocks(), tris,
                 net::HumanBytes(double(assembler.total_bytes())).c_str());

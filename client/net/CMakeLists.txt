@@ -7,7 +7,7 @@ if(NOT TANDEM_BUILD_SERVICE OR NOT TARGET tandem_proto OR NOT TARGET tandem_imag
 endif()
 find_package(gRPC CONFIG REQUIRED)
 tandem_library(tandem_client_net
-  SOURCES src/mapping_client.cpp src/mesh_follower.cpp src/vo_link.cpp
+  SOURCES src/channel.cpp src/mapping_client.cpp src/mesh_follower.cpp src/vo_link.cpp
   INCLUDES ${CMAKE_CURRENT_SOURCE_DIR}/include
   DEPS tandem_common tandem_vo Threads::Threads
   PRIVATE_DEPS tandem_proto tandem_image_codec tandem_mesh_codec gRPC::grpc++)

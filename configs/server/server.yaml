@@ -8,6 +8,12 @@ mesh_batch_bytes: 65536           # Draco bytes per MeshUpdate message (about)
 max_keyframes_in_flight: 4        # per Track stream: reading pauses beyond (flow control)
 log_events: true                  # one line per session event on stderr
 
+tls:                              # TLS of the gRPC port; all three empty = insecure (plain text; logged at start)
+  cert_file: ""                   # PEM certificate chain of the server (with key_file: TLS on)
+  key_file: ""                    # PEM private key of cert_file
+  client_ca_file: ""              # optional PEM CA: clients must then present a certificate it signed (mutual TLS)
+                                  # paths are relative to the server's working directory
+
 scheduler:
   num_workers: 2                  # map-work threads shared by all sessions (CPU path)
   max_ordered_per_lane: 32        # queued messages/calls per session

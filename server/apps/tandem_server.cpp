@@ -3,7 +3,8 @@
 //   tandem_server --listen 127.0.0.1:50051 --store DIR [--config configs/server/server.yaml]
 //
 // Serves tandem.v1.Mapping (plus gRPC health and reflection) until SIGTERM or
-// SIGINT, then saves every open session to DIR and exits 0. With dds.enabled
+// SIGINT, then saves every open session to DIR and exits 0. With tls.cert_file
+// and tls.key_file in the config the port is TLS (else insecure, logged). With dds.enabled
 // in the config, every session's mesh blocks are also published on a DDS
 // topic (server/dds).
 #include <csignal>
@@ -53,6 +54,11 @@ Status ReadConfig(const std::string& path, service::ServerOptions* o, DdsConfig*
   o->mesh_batch_bytes = size_t(batch);
   TANDEM_RETURN_IF_ERROR(cfg.Get("max_keyframes_in_flight", &o->max_keyframes_in_flight, 1, 1024));
   TANDEM_RETURN_IF_ERROR(cfg.Get("log_events", &o->log_events));
+
+  ConfigReader tls = cfg.Section("tls");
+  TANDEM_RETURN_IF_ERROR(tls.Get("cert_file", &o->tls.cert_file));
+  TANDEM_RETURN_IF_ERROR(tls.Get("key_file", &o->tls.key_file));
+  TANDEM_RETURN_IF_ERROR(tls.Get("client_ca_file", &o->tls.client_ca_file));
 
   ConfigReader sched = cfg.Section("scheduler");
   TANDEM_RETURN_IF_ERROR(sched.Get("num_workers", &o->scheduler.num_workers, 1, 256));

@@ -8,6 +8,7 @@
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <map>
 #include <regex>
 #include <set>
 #include <sstream>
@@ -81,7 +82,8 @@ class ClientProcessTest : public ::testing::Test {
   }
   // The session's keyframe ids as the server holds them (LoadSession of an
   // open session with its token only reports them).
-  std::vector<uint64_t> ServerKeyframes(const std::string& name, std::string* viewer_token = nullptr) {
+  std::vector<uint64_t> ServerKeyframes(const std::string& name, std::string* viewer_token = nullptr,
+                                        std::map<uint64_t, v1::KeyframeStatus>* states = nullptr) {
     auto text = ReadFile(dir_ + "/" + name + ".session");
     if (!text.ok()) return {};
     std::istringstream in(*text);
@@ -97,6 +99,9 @@ class ClientProcessTest : public ::testing::Test {
     req.set_session_id(id);
     v1::OpenSessionResponse resp;
     if (!stub_->LoadSession(&ctx, req, &resp).ok()) return {};
+    if (states) {
+      for (const v1::KeyframeStatus& k : resp.keyframe_states()) (*states)[k.keyframe_id()] = k;
+    }
     return {resp.acknowledged_keyframes().begin(), resp.acknowledged_keyframes().end()};
   }
   std::vector<uint64_t> KeyframesOut(const std::string& name) {
@@ -143,6 +148,27 @@ TEST_F(ClientProcessTest, KilledClientResumesItsSessionWithoutLosingKeyframes) {
   const std::vector<uint64_t> stored = ServerKeyframes("a");
   ASSERT_GT(all.size(), before);
   EXPECT_EQ(stored, all) << "server holds " << stored.size() << " keyframes, the VO made " << all.size();
+  // Every keyframe got a final map status, also those whose window was in
+  // flight when the first client died (fused, or skipped with the reason).
+  std::map<uint64_t, v1::KeyframeStatus> states;
+  (void)ServerKeyframes("a", nullptr, &states);
+  size_t fused = 0, skipped = 0;
+  for (uint64_t id : all) {
+    auto it = states.find(id);
+    ASSERT_NE(it, states.end()) << "keyframe " << id << " has no final status";
+    const v1::KeyframeStatus& st = it->second;
+    EXPECT_NE(st.code(), v1::KeyframeStatus::CODE_ERROR) << id << ": " << st.message();
+    if (st.code() == v1::KeyframeStatus::CODE_SKIPPED) {
+      ++skipped;
+      EXPECT_FALSE(st.message().empty()) << id;
+    }
+    fused += st.code() == v1::KeyframeStatus::CODE_FUSED;
+  }
+  std::printf("%zu keyframes: %zu fused, %zu skipped\n", all.size(), fused, skipped);
+  EXPECT_GE(fused, all.size() / 2);
+  std::smatch f;
+  ASSERT_TRUE(std::regex_search(log, f, std::regex(R"(final status (\d+) of (\d+))"))) << log;
+  EXPECT_EQ(f[1], f[2]) << log;
 }
 
 TEST_F(ClientProcessTest, ThreeClientsAtOnce) {

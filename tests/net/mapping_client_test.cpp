@@ -7,9 +7,12 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <set>
 #include <thread>
+#include <tuple>
 
 #include <gtest/gtest.h>
 
@@ -46,6 +49,7 @@ class MappingClientTest : public ::testing::Test {
     o.store_dir = store_;
     o.log_events = false;
     o.mesh_observer = observer_;
+    if (steps_per_voxel_ > 0) o.map.mesh_steps_per_voxel = steps_per_voxel_;
     server_ = std::make_unique<service::MappingServer>(o);
     ASSERT_TRUE(server_->Start(address).ok());
     port_ = server_->port();
@@ -90,6 +94,7 @@ class MappingClientTest : public ::testing::Test {
   service::MeshObserver observer_;
   std::unique_ptr<service::MappingServer> server_;
   int port_ = 0;
+  int steps_per_voxel_ = 0;  // 0: the server default
 };
 Sequence* MappingClientTest::seq_ = nullptr;
 
@@ -128,7 +133,9 @@ TEST_F(MappingClientTest, StreamsASessionAndDeliversRenderedDepth) {
   // while its map work is slower than 150 ms a keyframe) and sends depth
   // after each fusion.
   EXPECT_EQ(s.windows_written + s.windows_coalesced, 10u);
-  EXPECT_EQ(s.fused + s.skipped, s.windows_written);
+  EXPECT_GE(s.fused + s.skipped, s.windows_written);
+  // Each keyframe got a final status (the newest: skipped at the end).
+  EXPECT_EQ(s.keyframes_with_final_status, 10u);
   EXPECT_GE(s.fused, 2u);
   EXPECT_EQ(s.depths_received, s.fused);
   EXPECT_GT(s.depth_rtt_ms_mean, 0.0);
@@ -190,6 +197,75 @@ TEST_F(MappingClientTest, ReconnectsAfterServerRestartAndResendsWhatWasNotStored
   EXPECT_NE(now.token, first.token);
   EXPECT_EQ(credential_changes, 1);
   EXPECT_EQ(Describe(now).keyframes(), 10u);
+  // Windows lost with the first server were resent: every keyframe has a
+  // final status, on the client and on the server.
+  EXPECT_EQ(s.keyframes_with_final_status, 10u) << "windows resent " << s.windows_resent;
+  grpc::ClientContext ctx;
+  service::testing::SetToken(&ctx, now.token);
+  v1::LoadSessionRequest req;
+  req.set_session_id(now.session_id);
+  v1::OpenSessionResponse resp;
+  ASSERT_TRUE(service::testing::Connect(port_)->LoadSession(&ctx, req, &resp).ok());
+  EXPECT_EQ(resp.keyframe_states_size(), 10);
+}
+
+TEST_F(MappingClientTest, ViewersTakeTheMeshLatticeFromTheServer) {
+  // A server whose lattice is not the default voxel / 256 (nor a divisor of
+  // it, so the old assumption would snap vertices to wrong lattice points).
+  steps_per_voxel_ = 100;
+  StartServer();
+  auto client = MakeClient();
+  ASSERT_TRUE(client);
+  ASSERT_TRUE(client->Open().ok());
+  client->Start();
+  for (size_t i = 0; i < 4; ++i) Feed(client.get(), i);
+  ASSERT_TRUE(client->Finish(60).ok()) << client->stats().last_error;
+  const SessionCredentials c = client->credentials();
+  const v1::SessionInfo info = Describe(c);
+  const double voxel = double(info.map().voxel_size());
+  EXPECT_DOUBLE_EQ(info.mesh_lattice_step(), voxel / 100);
+
+  MeshAssembler assembler;
+  GrpcFollowerOptions fo;
+  fo.server_address = "127.0.0.1:" + std::to_string(port_);
+  fo.session_id = c.session_id;
+  fo.token = c.viewer_token;
+  auto follower = GrpcMeshFollower::Create(fo, &assembler);
+  ASSERT_TRUE(follower.ok()) << follower.status().ToString();
+  (*follower)->Start();
+  ASSERT_TRUE((*follower)->WaitForSnapshot(20));
+  (*follower)->Stop();
+  EXPECT_DOUBLE_EQ((*follower)->lattice_step(), voxel / 100);
+  ASSERT_GT(assembler.num_blocks(), 10u);
+
+  // The assembled mesh has exactly the vertices of the downloaded one; the
+  // old assumption (voxel / 256) moves them off the server's lattice.
+  grpc::ClientContext ctx;
+  service::testing::SetToken(&ctx, c.viewer_token);
+  v1::DownloadMeshRequest req;
+  req.set_session_id(c.session_id);
+  req.set_format(v1::DownloadMeshRequest::FORMAT_DRACO);
+  v1::MeshFile file;
+  ASSERT_TRUE(service::testing::Connect(port_)->DownloadMesh(&ctx, req, &file).ok());
+  EXPECT_DOUBLE_EQ(file.lattice_step(), voxel / 100);
+  mesh::MeshCodecOptions codec;
+  codec.step = file.lattice_step();
+  auto downloaded = mesh::DecodeMesh(file.data(), codec);
+  ASSERT_TRUE(downloaded.ok());
+  auto vertices = [](const TriangleMesh& m) {
+    std::set<std::tuple<float, float, float>> v;
+    for (const auto& p : m.vertices) v.insert({p.x(), p.y(), p.z()});
+    return v;
+  };
+  auto joined = assembler.BuildMesh((*follower)->lattice_step());
+  ASSERT_TRUE(joined.ok());
+  const auto want = vertices(*downloaded);
+  EXPECT_TRUE(vertices(*joined) == want) << vertices(*joined).size() << " vs " << want.size() << " vertices";
+  auto assumed = assembler.BuildMesh(voxel / mesh::kDefaultStepsPerVoxel);
+  ASSERT_TRUE(assumed.ok());
+  size_t moved = 0;
+  for (const auto& v : vertices(*assumed)) moved += want.count(v) == 0;
+  EXPECT_GT(moved, want.size() / 2) << "of " << want.size() << " vertices";
 }
 
 TEST_F(MappingClientTest, LateViewersOverGrpcAndDdsGetTheFullMesh) {

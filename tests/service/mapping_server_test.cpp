@@ -120,9 +120,13 @@ TEST_F(MappingServerTest, FullSessionWithSensorDepthGivesDepthAndMesh) {
     if (r.Last(id, Code::KeyframeStatus_Code_CODE_SKIPPED)) ++skipped;
   }
   for (const auto& st : r.statuses) EXPECT_NE(st.code(), Code::KeyframeStatus_Code_CODE_ERROR) << st.message();
-  // Every keyframe but the newest is some window's reference.
+  // Every keyframe but the newest is some window's reference; the newest is
+  // reported skipped when the stream ends, so each has one final status.
   EXPECT_EQ(fused, seq.frames.size() - 1);
-  EXPECT_EQ(skipped, 0u);
+  EXPECT_EQ(skipped, 1u);
+  const v1::KeyframeStatus* newest = r.Last(seq.frames.size(), Code::KeyframeStatus_Code_CODE_SKIPPED);
+  ASSERT_NE(newest, nullptr);
+  EXPECT_NE(newest->message().find("stream ended"), std::string::npos) << newest->message();
   EXPECT_EQ(r.depths.size(), seq.frames.size());
   ASSERT_FALSE(r.depths.empty());
   EXPECT_EQ(r.depths.back().keyframe_id(), seq.frames.size());

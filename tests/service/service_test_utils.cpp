@@ -1,11 +1,19 @@
 #include "service_test_utils.h"
 
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
 #include <condition_variable>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
 #include <mutex>
 #include <thread>
 
 #include <gtest/gtest.h>
 
+#include "tandem/common/io.h"
 #include "tandem/mesh/mesh_codec.h"
 #include "tandem/render/trajectory.h"
 #include "tandem/service/image_codec.h"
@@ -171,7 +179,7 @@ Snapshot TakeSnapshot(v1::Mapping::Stub* stub, const std::string& session_id, co
   Snapshot snap;
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(30));
-  SetToken(&ctx, token);
+  if (!token.empty()) SetToken(&ctx, token);
   v1::SubscribeMeshRequest req;
   req.set_session_id(session_id);
   auto reader = stub->SubscribeMesh(&ctx, req);
@@ -202,6 +210,116 @@ TriangleMesh DecodeSnapshot(const Snapshot& snapshot, double voxel_size) {
     if (m.ok()) all.Append(*m);
   }
   return all;
+}
+
+std::string ServerProcess::Log() const {
+  auto text = ReadFile(log_path);
+  return text.ok() ? *text : "";
+}
+
+bool ServerProcess::Alive() const {
+  if (pid <= 0) return false;
+  int status = 0;
+  return waitpid(pid, &status, WNOHANG) == 0;
+}
+
+int ServerProcess::Terminate() {
+  if (pid <= 0) return -1;
+  kill(pid, SIGTERM);
+  int status = 0;
+  waitpid(pid, &status, 0);
+  pid = -1;
+  return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+}
+
+ServerProcess LaunchServer(const std::string& exe, const std::string& store, const std::string& config_yaml) {
+  ServerProcess p;
+  const std::string base = store + "_server";
+  p.log_path = base + ".log";
+  std::string config;
+  if (!config_yaml.empty()) {
+    config = base + ".yaml";
+    EXPECT_TRUE(WriteFile(config, config_yaml).ok());
+  }
+  int out[2];
+  EXPECT_EQ(pipe(out), 0);
+  p.pid = fork();
+  if (p.pid == 0) {
+    dup2(out[1], STDOUT_FILENO);
+    close(out[0]);
+    close(out[1]);
+    FILE* err = std::freopen(p.log_path.c_str(), "w", stderr);
+    (void)err;
+    if (config.empty()) {
+      execl(exe.c_str(), exe.c_str(), "--listen", "127.0.0.1:0", "--store", store.c_str(), static_cast<char*>(nullptr));
+    } else {
+      execl(exe.c_str(), exe.c_str(), "--listen", "127.0.0.1:0", "--store", store.c_str(), "--config", config.c_str(),
+            static_cast<char*>(nullptr));
+    }
+    _exit(127);
+  }
+  close(out[1]);
+  FILE* f = fdopen(out[0], "r");
+  char line[256];
+  while (f && std::fgets(line, sizeof line, f)) {
+    if (std::sscanf(line, "tandem_server: serving on port %d", &p.port) == 1) break;
+  }
+  if (f) std::fclose(f);
+  return p;
+}
+
+std::unique_ptr<v1::Mapping::Stub> ConnectTls(int port, const std::string& ca_pem, const std::string& cert_pem,
+                                              const std::string& key_pem) {
+  grpc::SslCredentialsOptions o;
+  o.pem_root_certs = ca_pem;
+  o.pem_cert_chain = cert_pem;
+  o.pem_private_key = key_pem;
+  grpc::ChannelArguments args;
+  args.SetMaxReceiveMessageSize(256 << 20);
+  return v1::Mapping::NewStub(
+      grpc::CreateCustomChannel("127.0.0.1:" + std::to_string(port), grpc::SslCredentials(o), args));
+}
+
+TestPki MakeTestPki(const std::string& dir, std::string* why) {
+  TestPki pki;
+  if (std::system("openssl version > /dev/null 2>&1") != 0) {
+    *why = "the openssl command is not installed (deploy/install-deps.sh installs it)";
+    return pki;
+  }
+  std::filesystem::create_directories(dir);
+  const std::string d = dir + "/";
+  const std::string ext = d + "server.ext";
+  EXPECT_TRUE(WriteFile(ext, "subjectAltName = IP:127.0.0.1, DNS:localhost\nextendedKeyUsage = serverAuth\n").ok());
+  EXPECT_TRUE(WriteFile(d + "client.ext", "extendedKeyUsage = clientAuth\n").ok());
+  const std::string q = " > " + d + "openssl.log 2>&1";
+  const std::string cmds[] = {
+      "openssl req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN=tandem-test-ca -keyout " + d + "ca.key -out " + d +
+          "ca.pem",
+      "openssl req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN=tandem-other-ca -keyout " + d + "other.key -out " +
+          d + "other.pem",
+      "openssl req -newkey rsa:2048 -nodes -subj /CN=localhost -keyout " + d + "server.key -out " + d + "server.csr",
+      "openssl x509 -req -in " + d + "server.csr -CA " + d + "ca.pem -CAkey " + d + "ca.key -CAcreateserial -days 2 " +
+          "-extfile " + ext + " -out " + d + "server.pem",
+      "openssl req -newkey rsa:2048 -nodes -subj /CN=tandem-test-client -keyout " + d + "client.key -out " + d +
+          "client.csr",
+      "openssl x509 -req -in " + d + "client.csr -CA " + d + "ca.pem -CAkey " + d + "ca.key -CAcreateserial -days 2 " +
+          "-extfile " + d + "client.ext -out " + d + "client.pem",
+  };
+  for (const std::string& c : cmds) {
+    if (std::system((c + q).c_str()) != 0) {
+      auto log = ReadFile(d + "openssl.log");
+      *why = "openssl failed: " + c + ": " + (log.ok() ? *log : "");
+      return pki;
+    }
+  }
+  pki.dir = dir;
+  pki.ca_cert = d + "ca.pem";
+  pki.server_cert = d + "server.pem";
+  pki.server_key = d + "server.key";
+  pki.other_ca_cert = d + "other.pem";
+  pki.client_cert = d + "client.pem";
+  pki.client_key = d + "client.key";
+  return pki;
 }
 
 }  // namespace tandem::service::testing

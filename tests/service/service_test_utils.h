@@ -63,4 +63,33 @@ Snapshot TakeSnapshot(v1::Mapping::Stub* stub, const std::string& session_id, co
 /// The joined decoded mesh of a snapshot.
 TriangleMesh DecodeSnapshot(const Snapshot& snapshot, double voxel_size);
 
+/// A tandem_server process started by LaunchServer.
+struct ServerProcess {
+  int pid = -1;
+  int port = 0;          ///< 0: it did not start (see the log)
+  std::string log_path;  ///< its stderr
+  std::string Log() const;
+  bool Alive() const;    ///< still running (not crashed)
+  /// SIGTERM, then waits: its exit code (-1 if it died of a signal).
+  int Terminate();
+};
+/// Starts `exe` --listen 127.0.0.1:0 --store `store` with `config_yaml`
+/// written to store/../<name>.yaml (when not empty) and reads the port it
+/// prints (up to 30 s).
+ServerProcess LaunchServer(const std::string& exe, const std::string& store, const std::string& config_yaml);
+
+/// A channel to a TLS port: `ca_pem` the CA, optional client pair.
+std::unique_ptr<v1::Mapping::Stub> ConnectTls(int port, const std::string& ca_pem, const std::string& cert_pem = "",
+                                              const std::string& key_pem = "");
+
+/// Test certificates made with the openssl command at test time.
+struct TestPki {
+  std::string dir;
+  std::string ca_cert, server_cert, server_key;  ///< paths: CA, server (CN localhost, SAN 127.0.0.1 + localhost)
+  std::string other_ca_cert;                     ///< a CA that signed nothing here
+  std::string client_cert, client_key;           ///< a client certificate signed by ca_cert
+};
+/// Empty dir (and *why) when the openssl command is missing or fails.
+TestPki MakeTestPki(const std::string& dir, std::string* why);
+
 }  // namespace tandem::service::testing

@@ -13,6 +13,7 @@
 #include <grpcpp/grpcpp.h>
 
 #include "tandem/service/image_codec.h"
+#include "channel.h"
 #include "tandem/v1/mapping.grpc.pb.h"
 #include "wire_convert.h"
 
@@ -25,9 +26,6 @@ constexpr uint32_t kProtocolVersion = 1;
 
 double SecondsSince(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
 
-std::string GrpcError(const char* what, const grpc::Status& s) {
-  return std::string(what) + ": " + std::to_string(int(s.error_code())) + " " + s.error_message();
-}
 
 }  // namespace
 
@@ -42,7 +40,7 @@ Status ClientOptions::Validate() const {
   }
   if (!(rpc_timeout_s > 0)) return InvalidArgument("rpc_timeout_s must be > 0");
   if (max_receive_message_bytes < 1024) return InvalidArgument("max_receive_message_bytes must be >= 1024");
-  return Status::Ok();
+  return security.Validate();
 }
 
 std::string HumanBytes(double b) {
@@ -77,6 +75,15 @@ struct MappingClient::Impl {
   std::vector<uint64_t> acked_at_open;
   std::set<uint64_t> acknowledged;  // held by the server
   std::map<uint64_t, Pending> pending;
+  // Windows written whose reference has no final status yet, by reference
+  // id: resent (in id order, before newer windows) on the next stream.
+  struct Unanswered {
+    std::shared_ptr<const v1::ClientMessage> window;
+    int resends = 0;
+    bool queued = false;
+  };
+  std::map<uint64_t, Unanswered> unanswered;
+  std::set<uint64_t> final_status;  // ids with a FUSED / SKIPPED / map ERROR status
   uint64_t newest_added = 0;
   bool any_added = false;
   std::optional<std::vector<WindowMemberPose>> window;  // not yet written
@@ -92,7 +99,8 @@ struct MappingClient::Impl {
   // The current stream (the sender thread owns it; the reader only reads).
   grpc::ClientContext* live_ctx = nullptr;
 
-  grpc::Status LoadSession(SessionCredentials* c, std::vector<uint64_t>* acks);
+  grpc::Status LoadSession(SessionCredentials* c, std::vector<uint64_t>* acks,
+                           std::vector<v1::KeyframeStatus>* states = nullptr);
   void SenderLoop();
   // One stream from open to end; returns when it ends (false: give up).
   bool RunStream(bool* clean_end);
@@ -101,6 +109,9 @@ struct MappingClient::Impl {
   void Acknowledge(uint64_t id);
   std::shared_ptr<const v1::ClientMessage> Encode(const KeyframeUpload& kf, std::string* error) const;
   bool HasWorkLocked() const;
+  std::string GrpcError(const std::string& what, const grpc::Status& s) const {
+    return DescribeCallError(what, s, opt.security);
+  }
 };
 
 std::shared_ptr<const v1::ClientMessage> MappingClient::Impl::Encode(const KeyframeUpload& kf,
@@ -137,7 +148,8 @@ std::shared_ptr<const v1::ClientMessage> MappingClient::Impl::Encode(const Keyfr
   return msg;
 }
 
-grpc::Status MappingClient::Impl::LoadSession(SessionCredentials* c, std::vector<uint64_t>* acks) {
+grpc::Status MappingClient::Impl::LoadSession(SessionCredentials* c, std::vector<uint64_t>* acks,
+                                              std::vector<v1::KeyframeStatus>* states) {
   grpc::ClientContext ctx;
   ctx.AddMetadata(kTokenKey, c->token);
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::milliseconds(int64_t(opt.rpc_timeout_s * 1e3)));
@@ -149,6 +161,7 @@ grpc::Status MappingClient::Impl::LoadSession(SessionCredentials* c, std::vector
   c->token = resp.token();
   c->viewer_token = resp.viewer_token();
   acks->assign(resp.acknowledged_keyframes().begin(), resp.acknowledged_keyframes().end());
+  if (states) states->assign(resp.keyframe_states().begin(), resp.keyframe_states().end());
   return s;
 }
 
@@ -163,6 +176,10 @@ void MappingClient::Impl::OnMessage(const v1::ServerMessage& m) {
   if (m.has_status()) {
     const v1::KeyframeStatus& s = m.status();
     const uint64_t id = s.keyframe_id();
+    if (s.code() != v1::KeyframeStatus::CODE_RECEIVED) unanswered.erase(id);
+    const bool map_status = s.code() == v1::KeyframeStatus::CODE_FUSED || s.code() == v1::KeyframeStatus::CODE_SKIPPED ||
+                            (s.code() == v1::KeyframeStatus::CODE_ERROR && !pending.count(id));
+    if (map_status && final_status.insert(id).second) st.keyframes_with_final_status = final_status.size();
     switch (s.code()) {
       case v1::KeyframeStatus::CODE_RECEIVED:
         Acknowledge(id);
@@ -241,6 +258,9 @@ bool MappingClient::Impl::HasWorkLocked() const {
   for (const auto& [id, p] : pending) {
     if (!p.sent_on_stream) return true;
   }
+  for (const auto& [id, u] : unanswered) {
+    if (u.queued) return true;
+  }
   return !marginalized.empty() || window.has_value();
 }
 
@@ -253,6 +273,7 @@ bool MappingClient::Impl::RunStream(bool* clean_end) {
     ctx.AddMetadata(kTokenKey, creds.token);
     session_id = creds.session_id;
     for (auto& [id, p] : pending) p.sent_on_stream = false;
+    for (auto& [id, u] : unanswered) u.queued = u.resends < 3;
     live_ctx = &ctx;
   }
   auto stream = stub->Track(&ctx);
@@ -313,6 +334,12 @@ bool MappingClient::Impl::RunStream(bool* clean_end) {
         msg = next->encoded;
         ++st.keyframes_written;
         if (is_resend) ++st.keyframes_resent;
+      } else if (auto u = std::find_if(unanswered.begin(), unanswered.end(), [](const auto& e) { return e.second.queued; });
+                 u != unanswered.end()) {
+        u->second.queued = false;
+        ++u->second.resends;
+        ++st.windows_resent;
+        msg = u->second.window;
       } else if (!marginalized.empty()) {
         auto m = std::make_shared<v1::ClientMessage>();
         for (uint64_t id : marginalized) {
@@ -334,6 +361,9 @@ bool MappingClient::Impl::RunStream(bool* clean_end) {
         window.reset();
         if (m->window().members_size() == 0) continue;
         ++st.windows_written;
+        const int n = m->window().members_size();
+        unanswered[m->window().members(n >= 2 ? n - 2 : 0).keyframe_id()] = Unanswered{m, 0, false};
+        while (unanswered.size() > 64) unanswered.erase(unanswered.begin());
         msg = m;
       } else if (finishing && pending.empty() && !half_closed) {
         half_closed = true;
@@ -385,7 +415,8 @@ void MappingClient::Impl::SenderLoop() {
         c = creds;
       }
       std::vector<uint64_t> acks;
-      grpc::Status s = LoadSession(&c, &acks);
+      std::vector<v1::KeyframeStatus> states;
+      grpc::Status s = LoadSession(&c, &acks, &states);
       if (!s.ok()) {
         std::unique_lock<std::mutex> lock(mutex);
         st.last_error = GrpcError("LoadSession", s);
@@ -411,6 +442,11 @@ void MappingClient::Impl::SenderLoop() {
         changed = c.token != creds.token;
         creds = c;
         for (uint64_t id : acks) Acknowledge(id);
+        for (const v1::KeyframeStatus& k : states) {
+          if (final_status.insert(k.keyframe_id()).second) st.keyframes_with_final_status = final_status.size();
+          // A fused reference's answer was lost, not its work: no resend.
+          if (k.code() == v1::KeyframeStatus::CODE_FUSED) unanswered.erase(k.keyframe_id());
+        }
         cb = credentials_cb;
       }
       if (changed && cb) cb(c);
@@ -468,7 +504,7 @@ StatusOr<std::unique_ptr<MappingClient>> MappingClient::Create(const ClientOptio
   // Reconnect quickly once the server is back (our own back-off paces calls).
   args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
   args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, int(options.max_backoff_s * 1000));
-  impl->channel = grpc::CreateCustomChannel(options.server_address, grpc::InsecureChannelCredentials(), args);
+  TANDEM_ASSIGN_OR_RETURN(impl->channel, MakeChannel(options.server_address, options.security, args));
   impl->stub = v1::Mapping::NewStub(impl->channel);
   return std::unique_ptr<MappingClient>(new MappingClient(std::move(impl)));
 }
@@ -477,10 +513,11 @@ Status MappingClient::Open(const SessionCredentials* resume) {
   Impl& d = *impl_;
   SessionCredentials c;
   std::vector<uint64_t> acks;
+  std::vector<v1::KeyframeStatus> states;
   if (resume != nullptr) {
     c = *resume;
-    grpc::Status s = d.LoadSession(&c, &acks);
-    if (!s.ok()) return FailedPrecondition(GrpcError(("LoadSession " + c.session_id).c_str(), s));
+    grpc::Status s = d.LoadSession(&c, &acks, &states);
+    if (!s.ok()) return FailedPrecondition(d.GrpcError("LoadSession " + c.session_id, s));
   } else {
     grpc::ClientContext ctx;
     ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::milliseconds(int64_t(d.opt.rpc_timeout_s * 1e3)));
@@ -491,7 +528,7 @@ Status MappingClient::Open(const SessionCredentials* resume) {
     req.set_protocol_version(kProtocolVersion);
     v1::OpenSessionResponse resp;
     grpc::Status s = d.stub->OpenSession(&ctx, req, &resp);
-    if (!s.ok()) return FailedPrecondition(GrpcError("OpenSession", s));
+    if (!s.ok()) return FailedPrecondition(d.GrpcError("OpenSession", s));
     c.session_id = resp.session_id();
     c.token = resp.token();
     c.viewer_token = resp.viewer_token();
@@ -500,6 +537,8 @@ Status MappingClient::Open(const SessionCredentials* resume) {
   d.creds = c;
   d.acked_at_open = acks;
   for (uint64_t id : acks) d.Acknowledge(id);
+  for (const v1::KeyframeStatus& k : states) d.final_status.insert(k.keyframe_id());
+  d.st.keyframes_with_final_status = d.final_status.size();
   return Status::Ok();
 }
 

@@ -2,11 +2,13 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <condition_variable>
 #include <thread>
 
 #include <grpcpp/grpcpp.h>
 
+#include "channel.h"
 #include "tandem/mesh/mesh_codec.h"
 #include "tandem/v1/mapping.grpc.pb.h"
 
@@ -67,6 +69,7 @@ Status GrpcFollowerOptions::Validate() const {
   if (server_address.empty()) return InvalidArgument("server_address is required");
   if (session_id.empty()) return InvalidArgument("session_id is required");
   if (token.empty()) return InvalidArgument("token is required");
+  TANDEM_RETURN_IF_ERROR(security.Validate());
   if (!(initial_backoff_s > 0) || !(max_backoff_s >= initial_backoff_s)) {
     return InvalidArgument("backoff: need 0 < initial_backoff_s <= max_backoff_s");
   }
@@ -125,6 +128,7 @@ void GrpcMeshFollower::Impl::Loop() {
       {
         std::lock_guard<std::mutex> lock(mutex);
         bytes += info.bytes;
+        if (u.lattice_step() > 0 && std::isfinite(u.lattice_step())) step = u.lattice_step();
         if (!u.snapshot() || u.last_of_snapshot()) {
           generation = std::max(generation, u.generation());
           snapshot_done = true;
@@ -140,7 +144,7 @@ void GrpcMeshFollower::Impl::Loop() {
     live = nullptr;
     if (stopping) return;
     last_error = s.ok() ? "the server ended the stream (session closed?)"
-                        : std::to_string(int(s.error_code())) + " " + s.error_message();
+                        : DescribeCallError("SubscribeMesh", s, opt.security);
     if (s.error_code() == grpc::StatusCode::PERMISSION_DENIED || s.error_code() == grpc::StatusCode::UNAUTHENTICATED) {
       return;
     }
@@ -166,8 +170,9 @@ StatusOr<std::unique_ptr<GrpcMeshFollower>> GrpcMeshFollower::Create(const GrpcF
   args.SetMaxReceiveMessageSize(options.max_receive_message_bytes);
   args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
   args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, int(options.max_backoff_s * 1000));
-  impl->stub = v1::Mapping::NewStub(
-      grpc::CreateCustomChannel(options.server_address, grpc::InsecureChannelCredentials(), args));
+  TANDEM_ASSIGN_OR_RETURN(std::shared_ptr<grpc::Channel> channel,
+                          MakeChannel(options.server_address, options.security, args));
+  impl->stub = v1::Mapping::NewStub(channel);
   grpc::ClientContext ctx;
   ctx.AddMetadata("tandem-session-token", options.token);
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(5));
@@ -176,11 +181,15 @@ StatusOr<std::unique_ptr<GrpcMeshFollower>> GrpcMeshFollower::Create(const GrpcF
   v1::SessionInfo info;
   grpc::Status s = impl->stub->DescribeSession(&ctx, ref, &info);
   if (!s.ok()) {
-    return FailedPrecondition("DescribeSession " + options.session_id + ": " + std::to_string(int(s.error_code())) +
-                              " " + s.error_message());
+    return FailedPrecondition(DescribeCallError("DescribeSession " + options.session_id, s, options.security));
   }
-  // As the server makes it (from its float voxel size).
-  impl->step = double(info.map().voxel_size()) / mesh::kDefaultStepsPerVoxel;
+  // The server states its lattice; a server older than that field used
+  // voxel / 256 (from its float voxel size).
+  impl->step = info.mesh_lattice_step() > 0 ? info.mesh_lattice_step()
+                                            : double(info.map().voxel_size()) / mesh::kDefaultStepsPerVoxel;
+  if (!(impl->step > 0) || !std::isfinite(impl->step)) {
+    return FailedPrecondition("DescribeSession " + options.session_id + ": the session states no usable mesh lattice step");
+  }
   return std::unique_ptr<GrpcMeshFollower>(new GrpcMeshFollower(std::move(impl)));
 }
 
@@ -205,7 +214,10 @@ void GrpcMeshFollower::Stop() {
   if (impl_->thread.joinable()) impl_->thread.join();
 }
 
-double GrpcMeshFollower::lattice_step() const { return impl_->step; }
+double GrpcMeshFollower::lattice_step() const {
+  std::lock_guard<std::mutex> lock(impl_->mutex);
+  return impl_->step;
+}
 
 uint64_t GrpcMeshFollower::generation() const {
   std::lock_guard<std::mutex> lock(impl_->mutex);

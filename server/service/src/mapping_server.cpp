@@ -37,13 +37,7 @@ bool ConstantTimeEquals(const std::string& a, const std::string& b) {
   return diff == 0;
 }
 
-bool ValidSessionId(const std::string& id) {
-  if (id.empty() || id.size() > 64) return false;
-  for (char c : id) {
-    if (!((c >= '0' && c <= '9') || (c >= 'a' && c <= 'f'))) return false;
-  }
-  return true;
-}
+bool ValidSessionId(const std::string& id) { return IsValidSessionId(id); }
 
 v1::ServerMessage StatusMessage(uint64_t id, v1::KeyframeStatus::Code code, const grpc::Status& error = grpc::Status::OK,
                                 const std::string& message = "") {
@@ -62,6 +56,39 @@ v1::ServerMessage StatusMessage(uint64_t id, v1::KeyframeStatus::Code code, cons
 
 }  // namespace
 
+Status ServerTlsOptions::Validate() const {
+  if (cert_file.empty() != key_file.empty()) return InvalidArgument("tls: cert_file and key_file go together");
+  if (!client_ca_file.empty() && cert_file.empty()) {
+    return InvalidArgument("tls.client_ca_file needs tls.cert_file and tls.key_file (the server's own certificate)");
+  }
+  return Status::Ok();
+}
+
+namespace {
+// A PEM file's text; the error names the option and the file.
+StatusOr<std::string> ReadPem(const std::string& path, const char* option, const char* what) {
+  auto text = ReadFile(path);
+  if (!text.ok()) return InvalidArgument(std::string(option) + ": cannot read " + path + ": " + text.status().message());
+  if (text->find("-----BEGIN ") == std::string::npos || text->find(what) == std::string::npos) {
+    return InvalidArgument(std::string(option) + ": " + path + " is not a PEM file holding " + what);
+  }
+  return text;
+}
+
+StatusOr<std::shared_ptr<grpc::ServerCredentials>> MakeServerCredentials(const ServerTlsOptions& tls) {
+  if (!tls.enabled()) return grpc::InsecureServerCredentials();
+  TANDEM_ASSIGN_OR_RETURN(std::string cert, ReadPem(tls.cert_file, "tls.cert_file", "CERTIFICATE"));
+  TANDEM_ASSIGN_OR_RETURN(std::string key, ReadPem(tls.key_file, "tls.key_file", "PRIVATE KEY"));
+  grpc::SslServerCredentialsOptions o(GRPC_SSL_DONT_REQUEST_CLIENT_CERTIFICATE);
+  if (!tls.client_ca_file.empty()) {
+    TANDEM_ASSIGN_OR_RETURN(o.pem_root_certs, ReadPem(tls.client_ca_file, "tls.client_ca_file", "CERTIFICATE"));
+    o.client_certificate_request = GRPC_SSL_REQUEST_AND_REQUIRE_CLIENT_CERTIFICATE_AND_VERIFY;
+  }
+  o.pem_key_cert_pairs.push_back({key, cert});
+  return grpc::SslServerCredentials(o);
+}
+}  // namespace
+
 Status ServerOptions::Validate() const {
   if (store_dir.empty()) return InvalidArgument("store_dir is required");
   if (max_sessions < 1) return InvalidArgument("max_sessions must be >= 1");
@@ -69,6 +96,7 @@ Status ServerOptions::Validate() const {
   if (max_receive_message_bytes < 1024) return InvalidArgument("max_receive_message_bytes must be >= 1024");
   if (mesh_batch_bytes < 1024) return InvalidArgument("mesh_batch_bytes must be >= 1024");
   if (max_keyframes_in_flight < 1) return InvalidArgument("max_keyframes_in_flight must be >= 1");
+  TANDEM_RETURN_IF_ERROR(tls.Validate());
   TANDEM_RETURN_IF_ERROR(scheduler.Validate());
   TANDEM_RETURN_IF_ERROR(session.Validate());
   return map.Validate();
@@ -285,7 +313,6 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
       link_->reactor = nullptr;
     }
     if (session_) {
-      session_->track_streams.fetch_sub(1);
       session_->Touch();
       impl_->Log("session %s: tracking client disconnected", session_->id().c_str());
     }
@@ -311,11 +338,24 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
           return;
         }
         const uint64_t ref = window.reference().id;
-        if (!AddMapWork(link)) return;  // the stream is gone; nobody to answer
+        // When the stream is already gone the work still runs (the map gets
+        // the depth; a resumed client resends the window for its answer).
+        (void)AddMapWork(link);
         auto w = std::make_shared<KeyframeWindow>(std::move(window));
         Status posted = impl->scheduler_->PostLatest(
-            s->lane, Job{[s, link, w] {
+            s->lane, Job{[s, link, w, ref] {
+                           // Older keyframes still without a status never were the
+                           // reference of a window that got here (latest-wins slot: no
+                           // other map work is waiting).
+                           for (v1::KeyframeStatus& st : s->SkipUnfinished(
+                                    ref, "no window made it the reference before one with a newer reference "
+                                         "arrived (coalesced by the client or lost in a reconnect)")) {
+                             v1::ServerMessage m;
+                             *m.mutable_status() = std::move(st);
+                             Send(link, std::move(m));
+                           }
                            MapResult r = s->RunMapJob(*w);
+                           s->RecordMapStatus(r.status);
                            v1::ServerMessage status;
                            *status.mutable_status() = std::move(r.status);
                            Send(link, std::move(status));
@@ -326,9 +366,12 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
                            }
                            MapDone(link);
                          },
-                         [link, ref] {
-                           Send(link, StatusMessage(ref, v1::KeyframeStatus::CODE_SKIPPED, grpc::Status::OK,
-                                                    "a newer window replaced its map work"));
+                         [s, link, ref] {
+                           // Called by PostLatest on this lane (or when the lane goes).
+                           v1::ServerMessage m = StatusMessage(ref, v1::KeyframeStatus::CODE_SKIPPED, grpc::Status::OK,
+                                                               "a newer window replaced its map work");
+                           s->RecordMapStatus(m.status());
+                           Send(link, std::move(m));
                            MapDone(link);
                          }});
         if (!posted.ok()) {
@@ -392,6 +435,26 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
       return;
     }
     if (half_closed_ && ingest_in_flight_ == 0 && map_in_flight_ == 0 && out_.empty() && !writing_) {
+      if (session_ && !closed_out_) {
+        // All accepted work is answered: report what never became a reference.
+        closed_out_ = true;
+        std::shared_ptr<Session> s = session_;
+        std::shared_ptr<Link> link = link_;
+        ++ingest_in_flight_;
+        Status posted = impl_->scheduler_->PostOrdered(
+            s->lane, Job{[s, link] {
+                           for (v1::KeyframeStatus& st : s->SkipUnfinished(
+                                    UINT64_MAX, "the stream ended before a window made it the reference")) {
+                             v1::ServerMessage m;
+                             *m.mutable_status() = std::move(st);
+                             Send(link, std::move(m));
+                           }
+                           IngestDone(link);
+                         },
+                         [link] { IngestDone(link); }});
+        if (posted.ok()) return;
+        --ingest_in_flight_;
+      }
       FinishLocked(grpc::Status::OK);
     }
   }
@@ -404,6 +467,9 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
     }
     finished_ = true;
     out_.clear();
+    // The session takes a new Track stream as soon as the client can see
+    // this one ended (OnDone comes later).
+    if (session_) session_->track_streams.fetch_sub(1);
     Finish(status);
   }
 
@@ -415,6 +481,7 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
   std::deque<v1::ServerMessage> out_;
   std::optional<grpc::Status> pending_finish_;
   bool writing_ = false, half_closed_ = false, finished_ = false, cancelled_ = false, read_paused_ = false;
+  bool closed_out_ = false;  // the end-of-stream statuses were queued
   int ingest_in_flight_ = 0, map_in_flight_ = 0;
 };
 
@@ -492,6 +559,7 @@ class MeshReactor final : public grpc::ServerWriteReactor<v1::MeshUpdate> {
     }
     msg_.Clear();
     msg_.set_generation(page.generation);
+    msg_.set_lattice_step(session_->codec().step);
     if (snapshot_) {
       msg_.set_snapshot(true);
       msg_.set_last_of_snapshot(page.done);
@@ -536,8 +604,8 @@ grpc::Status MappingServer::Impl::Authorize(grpc::CallbackServerContext* ctx, co
                                             std::shared_ptr<Session>* out) {
   const auto& md = ctx->client_metadata();
   auto it = md.find(kTokenKey);
-  if (it == md.end()) {
-    return Err(grpc::StatusCode::UNAUTHENTICATED, std::string("missing metadata \"") + kTokenKey + "\"");
+  if (it == md.end() || it->second.empty()) {
+    return Err(grpc::StatusCode::UNAUTHENTICATED, std::string("missing metadata \"") + kTokenKey + "\" (the session's token)");
   }
   const std::string token(it->second.data(), it->second.size());
   if (id.empty()) return Err(grpc::StatusCode::INVALID_ARGUMENT, "session_id is empty");
@@ -564,7 +632,8 @@ grpc::Status MappingServer::Impl::Authorize(grpc::CallbackServerContext* ctx, co
       *out = std::move(s);
       return grpc::Status::OK;
     }
-    return Err(grpc::StatusCode::PERMISSION_DENIED, "the viewer token of session " + id + " is read-only");
+    return Err(grpc::StatusCode::PERMISSION_DENIED,
+               "the viewer token of session " + id + " is read-only (it can describe, follow and download the mesh)");
   }
   return Err(grpc::StatusCode::PERMISSION_DENIED, "wrong token for session " + id);
 }
@@ -771,8 +840,9 @@ grpc::ServerUnaryReactor* MappingServer::Impl::LoadSession(grpc::CallbackServerC
   }
   const auto& md = ctx->client_metadata();
   auto it = md.find(kTokenKey);
-  if (it == md.end()) {
-    reactor->Finish(Err(grpc::StatusCode::UNAUTHENTICATED, std::string("missing metadata \"") + kTokenKey + "\""));
+  if (it == md.end() || it->second.empty()) {
+    reactor->Finish(Err(grpc::StatusCode::UNAUTHENTICATED,
+                        std::string("missing metadata \"") + kTokenKey + "\" (the session's read-write token)"));
     return reactor;
   }
   const std::string token(it->second.data(), it->second.size());
@@ -783,7 +853,10 @@ grpc::ServerUnaryReactor* MappingServer::Impl::LoadSession(grpc::CallbackServerC
       // Already open: the holder of its read-write token gets its state back.
       std::shared_ptr<Session> s = open->second;
       if (!ConstantTimeEquals(token, s->identity().token)) {
-        reactor->Finish(Err(grpc::StatusCode::PERMISSION_DENIED, "wrong token for session " + id));
+        reactor->Finish(Err(grpc::StatusCode::PERMISSION_DENIED,
+                            ConstantTimeEquals(token, s->identity().viewer_token)
+                                ? "the viewer token of session " + id + " is read-only: LoadSession needs the read-write token"
+                                : "wrong token for session " + id));
         return reactor;
       }
       return OnLane(ctx, s, [s, resp] {
@@ -792,6 +865,7 @@ grpc::ServerUnaryReactor* MappingServer::Impl::LoadSession(grpc::CallbackServerC
         resp->set_viewer_token(s->identity().viewer_token);
         resp->set_protocol_version(kProtocolVersion);
         for (uint64_t k : s->KeyframeIds()) resp->add_acknowledged_keyframes(k);
+        for (v1::KeyframeStatus& st : s->FinalStatuses()) *resp->add_keyframe_states() = std::move(st);
         return grpc::Status::OK;
       });
     }
@@ -829,7 +903,11 @@ grpc::ServerUnaryReactor* MappingServer::Impl::LoadSession(grpc::CallbackServerC
             std::shared_ptr<Session> s = std::move(*loaded);
             if (!ConstantTimeEquals(token, s->identity().token)) {
               unbusy();
-              reactor->Finish(Err(grpc::StatusCode::PERMISSION_DENIED, "wrong token for saved session " + id));
+              reactor->Finish(Err(grpc::StatusCode::PERMISSION_DENIED,
+                                  ConstantTimeEquals(token, s->identity().viewer_token)
+                                      ? "the viewer token of saved session " + id +
+                                            " is read-only: LoadSession needs the read-write token"
+                                      : "wrong token for saved session " + id));
               return;
             }
             s->ReplaceTokens(RandomHex128(), RandomHex128());
@@ -840,6 +918,7 @@ grpc::ServerUnaryReactor* MappingServer::Impl::LoadSession(grpc::CallbackServerC
             resp->set_viewer_token(s->identity().viewer_token);
             resp->set_protocol_version(kProtocolVersion);
             for (uint64_t k : s->KeyframeIds()) resp->add_acknowledged_keyframes(k);
+            for (v1::KeyframeStatus& st : s->FinalStatuses()) *resp->add_keyframe_states() = std::move(st);
             {
               std::lock_guard<std::mutex> lock(mutex_);
               busy_.erase(id);
@@ -864,10 +943,7 @@ grpc::ServerUnaryReactor* MappingServer::Impl::DownloadMesh(grpc::CallbackServer
                                                             const v1::DownloadMeshRequest* req, v1::MeshFile* resp) {
   std::shared_ptr<Session> s;
   grpc::Status st = Authorize(ctx, req->session_id(), Access::kViewer, &s);
-  if (st.ok() && req->format() != v1::DownloadMeshRequest::FORMAT_PLY &&
-      req->format() != v1::DownloadMeshRequest::FORMAT_OBJ && req->format() != v1::DownloadMeshRequest::FORMAT_DRACO) {
-    st = Err(grpc::StatusCode::INVALID_ARGUMENT, "format must be PLY, OBJ or DRACO");
-  }
+  if (st.ok()) st = CheckDownloadFormat(req->format());
   if (!st.ok()) {
     grpc::ServerUnaryReactor* reactor = ctx->DefaultReactor();
     reactor->Finish(st);
@@ -879,6 +955,7 @@ grpc::ServerUnaryReactor* MappingServer::Impl::DownloadMesh(grpc::CallbackServer
     resp->set_format(format);
     resp->set_generation(s->mesh_cache().generation());
     resp->set_triangles(mesh.triangles.size());
+    resp->set_lattice_step(s->codec().step);
     if (format == v1::DownloadMeshRequest::FORMAT_PLY) {
       resp->set_data(PlyBytes(mesh));
     } else if (format == v1::DownloadMeshRequest::FORMAT_OBJ) {
@@ -901,11 +978,7 @@ grpc::ServerWriteReactor<v1::MeshUpdate>* MappingServer::Impl::SubscribeMesh(grp
                                                                              const v1::SubscribeMeshRequest* req) {
   std::shared_ptr<Session> s;
   grpc::Status st = Authorize(ctx, req->session_id(), Access::kViewer, &s);
-  if (st.ok() && req->since_generation() > s->mesh_cache().generation()) {
-    st = Err(grpc::StatusCode::OUT_OF_RANGE, "since_generation " + std::to_string(req->since_generation()) +
-                                                 " is newer than the map's " +
-                                                 std::to_string(s->mesh_cache().generation()));
-  }
+  if (st.ok()) st = CheckSinceGeneration(req->since_generation(), s->mesh_cache().generation());
   if (!st.ok()) {
     // A reactor that only reports the error.
     class Refuse final : public grpc::ServerWriteReactor<v1::MeshUpdate> {
@@ -962,6 +1035,7 @@ Status MappingServer::Impl::Start(const std::string& address) {
   if (ec || !fs::is_directory(opt_.store_dir)) {
     return InvalidArgument("cannot create the store directory " + opt_.store_dir + ": " + ec.message());
   }
+  TANDEM_ASSIGN_OR_RETURN(std::shared_ptr<grpc::ServerCredentials> credentials, MakeServerCredentials(opt_.tls));
   ScanStore();
   scheduler_ = std::make_unique<Scheduler>(opt_.scheduler);
   server_lane_ = scheduler_->AddLane();
@@ -969,19 +1043,27 @@ Status MappingServer::Impl::Start(const std::string& address) {
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
-  builder.AddListeningPort(address, grpc::InsecureServerCredentials(), &port_);
+  builder.AddListeningPort(address, credentials, &port_);
   builder.SetMaxReceiveMessageSize(opt_.max_receive_message_bytes);
   builder.RegisterService(this);
   server_ = builder.BuildAndStart();
   if (!server_ || port_ == 0) {
     scheduler_->Stop();
-    return InvalidArgument("cannot listen on " + address);
+    return InvalidArgument("cannot listen on " + address +
+                           (opt_.tls.enabled() ? " (with TLS: are tls.cert_file and tls.key_file a matching pair?)" : ""));
   }
   if (auto* health = server_->GetHealthCheckService()) health->SetServingStatus("tandem.v1.Mapping", true);
   started_ = true;
   housekeeping_ = std::thread([this] { HousekeepingLoop(); });
   Log("listening on %s (port %d), store %s, %d workers", address.c_str(), port_, opt_.store_dir.c_str(),
       opt_.scheduler.num_workers);
+  if (opt_.tls.enabled()) {
+    Log("TLS on (certificate %s%s%s)", opt_.tls.cert_file.c_str(),
+        opt_.tls.client_ca_file.empty() ? "; client certificates not requested" : "; client certificates required, CA ",
+        opt_.tls.client_ca_file.c_str());
+  } else {
+    Log("TLS off: the port is insecure (plain-text gRPC); set tls.cert_file and tls.key_file to encrypt");
+  }
   return Status::Ok();
 }
 

@@ -23,6 +23,45 @@ grpc::Status Error(grpc::StatusCode code, std::string message) { return grpc::St
 
 std::string KfName(uint64_t id) { return "kf " + std::to_string(id); }
 
+// <dir>/map_states.txt: "id code message" per keyframe skipped or in error.
+std::string MapStatesText(const std::map<uint64_t, v1::KeyframeStatus>& states) {
+  std::ostringstream out;
+  for (const auto& [id, st] : states) {
+    std::string message = st.message().substr(0, 512);
+    for (char& c : message) {
+      if (static_cast<unsigned char>(c) < 0x20) c = ' ';
+    }
+    out << id << " " << int(st.code()) << " " << st.error_code() << " " << message << "\n";
+  }
+  return out.str();
+}
+
+Status ParseMapStates(const std::string& text, const std::string& path, std::map<uint64_t, v1::KeyframeStatus>* out) {
+  std::istringstream in(text);
+  std::string line;
+  int line_no = 0;
+  while (std::getline(in, line)) {
+    ++line_no;
+    if (line.empty()) continue;
+    std::istringstream ls(line);
+    uint64_t id = 0;
+    int code = 0, error_code = 0;
+    if (!(ls >> id >> code >> error_code) ||
+        (code != v1::KeyframeStatus::CODE_SKIPPED && code != v1::KeyframeStatus::CODE_ERROR)) {
+      return DataLoss(path + ":" + std::to_string(line_no) + ": malformed line");
+    }
+    std::string message;
+    std::getline(ls, message);
+    if (!message.empty() && message[0] == ' ') message.erase(0, 1);
+    v1::KeyframeStatus& st = (*out)[id];
+    st.set_keyframe_id(id);
+    st.set_code(v1::KeyframeStatus::Code(code));
+    st.set_error_code(error_code);
+    st.set_message(message);
+  }
+  return Status::Ok();
+}
+
 // Depth scale for rendered depth: TUM's 5000 when max_depth fits, else the
 // largest integer scale that does.
 double RenderScale(float max_depth) { return std::min(5000.0, std::floor(65535.0 / std::max(1e-3f, max_depth))); }
@@ -138,6 +177,7 @@ void Session::FillInfo(v1::SessionInfo* info) const {
   info->set_mesh_generation(mesh_cache_.generation());
   info->set_created_unix_s(identity_.created_unix_s);
   info->set_last_activity_unix_s(last_activity_.load());
+  info->set_mesh_lattice_step(codec_.step);
 }
 
 grpc::Status Session::DecodeRecord(KeyframeRecord* r) const {
@@ -252,7 +292,9 @@ grpc::Status Session::ApplyWindow(const v1::WindowUpdate& w, KeyframeWindow* out
     const auto& m = w.members(i);
     *first_bad_id = m.keyframe_id();
     if (i > 0 && m.keyframe_id() <= w.members(i - 1).keyframe_id()) {
-      return Error(grpc::StatusCode::INVALID_ARGUMENT, "window members must be ordered oldest first (ids increasing)");
+      return Error(grpc::StatusCode::INVALID_ARGUMENT, "window member " + KfName(m.keyframe_id()) + " after " +
+                                                           KfName(w.members(i - 1).keyframe_id()) +
+                                                           ": members must be ordered oldest first (ids increasing)");
     }
     if (!keyframes_.count(m.keyframe_id())) {
       return Error(grpc::StatusCode::NOT_FOUND, "window member " + KfName(m.keyframe_id()) + " was never stored");
@@ -383,6 +425,45 @@ MapResult Session::RunMapJob(const KeyframeWindow& window) {
   return result;
 }
 
+std::vector<v1::KeyframeStatus> Session::FinalStatuses() const {
+  std::vector<v1::KeyframeStatus> out;
+  for (const auto& [id, r] : keyframes_) {
+    if (r.fused) {
+      v1::KeyframeStatus st;
+      st.set_keyframe_id(id);
+      st.set_code(v1::KeyframeStatus::CODE_FUSED);
+      out.push_back(std::move(st));
+    } else if (auto it = map_states_.find(id); it != map_states_.end()) {
+      out.push_back(it->second);
+    }
+  }
+  return out;
+}
+
+void Session::RecordMapStatus(const v1::KeyframeStatus& status) {
+  auto it = keyframes_.find(status.keyframe_id());
+  if (it == keyframes_.end()) return;
+  if (status.code() == v1::KeyframeStatus::CODE_SKIPPED || status.code() == v1::KeyframeStatus::CODE_ERROR) {
+    if (!it->second.fused) map_states_[status.keyframe_id()] = status;
+  } else if (status.code() == v1::KeyframeStatus::CODE_FUSED) {
+    map_states_.erase(status.keyframe_id());
+  }
+}
+
+std::vector<v1::KeyframeStatus> Session::SkipUnfinished(uint64_t below_id, const std::string& reason) {
+  std::vector<v1::KeyframeStatus> out;
+  for (auto it = keyframes_.begin(); it != keyframes_.end() && it->first < below_id; ++it) {
+    if (it->second.fused || map_states_.count(it->first)) continue;
+    v1::KeyframeStatus st;
+    st.set_keyframe_id(it->first);
+    st.set_code(v1::KeyframeStatus::CODE_SKIPPED);
+    st.set_message(reason);
+    map_states_[it->first] = st;
+    out.push_back(std::move(st));
+  }
+  return out;
+}
+
 std::vector<uint64_t> Session::KeyframeIds() const {
   std::vector<uint64_t> ids;
   ids.reserve(keyframes_.size());
@@ -448,6 +529,7 @@ StatusOr<uint64_t> Session::Save(const std::string& dir) {
   }
   TANDEM_RETURN_IF_ERROR(WriteFile(tmp + "/session.txt", meta.str()));
   TANDEM_RETURN_IF_ERROR(WriteFile(tmp + "/keyframes.txt", kfs.str()));
+  TANDEM_RETURN_IF_ERROR(WriteFile(tmp + "/map_states.txt", MapStatesText(map_states_)));
   TANDEM_RETURN_IF_ERROR(map_->Save(tmp + "/map.tsdf"));
   fs::permissions(tmp + "/session.txt", fs::perms::owner_read | fs::perms::owner_write, ec);  // holds the tokens
   bytes += meta.str().size() + kfs.str().size() + fs::file_size(tmp + "/map.tsdf", ec);
@@ -527,6 +609,10 @@ StatusOr<std::unique_ptr<Session>> Session::Load(const std::string& dir, const M
     s->keyframes_.emplace(r.id, std::move(r));
   }
   s->num_keyframes_.store(s->keyframes_.size());
+  if (fs::exists(dir + "/map_states.txt")) {  // absent in saves older than the file
+    TANDEM_ASSIGN_OR_RETURN(std::string states, ReadFile(dir + "/map_states.txt"));
+    TANDEM_RETURN_IF_ERROR(ParseMapStates(states, dir + "/map_states.txt", &s->map_states_));
+  }
   s->PublishMesh();
   return s;
 }

@@ -62,6 +62,29 @@ void CameraToProto(const PinholeCamera& K, v1::CameraIntrinsics* out) {
   out->set_height(uint32_t(K.height));
 }
 
+bool IsValidSessionId(const std::string& id) {
+  if (id.empty() || id.size() > 64) return false;
+  for (char c : id) {
+    if (!((c >= '0' && c <= '9') || (c >= 'a' && c <= 'f'))) return false;
+  }
+  return true;
+}
+
+grpc::Status CheckDownloadFormat(int format) {
+  if (format == v1::DownloadMeshRequest::FORMAT_PLY || format == v1::DownloadMeshRequest::FORMAT_OBJ ||
+      format == v1::DownloadMeshRequest::FORMAT_DRACO) {
+    return grpc::Status::OK;
+  }
+  return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                      "format must be PLY, OBJ or DRACO (got " + std::to_string(format) + ")");
+}
+
+grpc::Status CheckSinceGeneration(uint64_t since, uint64_t generation) {
+  if (since <= generation) return grpc::Status::OK;
+  return grpc::Status(grpc::StatusCode::OUT_OF_RANGE, "since_generation " + std::to_string(since) +
+                                                          " is newer than the map's " + std::to_string(generation));
+}
+
 grpc::StatusCode ToGrpcCode(StatusCode code) {
   switch (code) {
     case StatusCode::kOk: return grpc::StatusCode::OK;

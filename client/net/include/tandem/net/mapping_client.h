@@ -17,7 +17,8 @@
 //     exponential back-off, calls LoadSession to resume the same session
 //     (the server may have restarted: tokens can change, see
 //     SetCredentialsCallback), drops what the server already holds and
-//     resends the rest.
+//     resends the rest: keyframes not acknowledged, and windows written
+//     whose reference got no final status (their work or answer was lost).
 //
 // Typical use (tandem_client):
 //   auto client = MappingClient::Create(options, camera).value();
@@ -37,6 +38,7 @@
 #include "tandem/common/geometry.h"
 #include "tandem/common/image.h"
 #include "tandem/common/status.h"
+#include "tandem/net/channel_security.h"
 
 namespace tandem::net {
 
@@ -51,6 +53,7 @@ struct ClientOptions {
   double max_backoff_s = 4.0;
   double rpc_timeout_s = 5.0;              ///< OpenSession / LoadSession deadline
   int max_receive_message_bytes = 64 << 20;
+  ChannelSecurity security;                ///< TLS when security.ca_file is set; else insecure
   Status Validate() const;
 };
 
@@ -84,7 +87,10 @@ struct ClientStats {
   uint64_t keyframes_rejected = 0;     ///< CODE_ERROR for the keyframe itself (not resent)
   uint64_t keyframes_dropped = 0;      ///< pending store full
   uint64_t windows_added = 0, windows_written = 0, windows_coalesced = 0;
-  uint64_t fused = 0, skipped = 0, errors = 0;  ///< statuses of window references
+  uint64_t windows_resent = 0;         ///< written again on a new stream: no answer for its reference had come
+  /// Final map statuses received (one per keyframe; "already fused" answers to resent windows included).
+  uint64_t fused = 0, skipped = 0, errors = 0;
+  uint64_t keyframes_with_final_status = 0;  ///< distinct ids that got FUSED, SKIPPED or a map ERROR
   uint64_t depths_received = 0;
   double depth_rtt_ms_last = 0, depth_rtt_ms_mean = 0;  ///< UpdateWindow -> RenderedDepth of its newest member
   uint64_t bytes_up = 0, bytes_down = 0;  ///< protobuf payload bytes on the Track stream

@@ -19,6 +19,7 @@
 
 #include "tandem/common/mesh.h"
 #include "tandem/common/status.h"
+#include "tandem/net/channel_security.h"
 
 namespace tandem::net {
 
@@ -51,6 +52,7 @@ struct GrpcFollowerOptions {
   double initial_backoff_s = 0.2;
   double max_backoff_s = 4.0;
   int max_receive_message_bytes = 256 << 20;
+  ChannelSecurity security;     ///< TLS when security.ca_file is set; else insecure
   Status Validate() const;
 };
 
@@ -77,7 +79,9 @@ class GrpcMeshFollower {
   void Start();
   void Stop();
 
-  /// The session's Draco lattice step (voxel size / 256, the service default).
+  /// The session's Draco lattice step, as the server states it
+  /// (SessionInfo.mesh_lattice_step, then every MeshUpdate.lattice_step);
+  /// voxel size / 256 only from a server that states none.
   double lattice_step() const;
   uint64_t generation() const;       ///< the generation the assembler holds
   bool snapshot_complete() const;    ///< the first snapshot has arrived in full

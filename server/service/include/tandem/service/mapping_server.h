@@ -38,6 +38,17 @@ struct MeshObserver {
   std::function<void(const std::string& session_id)> on_closed;
 };
 
+/// TLS of the listening port (grpc::SslServerCredentials). Off (an insecure
+/// port, logged as such) while cert_file is empty. Files are PEM and are read
+/// once by Start().
+struct ServerTlsOptions {
+  std::string cert_file;       ///< the server's certificate chain
+  std::string key_file;        ///< the private key of cert_file
+  std::string client_ca_file;  ///< optional: CA(s) that must have signed every client's certificate (mutual TLS)
+  bool enabled() const { return !cert_file.empty(); }
+  Status Validate() const;
+};
+
 struct ServerOptions {
   std::string store_dir;            ///< saved sessions live in store_dir/<session id>/ (required)
   int max_sessions = 16;            ///< open (in-memory) sessions
@@ -48,6 +59,7 @@ struct ServerOptions {
   SchedulerOptions scheduler;
   SessionLimits session;
   MapDefaults map;
+  ServerTlsOptions tls;        ///< empty: insecure (loopback, trusted networks)
   MeshObserver mesh_observer;  ///< empty functions: no observer
   /// Logs one line per session event to stderr.
   bool log_events = true;

@@ -110,6 +110,16 @@ class Session {
   StatusOr<uint64_t> Save(const std::string& dir);
   /// Ids of stored keyframes (ascending).
   std::vector<uint64_t> KeyframeIds() const;
+  /// Final map status of every stored keyframe that has one (CODE_FUSED,
+  /// CODE_SKIPPED or CODE_ERROR with its message), ascending ids; see the
+  /// Track rules in mapping.proto.
+  std::vector<v1::KeyframeStatus> FinalStatuses() const;
+  /// Keeps a map job's or a cancelled job's status (SKIPPED / ERROR; FUSED
+  /// is the record's own flag). Statuses of unknown ids are ignored.
+  void RecordMapStatus(const v1::KeyframeStatus& status);
+  /// Marks every stored keyframe with an id below `below_id` that has no
+  /// final status as CODE_SKIPPED with `reason`; returns those statuses.
+  std::vector<v1::KeyframeStatus> SkipUnfinished(uint64_t below_id, const std::string& reason);
   /// The whole mesh (joined block meshes).
   TriangleMesh ExtractMesh();
 
@@ -137,6 +147,7 @@ class Session {
   std::unique_ptr<tsdf::TsdfMap> map_;
   std::unique_ptr<DepthSource> depth_source_;
   std::map<uint64_t, KeyframeRecord> keyframes_;
+  std::map<uint64_t, v1::KeyframeStatus> map_states_;  ///< SKIPPED / ERROR of keyframes not fused (saved)
   uint64_t published_generation_ = 0;
   MeshCache mesh_cache_;
   // Byte-rate token bucket.

@@ -24,6 +24,15 @@ void PoseToProto(const SE3& T, v1::Pose* out);
 Status CameraFromProto(const v1::CameraIntrinsics& camera, PinholeCamera* out);
 void CameraToProto(const PinholeCamera& camera, v1::CameraIntrinsics* out);
 
+/// A session id as the server makes them: 1..64 lower-case hex digits (it
+/// names a directory of the store, so nothing else is accepted).
+bool IsValidSessionId(const std::string& id);
+/// DownloadMeshRequest.format: PLY, OBJ or DRACO (INVALID_ARGUMENT otherwise).
+grpc::Status CheckDownloadFormat(int format);
+/// SubscribeMeshRequest.since_generation against the map's generation
+/// (OUT_OF_RANGE when it is newer).
+grpc::Status CheckSinceGeneration(uint64_t since_generation, uint64_t map_generation);
+
 /// Our status codes as gRPC's.
 grpc::StatusCode ToGrpcCode(StatusCode code);
 grpc::Status ToGrpc(const Status& status);
