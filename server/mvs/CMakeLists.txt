@@ -14,6 +14,7 @@ endif()
 # builds and the statistics one does not (their API moved).
 set(TANDEM_TORCH_CUDA OFF)
 set(TANDEM_TORCH_MEMORY_STATS OFF)
+set(TANDEM_TORCH_CUDA_GRAPHS OFF)
 if(TARGET torch_cuda OR TARGET c10_cuda OR C10_CUDA_LIBRARY)
   include(CheckCXXSourceCompiles)
   set(CMAKE_REQUIRED_LIBRARIES ${TORCH_LIBRARIES})
@@ -35,14 +36,27 @@ if(TARGET torch_cuda OR TARGET c10_cuda OR C10_CUDA_LIBRARY)
       const auto stats = c10::cuda::CUDACachingAllocator::getDeviceStats(0);
       return int(stats.allocated_bytes[0].peak + stats.reserved_bytes[0].peak);
     }]] TANDEM_TORCH_HAS_MEMORY_STATS)
+  check_cxx_source_compiles([[
+    #include <ATen/cuda/CUDAGraph.h>
+    int main() {
+      at::cuda::CUDAGraph graph;
+      graph.capture_begin();
+      graph.capture_end();
+      graph.replay();
+      return 0;
+    }]] TANDEM_TORCH_HAS_CUDA_GRAPHS)
   unset(CMAKE_REQUIRED_LIBRARIES)
   unset(CMAKE_REQUIRED_INCLUDES)
   unset(CMAKE_REQUIRED_FLAGS)
   unset(CMAKE_REQUIRED_QUIET)
   set(TANDEM_TORCH_CUDA ON)
   set(TANDEM_TORCH_MEMORY_STATS ON)
+  set(TANDEM_TORCH_CUDA_GRAPHS ON)
   if(TANDEM_TORCH_HAS_CUDA_STREAMS AND NOT TANDEM_TORCH_HAS_MEMORY_STATS)
     set(TANDEM_TORCH_MEMORY_STATS OFF)
+  endif()
+  if(TANDEM_TORCH_HAS_CUDA_STREAMS AND NOT TANDEM_TORCH_HAS_CUDA_GRAPHS)
+    set(TANDEM_TORCH_CUDA_GRAPHS OFF)
   endif()
   if(NOT TANDEM_TORCH_HAS_CUDA_STREAMS)
     message(WARNING "server/mvs: the CUDA stream test program did not build against this LibTorch "
@@ -50,13 +64,14 @@ if(TARGET torch_cuda OR TARGET c10_cuda OR C10_CUDA_LIBRARY)
   endif()
 endif()
 message(STATUS "server/mvs: LibTorch ${Torch_VERSION}, CUDA code ${TANDEM_TORCH_CUDA}, "
-               "allocator statistics ${TANDEM_TORCH_MEMORY_STATS}")
+               "allocator statistics ${TANDEM_TORCH_MEMORY_STATS}, CUDA graphs ${TANDEM_TORCH_CUDA_GRAPHS}")
 
 tandem_library(tandem_mvs
   SOURCES
     src/options.cpp
     src/network.cpp
     src/cva_mvsnet.cpp
+    src/cuda_graph.cpp
     src/depth_range.cpp
     src/mvs_device.cpp
     src/tensor_file.cpp
@@ -69,12 +84,18 @@ tandem_library(tandem_mvs
 # Torch's headers stay private: the public headers do not include them.
 target_include_directories(tandem_mvs SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
 target_compile_options(tandem_mvs PRIVATE ${TORCH_CXX_FLAGS})
+# For tests that look inside (tests/mvs): where the Torch headers are.
+set_target_properties(tandem_mvs PROPERTIES TANDEM_TORCH_INCLUDE_DIRS "${TORCH_INCLUDE_DIRS}"
+                                            TANDEM_TORCH_CXX_FLAGS "${TORCH_CXX_FLAGS}")
 # Public so that every target including the internal headers sees one layout.
 if(TANDEM_TORCH_CUDA)
   target_compile_definitions(tandem_mvs PUBLIC TANDEM_TORCH_CUDA=1)
 endif()
 if(TANDEM_TORCH_MEMORY_STATS)
   target_compile_definitions(tandem_mvs PUBLIC TANDEM_TORCH_MEMORY_STATS=1)
+endif()
+if(TANDEM_TORCH_CUDA_GRAPHS)
+  target_compile_definitions(tandem_mvs PUBLIC TANDEM_TORCH_CUDA_GRAPHS=1)
 endif()
 
 if(TARGET tandem_render AND TARGET tandem_eval)
@@ -90,6 +111,7 @@ if(TARGET tandem_render AND TARGET tandem_eval)
   target_include_directories(tandem_mvs_training SYSTEM PRIVATE ${TORCH_INCLUDE_DIRS})
   target_compile_options(tandem_mvs_training PRIVATE ${TORCH_CXX_FLAGS})
   tandem_executable(tandem_mvs_train SOURCES apps/mvs_train.cpp DEPS tandem_mvs_training)
+  tandem_executable(tandem_mvs_eval SOURCES apps/mvs_eval.cpp DEPS tandem_mvs_training)
   if(TANDEM_BUILD_BENCHMARKS)
     tandem_executable(tandem_bench_mvs SOURCES apps/bench_mvs.cpp DEPS tandem_mvs_training)
   endif()

@@ -44,9 +44,13 @@ TrainingWindow Rendered(int width, int height, int views, uint64_t seed) {
 }
 
 struct Agreement {
-  double max_rel = 0.0, median_rel = 0.0;  // |a - b| / depth range
+  double max_rel = 0.0, median_rel = 0.0;  // |a - b| / depth range; NaN if any pixel is not finite
 };
+size_t NonFinite(const DepthMap& d) {
+  return size_t(std::count_if(d.data(), d.data() + d.size(), [](float v) { return !std::isfinite(v); }));
+}
 Agreement Compare(const DepthMap& a, const DepthMap& b, double range) {
+  if (NonFinite(a) + NonFinite(b) > 0) return {std::nan(""), std::nan("")};  // (sorting NaN is undefined)
   std::vector<double> d;
   for (size_t i = 0; i < a.size(); ++i) d.push_back(std::abs(double(a.data()[i]) - double(b.data()[i])) / range);
   std::sort(d.begin(), d.end());
@@ -142,29 +146,100 @@ TEST(MvsFastInferenceTest, HalfPrecisionLosesNothingMeasurable) {
   ASSERT_TRUE(fp32.ok());
   auto reference = (*fp32)->Predict(w.window);
   ASSERT_TRUE(reference.ok());
+  EXPECT_EQ(NonFinite(reference->depth), 0u) << "fp32";
   auto a1_of = [&](const DepthMap& d) { return eval::ComputeDepthMetrics(w.depth, d)->a1; };
   const double a1_fp32 = a1_of(reference->depth);
-  for (bool channels_last : {false, true}) {
+  // fp16; fp16 with channels-last 3D volumes; and with a channels-last feature network too.
+  for (int layout : {0, 1, 2}) {
+    const bool channels_last = layout >= 1;
     o.precision = MvsPrecision::kFloat16;
     o.channels_last = channels_last;
+    o.channels_last_features = layout == 2;
     auto fp16 = CvaMvsNet::Create(o, *weights);
     ASSERT_TRUE(fp16.ok()) << fp16.status().ToString();
     auto out = (*fp16)->Predict(w.window);
     ASSERT_TRUE(out.ok()) << out.status().ToString();
+    // NaN or inf depth (it was: the stage-3 cost overflowed half precision)
+    // would also drop out of a1, which skips pixels without a valid depth.
+    const char* name = layout == 0 ? "" : layout == 1 ? " channels-last" : " channels-last + features";
+    EXPECT_EQ(NonFinite(out->depth), 0u) << "fp16" << name;
     const Agreement g = Compare(reference->depth, out->depth, range);
     const double a1 = a1_of(out->depth);
-    std::printf("fp16%s vs fp32: max |diff| %.2e, median %.2e of the range; a1 %.2f %% vs %.2f %%\n",
-                channels_last ? " channels-last" : "", g.max_rel, g.median_rel, 100 * a1, 100 * a1_fp32);
+    std::printf("fp16%s vs fp32: max |diff| %.2e, median %.2e of the range; a1 %.2f %% vs %.2f %%; CUDA graphs %s\n",
+                name, g.max_rel, g.median_rel, 100 * a1, 100 * a1_fp32,
+                (*fp16)->CudaGraphState().c_str());
     EXPECT_LT(g.median_rel, 1e-3);
     EXPECT_NEAR(a1, a1_fp32, 0.01);
   }
   o.precision = MvsPrecision::kFloat32;
   o.channels_last = true;
+  o.channels_last_features = false;
   auto cl32 = CvaMvsNet::Create(o, *weights);
   ASSERT_TRUE(cl32.ok());
   auto out = (*cl32)->Predict(w.window);
   ASSERT_TRUE(out.ok());
   EXPECT_LT(Compare(reference->depth, out->depth, range).max_rel, 1e-3);
+}
+
+// CUDA graphs (the default) against eager calls of the same network: every
+// entry point, windows of one size in turn (the graph's inputs are really
+// refilled) and a second size (a second graph).
+TEST(MvsFastInferenceTest, CudaGraphsGiveTheEagerDepth) {
+  REQUIRE_CUDA();
+  auto first = CvaMvsNet::Create(SmallOptions("cuda"));
+  ASSERT_TRUE(first.ok()) << first.status().ToString();
+  const MvsWeights weights = (*first)->weights();
+  for (MvsPrecision precision : {MvsPrecision::kFloat32, MvsPrecision::kFloat16}) {
+    MvsOptions o = SmallOptions("cuda");
+    o.precision = precision;
+    o.channels_last = precision == MvsPrecision::kFloat16;
+    o.cuda_graphs = false;
+    auto eager = CvaMvsNet::Create(o, weights);
+    o.cuda_graphs = true;
+    auto graphs = CvaMvsNet::Create(o, weights);
+    ASSERT_TRUE(eager.ok() && graphs.ok());
+    EXPECT_EQ((*eager)->CudaGraphState(), "off (options)");
+    // The same kernels run eagerly and replayed; the bound is the one of
+    // CUDA vs CPU above (cuDNN's benchmark may time another algorithm best).
+    const double tolerance = 1e-3;
+    double worst = 0.0;
+    const std::vector<TrainingWindow> windows = {Rendered(128, 96, 3, 21), Rendered(128, 96, 3, 22),
+                                                 Rendered(128, 96, 3, 21), Rendered(160, 128, 3, 23),
+                                                 Rendered(128, 96, 3, 22)};
+    std::vector<DepthMap> from_graphs;
+    for (const TrainingWindow& w : windows) {
+      const double range = w.window.depth_max_m - w.window.depth_min_m;
+      auto a = (*eager)->Predict(w.window);
+      auto b = (*graphs)->Predict(w.window);
+      ASSERT_TRUE(a.ok() && b.ok()) << b.status().ToString();
+      EXPECT_EQ(NonFinite(b->depth), 0u);
+      const double diff = Compare(a->depth, b->depth, range).max_rel;
+      EXPECT_LT(diff, tolerance) << MvsPrecisionName(precision);
+      worst = std::max(worst, diff);
+      // Cached features, through the feature graph and the window graph.
+      std::vector<MvsFeatures> features;
+      for (const ImageRgb& image : w.window.images) {
+        auto f = (*graphs)->ComputeFeatures(image);
+        ASSERT_TRUE(f.ok()) << f.status().ToString();
+        features.push_back(*f);
+      }
+      MvsWindow geometry = w.window;
+      geometry.images.clear();
+      auto c = (*graphs)->PredictFromFeatures(geometry, features);
+      ASSERT_TRUE(c.ok()) << c.status().ToString();
+      const double cached_diff = Compare(a->depth, c->depth, range).max_rel;
+      EXPECT_LT(cached_diff, tolerance) << MvsPrecisionName(precision);
+      worst = std::max(worst, cached_diff);
+      from_graphs.push_back(b->depth);
+    }
+    // Different windows give different depth maps (not a stale output).
+    EXPECT_GT(Compare(from_graphs[0], from_graphs[1], 1.0).median_rel, 1e-5);
+#ifdef TANDEM_TORCH_CUDA_GRAPHS
+    EXPECT_EQ((*graphs)->CudaGraphState(), "on");
+#endif
+    std::printf("%s: CUDA graphs %s; graphs vs eager: max |diff| %.2e of the range\n", MvsPrecisionName(precision),
+                (*graphs)->CudaGraphState().c_str(), worst);
+  }
 }
 
 }  // namespace

@@ -6,7 +6,17 @@
 //
 //   tandem_bench_mvs [--device cuda|cpu] [--width W] [--height H] [--views V]
 //       [--windows N] [--warmup K] [--reference FILE.pt] [--weights FILE.safetensors]
-//       [--scenes N] [--seed S] [--no-fp16] [--no-channels-last]
+//       [--scenes N] [--seed S] [--no-fp16] [--no-channels-last] [--no-eager] [--no-profile]
+//
+// Every variant replays CUDA graphs (MvsOptions::cuda_graphs) where this
+// LibTorch has them; on CUDA one more row, "-eager", runs the fastest
+// variant without graphs (--no-eager drops it). With graphs the graph's
+// working memory is allocated at capture (a warm-up window), so it counts as
+// held before the timed windows and "window MiB" shows only the rest.
+// Last (CUDA, unless --no-profile), the GPU time of one eager fp16-cl window
+// split by the network's parts (CvaMvsNet::ProfileWindow):
+// its sum next to the window's wall time says whether the host or the GPU
+// bounds it.
 //
 // Defaults: CUDA at 640x480 (20 windows after 5 warm-up) when a GPU is
 // visible, else the CPU at 320x256 (3 after 1; 240 is not divisible by 32). Weights: --weights, else
@@ -22,6 +32,7 @@
 #include <cstdlib>
 #include <functional>
 #include <iostream>
+#include <map>
 #include <optional>
 #include <string>
 #include <vector>
@@ -53,6 +64,8 @@ struct Variant {
   std::string name;
   mvs::MvsPrecision precision;
   bool channels_last;
+  bool cuda_graphs = true;
+  bool channels_last_features = false;
 };
 
 double Percentile(std::vector<double> v, double q) {
@@ -65,7 +78,7 @@ int Run(int argc, char** argv) {
   int width = 0, height = 0, views = 7, windows = -1, warmup = -1, scenes = 4;
   uint64_t seed = 424242;
   std::string reference_path, weights_path;
-  bool fp16 = true, channels_last = true;
+  bool fp16 = true, channels_last = true, graphs_variant = true, profile = true;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto value = [&]() -> std::string {
@@ -97,6 +110,8 @@ int Run(int argc, char** argv) {
     else if (a == "--weights") weights_path = value();
     else if (a == "--no-fp16") fp16 = false;
     else if (a == "--no-channels-last") channels_last = false;
+    else if (a == "--no-eager") graphs_variant = false;
+    else if (a == "--no-profile") profile = false;
     else {
       std::cerr << "tandem_bench_mvs: unknown argument '" << a << "' (see the header of apps/bench_mvs.cpp)\n";
       return 2;
@@ -195,6 +210,13 @@ int Run(int argc, char** argv) {
   if (channels_last) variants.push_back({"fp32-cl", mvs::MvsPrecision::kFloat32, true});
   if (fp16) variants.push_back({"fp16", mvs::MvsPrecision::kFloat16, false});
   if (fp16 && channels_last) variants.push_back({"fp16-cl", mvs::MvsPrecision::kFloat16, true});
+  // The feature network channels-last too (MvsOptions::channels_last_features).
+  if (fp16 && channels_last) variants.push_back({"fp16-clf", mvs::MvsPrecision::kFloat16, true, true, true});
+  // The fastest variant without CUDA graphs: what the graphs gain.
+  if (cuda && graphs_variant) {
+    variants.push_back({fp16 && channels_last ? "fp16-cl-eager" : "fp32-eager",
+                        fp16 ? mvs::MvsPrecision::kFloat16 : mvs::MvsPrecision::kFloat32, fp16 && channels_last, false});
+  }
 
   struct Row {
     std::string engine, variant, features;
@@ -206,6 +228,8 @@ int Run(int argc, char** argv) {
     mvs::MvsOptions o = options;
     o.precision = v.precision;
     o.channels_last = v.channels_last;
+    o.channels_last_features = v.channels_last_features;
+    o.cuda_graphs = v.cuda_graphs;
     auto created = weights ? mvs::CvaMvsNet::Create(o, *weights) : mvs::CvaMvsNet::Create(o);
     if (!created.ok()) return Fail(created.status());
     mvs::CvaMvsNet& net = **created;
@@ -252,7 +276,7 @@ int Run(int argc, char** argv) {
       d.push_back(std::move(out->depth));
     }
     depths.emplace_back("project " + v.name, std::move(d));
-    std::printf("  measured project %s\n", v.name.c_str());
+    std::printf("  measured project %s (CUDA graphs %s)\n", v.name.c_str(), net.CudaGraphState().c_str());
     std::fflush(stdout);
   }
 
@@ -295,23 +319,62 @@ int Run(int argc, char** argv) {
   // Agreement with project fp32 and accuracy against the ground truth.
   std::printf("\naccuracy on %zu rendered windows (mean over windows); agreement with project fp32 over all pixels\n",
               rendered.size());
-  std::printf("%-22s %8s %8s %18s %20s\n", "variant", "abs cm", "a1 %", "max |diff|/range", "median |diff|/range");
+  std::printf("%-22s %8s %8s %18s %20s %11s\n", "variant", "abs cm", "a1 %", "max |diff|/range",
+              "median |diff|/range", "non-finite");
   const std::vector<DepthMap>& base = depths.front().second;
   for (const auto& [name, maps] : depths) {
     eval::DepthMetricsAccumulator acc;
     std::vector<double> rel;
+    size_t non_finite = 0;
     for (size_t w = 0; w < maps.size(); ++w) {
       auto m = eval::ComputeDepthMetrics(rendered[w].depth, maps[w]);
       if (m.ok()) acc.Add(*m);
       const double range = rendered[w].window.depth_max_m - rendered[w].window.depth_min_m;
       for (size_t i = 0; i < maps[w].size(); ++i) {
-        rel.push_back(std::abs(double(maps[w].data()[i]) - double(base[w].data()[i])) / range);
+        const double d = std::abs(double(maps[w].data()[i]) - double(base[w].data()[i])) / range;
+        // NaN / inf pixels are counted (they must not exist), not sorted.
+        if (std::isfinite(d)) rel.push_back(d);
+        else ++non_finite;
       }
     }
     const eval::DepthMetrics mean = acc.MeanOverImages();
-    std::printf("%-22s %8.2f %8.2f %18.2e %20.2e\n", name.c_str(), mean.abs_cm(), 100.0 * mean.a1,
-                Percentile(rel, 1.0), Percentile(rel, 0.5));
+    std::printf("%-22s %8.2f %8.2f %18.2e %20.2e %11zu\n", name.c_str(), mean.abs_cm(), 100.0 * mean.a1,
+                rel.empty() ? 0.0 : Percentile(rel, 1.0), rel.empty() ? 0.0 : Percentile(rel, 0.5), non_finite);
   }
+  // Where the GPU time of one eager window goes (CUDA events between the
+  // network's parts), for fp16-cl (else the first variant).
+  if (cuda && profile) {
+    auto it = std::find_if(variants.begin(), variants.end(), [](const Variant& x) { return x.name == "fp16-cl"; });
+    const Variant& v = it != variants.end() ? *it : variants.front();
+    mvs::MvsOptions o = options;
+    o.precision = v.precision;
+    o.channels_last = v.channels_last;
+    o.channels_last_features = v.channels_last_features;
+    auto created = weights ? mvs::CvaMvsNet::Create(o, *weights) : mvs::CvaMvsNet::Create(o);
+    if (!created.ok()) return Fail(created.status());
+    StatusOr<std::vector<std::pair<std::string, double>>> parts = std::vector<std::pair<std::string, double>>{};
+    for (int i = 0; i < 3 && parts.ok(); ++i) parts = (*created)->ProfileWindow(rendered[0].window, stream);  // last one counts
+    if (!parts.ok()) {
+      std::printf("\nprofile not measured: %s\n", parts.status().ToString().c_str());
+    } else {
+      double total = 0.0;
+      std::map<std::string, double> groups;
+      for (const auto& [name, ms] : *parts) {
+        total += ms;
+        groups[name.substr(0, name.find('.'))] += ms;
+      }
+      std::printf("\nGPU time of one eager %s window (CUDA events): %.2f ms in all; by part:", v.name.c_str(), total);
+      for (const auto& [group, ms] : groups) std::printf(" %s %.2f", group.c_str(), ms);
+      std::vector<std::pair<std::string, double>> sorted = *parts;
+      std::sort(sorted.begin(), sorted.end(), [](const auto& a, const auto& b) { return a.second > b.second; });
+      std::printf("\nlargest:");
+      for (size_t i = 0; i < std::min<size_t>(14, sorted.size()); ++i) {
+        std::printf("%s %s %.3f", i % 4 == 0 ? "\n " : ";", sorted[i].first.c_str(), sorted[i].second);
+      }
+      std::printf("\n");
+    }
+  }
+
   if (reference_timing) {
     double best_full = 1e30, best_cached = 1e30;
     for (const Row& r : rows) {

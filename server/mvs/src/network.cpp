@@ -167,18 +167,27 @@ std::vector<NamedLayer> FeatureNetImpl::Layers() const {
           {"out3", out3}};
 }
 
-std::array<torch::Tensor, kNumStages> FeatureNetImpl::forward(const torch::Tensor& x) {
-  const torch::Tensor f3 = conv0_1(conv0_0(x));
-  const torch::Tensor f2 = conv1_2(conv1_1(conv1_0(f3)));
-  const torch::Tensor f1 = conv2_2(conv2_1(conv2_0(f2)));
+std::array<torch::Tensor, kNumStages> FeatureNetImpl::forward(const torch::Tensor& x, const TensorObserver* observer) {
+  auto run = [&](ConvUnit& layer, const char* name, const torch::Tensor& in) {
+    torch::Tensor y = layer(in);
+    if (observer) (*observer)(std::string("feature.") + name, y);
+    return y;
+  };
+  const torch::Tensor input = channels_last ? x.contiguous(at::MemoryFormat::ChannelsLast) : x;
+  const torch::Tensor f3 = run(conv0_1, "conv0_1", run(conv0_0, "conv0_0", input));
+  const torch::Tensor f2 = run(conv1_2, "conv1_2", run(conv1_1, "conv1_1", run(conv1_0, "conv1_0", f3)));
+  const torch::Tensor f1 = run(conv2_2, "conv2_2", run(conv2_1, "conv2_1", run(conv2_0, "conv2_0", f2)));
   auto up2 = [](const torch::Tensor& t) {
     return F::interpolate(t, F::InterpolateFuncOptions()
                                  .size(std::vector<int64_t>{2 * t.size(2), 2 * t.size(3)})
                                  .mode(torch::kNearest));
   };
-  const torch::Tensor i2 = up2(f1) + skip2(f2);
-  const torch::Tensor i3 = up2(i2) + skip3(f3);
-  return {out1(f1), out2(i2), out3(i3)};
+  const torch::Tensor i2 = up2(f1) + run(skip2, "skip2", f2);
+  if (observer) (*observer)("feature.i2", i2);
+  const torch::Tensor i3 = up2(i2) + run(skip3, "skip3", f3);
+  if (observer) (*observer)("feature.i3", i3);
+  if (!channels_last) return {run(out1, "out1", f1), run(out2, "out2", i2), run(out3, "out3", i3)};
+  return {run(out1, "out1", f1).contiguous(), run(out2, "out2", i2).contiguous(), run(out3, "out3", i3).contiguous()};
 }
 
 // ---- View aggregation -------------------------------------------------------
@@ -222,15 +231,21 @@ std::vector<NamedLayer> CostRegNetImpl::Layers() const {
           {"deconv9", deconv9}, {"deconv11", deconv11}, {"prob", prob}};
 }
 
-torch::Tensor CostRegNetImpl::forward(const torch::Tensor& cost) {
-  const torch::Tensor c0 = conv0(cost);
-  const torch::Tensor c2 = conv2(conv1(c0));
-  const torch::Tensor c4 = conv4(conv3(c2));
-  torch::Tensor x = conv6(conv5(c4));
-  x = c4 + deconv7(x);
-  x = c2 + deconv9(x);
-  x = c0 + deconv11(x);
-  return prob(x);
+torch::Tensor CostRegNetImpl::forward(const torch::Tensor& cost, const TensorObserver* observer,
+                                      const std::string& prefix) {
+  auto run = [&](ConvUnit& layer, const char* name, const torch::Tensor& x) {
+    torch::Tensor y = layer(x);
+    if (observer) (*observer)(prefix + name, y);
+    return y;
+  };
+  const torch::Tensor c0 = run(conv0, "conv0", cost);
+  const torch::Tensor c2 = run(conv2, "conv2", run(conv1, "conv1", c0));
+  const torch::Tensor c4 = run(conv4, "conv4", run(conv3, "conv3", c2));
+  torch::Tensor x = run(conv6, "conv6", run(conv5, "conv5", c4));
+  x = c4 + run(deconv7, "deconv7", x);
+  x = c2 + run(deconv9, "deconv9", x);
+  x = c0 + run(deconv11, "deconv11", x);
+  return run(prob, "prob", x);
 }
 
 StageNetImpl::StageNetImpl(int64_t cf, int planes, bool view_aggregation) {
@@ -282,15 +297,57 @@ void CvaMvsNetModuleImpl::ToChannelsLast() {
   channels_last_ = true;
 }
 
+void CvaMvsNetModuleImpl::ScaleStageFeatures(const std::array<double, kNumStages>& scale) {
+  torch::NoGradGuard no_grad;
+  std::map<std::string, ConvUnit> layers;
+  for (auto& [name, layer] : Layers()) layers.emplace(name, layer);
+  for (int s = 0; s < kNumStages; ++s) {
+    const double k = scale[size_t(s)];
+    if (k == 1.0) continue;
+    const std::string stage = "stage" + std::to_string(s + 1);
+    // out1/out2/out3 have no bias: their output scales with their weight.
+    layers.at("feature.out" + std::to_string(s + 1))->weight().mul_(k);
+    // The first layer fed by the cost (or by the squared differences) sees
+    // k^2 times its input; its weight takes 1 / k^2 so its output (and its
+    // batch norm, if not folded) is unchanged.
+    if (options_.view_aggregation) layers.at(stage + ".aggregation.conv0")->weight().div_(k * k);
+    layers.at(stage + ".regularization.conv0")->weight().div_(k * k);
+  }
+}
+
+void CvaMvsNetModuleImpl::FeaturesToChannelsLast() {
+  torch::NoGradGuard no_grad;
+  for (auto& [name, layer] : feature->Layers()) layer->ToChannelsLast();
+  feature->channels_last = true;
+}
+
 std::array<StageResult, kNumStages> CvaMvsNetModuleImpl::PredictDepth(
     const std::vector<std::array<torch::Tensor, kNumStages>>& features, const WindowGeometry& geometry) {
-  const int64_t num_views = int64_t(features.size());
+  std::array<torch::Tensor, kNumStages> views;
+  for (int s = 0; s < kNumStages; ++s) {
+    std::vector<torch::Tensor> all;
+    for (const auto& f : features) all.push_back(f[size_t(s)]);
+    views[size_t(s)] = torch::cat(all, 0);
+  }
+  return PredictDepth(views, geometry);
+}
+
+std::array<StageResult, kNumStages> CvaMvsNetModuleImpl::PredictDepth(const std::array<torch::Tensor, kNumStages>& views,
+                                                                      const WindowGeometry& geometry,
+                                                                      const TensorObserver* observer) {
+  const int64_t num_views = views[0].size(0);
   // Without autograd the big per-view volumes are updated in place.
   const bool in_place = !torch::GradMode::is_enabled();
   std::array<StageResult, kNumStages> results;
   torch::Tensor interval;
   for (int s = 0; s < kNumStages; ++s) {
-    const torch::Tensor& ref = features[0][size_t(s)];
+    const std::string name = "stage" + std::to_string(s + 1);
+    auto observe = [&](const char* what, const torch::Tensor& t) {
+      if (observer) (*observer)(name + what, t);
+    };
+    const torch::Tensor& all_views = views[size_t(s)];
+    observe(".features", all_views);
+    const torch::Tensor ref = all_views.slice(0, 0, 1);
     const int planes = options_.planes_per_stage[size_t(s)];
     const int64_t height = ref.size(2), width = ref.size(3);
     torch::Tensor hypotheses;  // float32 whatever the features' precision
@@ -308,29 +365,39 @@ std::array<StageResult, kNumStages> CvaMvsNetModuleImpl::PredictDepth(
     }
 
     // All source views at once: (V - 1, C, D, H, W).
-    std::vector<torch::Tensor> sources;
-    for (int64_t v = 1; v < num_views; ++v) sources.push_back(features[size_t(v)][size_t(s)]);
-    torch::Tensor warped = WarpFeatures(torch::cat(sources, 0), hypotheses, geometry.ref_to_src[size_t(s)]);
+    torch::Tensor warped = WarpFeatures(all_views.slice(0, 1, num_views), hypotheses, geometry.ref_to_src[size_t(s)]);
     const torch::Tensor ref_volume = ref.unsqueeze(2);  // (1, C, 1, H, W), broadcast over views and planes
     StageNet& stage = stages[size_t(s)];
     torch::Tensor cost;
     if (options_.view_aggregation) {
+      torch::Tensor squared, weighted;
       if (in_place) {
-        torch::Tensor squared = warped.sub_(ref_volume).pow_(2);
+        // (V_i - V_ref)^2 in one pass over the largest volume, in place.
+        squared = torch::mse_loss_out(warped, warped, ref_volume.expand_as(warped), at::Reduction::None);
+        observe(".squared", squared);
         const torch::Tensor weight = stage->aggregation(squared).add_(1.0);
-        cost = squared.mul_(weight).sum(0, /*keepdim=*/true).div_(double(num_views - 1));
+        weighted = squared.mul_(weight);
       } else {
-        const torch::Tensor squared = (warped - ref_volume).pow(2);
-        cost = ((stage->aggregation(squared) + 1) * squared).sum(0, /*keepdim=*/true) / double(num_views - 1);
+        squared = (warped - ref_volume).pow(2);
+        observe(".squared", squared);
+        weighted = (stage->aggregation(squared) + 1) * squared;
       }
+      observe(".weighted", weighted);
+      const torch::Tensor sum = weighted.sum(0, /*keepdim=*/true);
+      observe(".cost_sum", sum);
+      cost = in_place ? sum.div_(double(num_views - 1)) : sum / double(num_views - 1);
     } else {
       const double n = double(num_views);
       const torch::Tensor sum = warped.sum(0, /*keepdim=*/true) + ref_volume;
       const torch::Tensor sum_sq = warped.pow(2).sum(0, /*keepdim=*/true) + ref_volume.pow(2);
+      observe(".cost_sum", sum_sq);
       cost = sum_sq / n - (sum / n).pow(2);
     }
+    observe(".cost", cost);
     if (channels_last_) cost = cost.contiguous(at::MemoryFormat::ChannelsLast3d);
-    const torch::Tensor logits = stage->regularization(cost).squeeze(1).to(torch::kFloat32);
+    const torch::Tensor logits =
+        stage->regularization(cost, observer, name + ".regularization.").squeeze(1).to(torch::kFloat32);
+    observe(".logits", logits);
     results[size_t(s)] = RegressDepth(logits, hypotheses);
   }
   return results;
@@ -486,35 +553,47 @@ ImageF TensorToImage(const torch::Tensor& t) {
   return image;
 }
 
-torch::Tensor UploadImages(const std::vector<const ImageRgb*>& images, torch::Device device,
-                           torch::ScalarType dtype) {
+torch::Tensor HostPixels(const std::vector<const ImageRgb*>& images, bool pinned) {
   const int64_t n = int64_t(images.size());
   const int64_t h = images[0]->height(), w = images[0]->width();
-  torch::Tensor host =
-      torch::empty({n, h, w, 3}, torch::TensorOptions().dtype(torch::kUInt8).pinned_memory(device.is_cuda()));
+  torch::Tensor host = torch::empty({n, h, w, 3}, torch::TensorOptions().dtype(torch::kUInt8).pinned_memory(pinned));
   static_assert(sizeof(Rgb8) == 3, "Rgb8 must be 3 packed bytes");
   uint8_t* data = host.data_ptr<uint8_t>();
   for (int64_t v = 0; v < n; ++v) {
     const size_t bytes = size_t(h * w * 3);
     std::memcpy(data + size_t(v) * bytes, images[size_t(v)]->data(), bytes);
   }
-  const torch::Tensor pixels = host.to(device, /*non_blocking=*/true);
+  return host;
+}
+
+torch::Tensor PixelsToInput(const torch::Tensor& pixels, torch::ScalarType dtype) {
   return pixels.permute({0, 3, 1, 2}).contiguous().to(dtype).div_(255.0);
 }
 
-WindowGeometry UploadGeometry(const PinholeCamera& camera, const std::vector<SE3>& T_world_cam, double depth_min_m,
-                              double depth_max_m, torch::Device device) {
-  const int64_t sources = int64_t(T_world_cam.size()) - 1;
-  const int64_t per_stage = sources * 12;
-  torch::Tensor host = torch::empty({kNumStages * per_stage + 2},
-                                    torch::TensorOptions().dtype(torch::kFloat32).pinned_memory(device.is_cuda()));
+torch::Tensor UploadImages(const std::vector<const ImageRgb*>& images, torch::Device device,
+                           torch::ScalarType dtype) {
+  const torch::Tensor pixels = HostPixels(images, device.is_cuda()).to(device, /*non_blocking=*/true);
+  return PixelsToInput(pixels, dtype);
+}
+
+torch::Tensor HostGeometry(const PinholeCamera& camera, const std::vector<SE3>& T_world_cam, double depth_min_m,
+                           double depth_max_m, bool pinned) {
+  const int64_t per_stage = (int64_t(T_world_cam.size()) - 1) * 12;
+  torch::Tensor host =
+      torch::empty({kNumStages * per_stage + 2}, torch::TensorOptions().dtype(torch::kFloat32).pinned_memory(pinned));
   for (int s = 0; s < kNumStages; ++s) {
-    host.slice(0, s * per_stage, (s + 1) * per_stage).copy_(RefToSourceMaps(StageIntrinsics(camera, s), T_world_cam).view({-1}));
+    host.slice(0, s * per_stage, (s + 1) * per_stage)
+        .copy_(RefToSourceMaps(StageIntrinsics(camera, s), T_world_cam).view({-1}));
   }
   float* tail = host.data_ptr<float>() + kNumStages * per_stage;
   tail[0] = float(depth_min_m);
   tail[1] = float(depth_max_m);
-  const torch::Tensor all = host.to(device, /*non_blocking=*/true);
+  return host;
+}
+
+WindowGeometry GeometryViews(const torch::Tensor& all, int64_t num_views) {
+  const int64_t sources = num_views - 1;
+  const int64_t per_stage = sources * 12;
   WindowGeometry g;
   for (int s = 0; s < kNumStages; ++s) {
     g.ref_to_src[size_t(s)] = all.slice(0, s * per_stage, (s + 1) * per_stage).view({sources, 3, 4});
@@ -524,11 +603,22 @@ WindowGeometry UploadGeometry(const PinholeCamera& camera, const std::vector<SE3
   return g;
 }
 
-MvsOutput DownloadOutput(const StageResult& result) {
-  const torch::Tensor both =
-      torch::stack({result.depth.select(0, 0), result.confidence.select(0, 0)}).to(torch::kFloat32).to(torch::kCPU);
+WindowGeometry UploadGeometry(const PinholeCamera& camera, const std::vector<SE3>& T_world_cam, double depth_min_m,
+                              double depth_max_m, torch::Device device) {
+  const torch::Tensor host = HostGeometry(camera, T_world_cam, depth_min_m, depth_max_m, device.is_cuda());
+  return GeometryViews(host.to(device, /*non_blocking=*/true), int64_t(T_world_cam.size()));
+}
+
+torch::Tensor StackOutput(const StageResult& result) {
+  return torch::stack({result.depth.select(0, 0), result.confidence.select(0, 0)}).to(torch::kFloat32);
+}
+
+MvsOutput DownloadOutput(const torch::Tensor& stacked) {
+  const torch::Tensor both = stacked.to(torch::kCPU);
   return MvsOutput{TensorToImage(both.slice(0, 0, 1)), TensorToImage(both.slice(0, 1, 2))};
 }
+
+MvsOutput DownloadOutput(const StageResult& result) { return DownloadOutput(StackOutput(result)); }
 
 StatusOr<torch::Device> ParseDevice(const std::string& device) {
   try {

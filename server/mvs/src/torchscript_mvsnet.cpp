@@ -28,6 +28,9 @@ StatusOr<std::unique_ptr<TorchScriptMvsNet>> TorchScriptMvsNet::Load(const std::
   try {
     impl->module = torch::jit::load(path, device);
     impl->module.eval();
+  } catch (const c10::Error& e) {
+    return DataLoss(path + ": not a loadable TorchScript module on " + options.device + ": " +
+                    e.what_without_backtrace());
   } catch (const std::exception& e) {
     return DataLoss(path + ": not a loadable TorchScript module on " + options.device + ": " + e.what());
   }

@@ -24,6 +24,7 @@
 
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "tandem/common/camera.h"
@@ -129,7 +130,12 @@ class MvsFeatures {
 /// geometry as one small block), nothing inside waits for the device, and
 /// the result comes back in one copy that waits for that stream alone. With
 /// MvsPrecision::kFloat16 the network runs in half precision with the
-/// geometry, softmax and depth regression in float32.
+/// geometry, softmax and depth regression in float32. With
+/// MvsOptions::cuda_graphs each call (Predict, ComputeFeatures,
+/// PredictFromFeatures) replays a CUDA graph captured for its image size and
+/// view count: the first call of a size runs eagerly, then captures (slow,
+/// once); later calls copy their inputs into the graph's static buffers and
+/// launch it once.
 class CvaMvsNet {
  public:
   /// A network with randomly initialised weights (for tests and training).
@@ -153,9 +159,25 @@ class CvaMvsNet {
   StatusOr<MvsOutput> PredictFromFeatures(const MvsWindow& window, const std::vector<MvsFeatures>& features,
                                           CudaStream stream = nullptr);
 
-  /// The network's parameters in float32 (e.g. to compare with imported
-  /// ones, or to save).
+  /// The network's parameters in float32 as it was built from them (batch
+  /// norm folded where weights were given; before FP16's rounding and
+  /// feature scaling), e.g. to compare with imported ones, or to save.
   MvsWeights weights() const;
+
+  /// GPU time (ms) of each part of one eager Predict of `window`, in
+  /// execution order, measured with CUDA events recorded between the
+  /// network's parts (each feature layer; per stage: ".features" = the
+  /// previous stage's regression and upsampling, ".squared" = hypotheses,
+  /// warping and squared differences, ".weighted" = view aggregation,
+  /// ".cost_sum", ".cost", each 3D U-Net layer, ".logits"; "download" = the
+  /// last regression and the copy to the host). CUDA only: what to speed up.
+  StatusOr<std::vector<std::pair<std::string, double>>> ProfileWindow(const MvsWindow& window,
+                                                                      CudaStream stream = nullptr);
+
+  /// "on" when calls replay CUDA graphs (MvsOptions::cuda_graphs), else
+  /// "off (why)", including a capture that failed (the calls then run
+  /// eagerly).
+  std::string CudaGraphState() const;
 
   struct Impl;
 

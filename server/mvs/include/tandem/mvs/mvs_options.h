@@ -52,6 +52,15 @@ struct MvsOptions {
   /// CUDA only: keep the 3D cost volumes and weights channels-last (NDHWC),
   /// the layout cuDNN's tensor-core kernels prefer for half precision.
   bool channels_last = false;
+  /// CUDA only: also run the 2D feature network channels-last (NHWC); its
+  /// outputs are handed on in the usual layout (NCHW). Off by default until
+  /// tandem_bench_mvs shows it faster (its "-clf" variant).
+  bool channels_last_features = false;
+  /// CUDA only (where LibTorch has CUDA graphs): capture each call's work
+  /// for a given image size and view count once and replay it (one launch
+  /// instead of a few hundred operator dispatches). Costs one capture per
+  /// new size and keeps that size's working memory allocated.
+  bool cuda_graphs = true;
 
   /// Ok, or InvalidArgument naming the offending field.
   Status Validate() const;

@@ -31,6 +31,7 @@
 #pragma once
 
 #include <array>
+#include <functional>
 #include <map>
 #include <string>
 #include <utility>
@@ -115,12 +116,19 @@ TORCH_MODULE(ConvUnit);
 /// A named layer of the network.
 using NamedLayer = std::pair<std::string, ConvUnit>;
 
+/// Sees intermediate tensors of a forward pass by name (tests and
+/// diagnostics: e.g. that the values the FP16 path stores fit half precision).
+using TensorObserver = std::function<void(const std::string& name, const torch::Tensor& value)>;
+
 class FeatureNetImpl : public torch::nn::Module {
  public:
   explicit FeatureNetImpl(int64_t base_channels = 8);
-  /// x (N, 3, H, W) RGB in [0, 1] -> features of stages 1, 2, 3.
-  std::array<torch::Tensor, kNumStages> forward(const torch::Tensor& x);
+  /// x (N, 3, H, W) RGB in [0, 1] -> features of stages 1, 2, 3. `observer`
+  /// (may be null) sees every layer's output ("feature.conv0_0", ...) and
+  /// the two sums ("feature.i2", "feature.i3").
+  std::array<torch::Tensor, kNumStages> forward(const torch::Tensor& x, const TensorObserver* observer = nullptr);
   std::vector<NamedLayer> Layers() const;
+  bool channels_last = false;  ///< see CvaMvsNetModuleImpl::FeaturesToChannelsLast
 
  private:
   ConvUnit conv0_0, conv0_1, conv1_0, conv1_1, conv1_2, conv2_0, conv2_1, conv2_2;
@@ -143,8 +151,10 @@ TORCH_MODULE(ViewAggregationNet);
 class CostRegNetImpl : public torch::nn::Module {
  public:
   CostRegNetImpl(int64_t in_channels, int64_t base_channels, bool four_planes);
-  /// (N, Cf, D, H, W) cost -> (N, 1, D, H, W) logits.
-  torch::Tensor forward(const torch::Tensor& cost);
+  /// (N, Cf, D, H, W) cost -> (N, 1, D, H, W) logits. `observer` (may be
+  /// null) sees every layer's output as `prefix + layer name`.
+  torch::Tensor forward(const torch::Tensor& cost, const TensorObserver* observer = nullptr,
+                        const std::string& prefix = "");
   std::vector<NamedLayer> Layers() const;
 
  private:
@@ -174,6 +184,16 @@ struct StageResult {
   torch::Tensor confidence;  // (1, H_s, W_s)
 };
 
+/// Powers of two by which the FP16 path scales the features of stages 1-3
+/// (see CvaMvsNetModuleImpl::ScaleStageFeatures). Unscaled, on a rendered
+/// 320x256 window, the stage-3 features reach 182 (authors' weights) and 235
+/// (the project's), their squared differences 5.8e4 and 4.5e4, and the
+/// weighted sums over six source views 1.9e5 and 4.2e6: beyond half
+/// precision's 65504, so the cost became inf and the 3D U-Net's output NaN.
+/// tests/mvs/half_range_test.cpp checks on the CPU that with these scales
+/// every value the FP16 path stores keeps a margin of 8x to 65504.
+inline constexpr std::array<double, kNumStages> kHalfPrecisionFeatureScale = {1.0, 0.125, 0.03125};
+
 /// The whole network.
 class CvaMvsNetModuleImpl : public torch::nn::Module {
  public:
@@ -181,11 +201,29 @@ class CvaMvsNetModuleImpl : public torch::nn::Module {
   /// `features[v][s]`: (1, C_s, H_s, W_s) of view v (reference first).
   std::array<StageResult, kNumStages> PredictDepth(const std::vector<std::array<torch::Tensor, kNumStages>>& features,
                                                    const WindowGeometry& geometry);
+  /// `views[s]`: (V, C_s, H_s, W_s), the reference first (the feature
+  /// network's output for a batch of views, no copy). `observer` (may be
+  /// null) sees "stageN.features", ".squared", ".weighted" (1 + W) * squared,
+  /// ".cost_sum" (before the division by n - 1), ".cost", the U-Net's layers
+  /// (".regularization.convK") and ".logits".
+  std::array<StageResult, kNumStages> PredictDepth(const std::array<torch::Tensor, kNumStages>& views,
+                                                   const WindowGeometry& geometry,
+                                                   const TensorObserver* observer = nullptr);
   /// Every layer, named by its module path ("stage2.regularization.conv5").
   std::vector<NamedLayer> Layers() const;
   void FoldBatchNorm();
+  /// Multiplies stage s's features by `scale[s]` (its output layer has no
+  /// bias) and the first convolution of its view aggregation and of its 3D
+  /// U-Net by 1 / scale[s]^2 (the cost is quadratic in the features): the
+  /// same function, with the cost volume's values moved by scale^2. Powers of
+  /// two make it exact. For inference only (training would see other
+  /// gradients); the FP16 path uses kHalfPrecisionFeatureScale.
+  void ScaleStageFeatures(const std::array<double, kNumStages>& scale);
   /// Cost volumes and 3D U-Net weights channels-last from now on.
   void ToChannelsLast();
+  /// The feature network's weights and activations channels-last (NHWC);
+  /// its outputs stay NCHW.
+  void FeaturesToChannelsLast();
   const MvsOptions& options() const { return options_; }
 
   FeatureNet feature{nullptr};
@@ -241,15 +279,30 @@ ImageF TensorToImage(const torch::Tensor& t);
 /// there.
 torch::Tensor UploadImages(const std::vector<const ImageRgb*>& images, torch::Device device,
                            torch::ScalarType dtype);
+/// The 8-bit pixels of `images` as a host tensor (V, H, W, 3), pinned if
+/// asked (for an asynchronous copy to the device).
+torch::Tensor HostPixels(const std::vector<const ImageRgb*>& images, bool pinned);
+/// (V, H, W, 3) uint8 on the device -> (V, 3, H, W) RGB in [0, 1] of `dtype`.
+torch::Tensor PixelsToInput(const torch::Tensor& pixels, torch::ScalarType dtype);
 
 /// The window's geometry on `device` in one (pinned, asynchronous) copy.
 /// `T_world_cam[0]` is the reference.
 WindowGeometry UploadGeometry(const PinholeCamera& camera, const std::vector<SE3>& T_world_cam, double depth_min_m,
                               double depth_max_m, torch::Device device);
+/// The packed geometry (3 (V - 1) 12 + 2 floats: the stages' maps, then
+/// depth min and max) on the host, pinned if asked.
+torch::Tensor HostGeometry(const PinholeCamera& camera, const std::vector<SE3>& T_world_cam, double depth_min_m,
+                           double depth_max_m, bool pinned);
+/// Views of a packed geometry tensor (on any device) for `num_views` views.
+WindowGeometry GeometryViews(const torch::Tensor& packed, int64_t num_views);
 
+/// (2, H, W) float32: depth and confidence of a stage (batch 1).
+torch::Tensor StackOutput(const StageResult& result);
 /// Depth and confidence (1, H, W) of a stage copied to the host in one
 /// transfer (the only wait for the device in a window).
 MvsOutput DownloadOutput(const StageResult& result);
+/// The same for a StackOutput() tensor.
+MvsOutput DownloadOutput(const torch::Tensor& stacked);
 
 /// "2x3x4", or "scalar".
 std::string ShapeString(const torch::Tensor& t);
