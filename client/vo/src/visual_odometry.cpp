@@ -154,6 +154,9 @@ struct VisualOdometry::Impl {
       pushed = jobs.TryPush(std::move(job));
     }
     if (!pushed) --mapper_pending;
+    // No new keyframe until this one's reference is taken: a busy mapper
+    // would otherwise get keyframes from every frame (tiny baselines).
+    if (pushed && type == JobType::kKeyframe) kf_unadopted = true;
     // Offline: trace jobs run beside the tracking of the next frames (they
     // touch only the mapper's immature points); a keyframe is waited for
     // keyframe_lag frames later (tracking goes on against the previous
@@ -163,7 +166,7 @@ struct VisualOdometry::Impl {
       if (type == JobType::kKeyframe && opt.offline_keyframe_lag > 0)
         kf_wait_countdown = opt.offline_keyframe_lag;
       else if (type == JobType::kKeyframe && opt.offline_keyframe_lag < 0)
-        kf_unadopted = true;
+        ;  // threaded: taken when ready
       else
         WaitMapperIdle();
     }
@@ -222,6 +225,8 @@ struct VisualOdometry::Impl {
         std::lock_guard<std::mutex> lock(state_mutex);
         ref = reference;
       }
+      // The mapper finished without a new reference (nothing to wait for).
+      if (kf_unadopted && ref == tracked_ref && mapper_pending.load() == 0) kf_unadopted = false;
       // Offline, a pending keyframe's reference is taken only at its fixed frame.
       if (ref && ref != tracked_ref && !kf_pending) {
         auto it = ref->keyframe_poses.find(tracked_ref->keyframe_id);
