@@ -33,9 +33,9 @@ void Usage() {
       "                     [--tls-ca FILE [--tls-cert FILE --tls-key FILE] [--tls-server-name NAME]]\n"
       "  --server         the tandem_server to stream to\n"
       "  --dataset        EuRoC / TUM RGB-D / synthetic folder\n"
-      "  --send-depth     send the dataset's depth with every keyframe (rescaled to VO scale). Until the\n"
-      "                   server's MVS depth (CVA-MVSNet) lands this is the ONLY depth the server fuses:\n"
-      "                   without it the session stores keyframes and poses but builds no map or mesh.\n"
+      "  --send-depth     send the dataset's depth with every keyframe (rescaled to VO scale), for a server\n"
+      "                   with depth_source: sensor; a cva_mvsnet server predicts depth from the images and\n"
+      "                   the mean sparse VO depth every keyframe carries.\n"
       "  --out            frame trajectory (TUM format, VO scale)\n"
       "  --session-file   keeps the session id and tokens: created on first run, resumed when it exists\n"
       "                   (a restarted client replays the dataset and sends only what the server lacks)\n"
@@ -303,10 +303,6 @@ int main(int argc, char** argv) {
   if (!finished.ok()) {
     std::fprintf(stderr, "tandem_client: %s\n", finished.ToString().c_str());
     return 1;
-  }
-  if (!send_depth) {
-    std::fprintf(stderr, "tandem_client: note: no --send-depth, so the server had no depth to fuse (no mesh) "
-                         "until its MVS depth lands\n");
   }
   return g_stop ? 130 : rc;
 }

@@ -7,6 +7,9 @@ max_receive_message_bytes: 16777216   # larger client messages: RESOURCE_EXHAUST
 mesh_batch_bytes: 65536           # Draco bytes per MeshUpdate message (about)
 max_keyframes_in_flight: 4        # per Track stream: reading pauses beyond (flow control)
 log_events: true                  # one line per session event on stderr
+depth_source: cva_mvsnet          # what each session fuses: cva_mvsnet (CVA-MVSNet on the keyframe window; needs a
+                                  # LibTorch build, else the server refuses to start and says so) or sensor (the depth
+                                  # the client sends with each keyframe, tandem_client --send-depth)
 
 tls:                              # TLS of the gRPC port; all three empty = insecure (plain text; logged at start)
   cert_file: ""                   # PEM certificate chain of the server (with key_file: TLS on)
@@ -34,7 +37,27 @@ map:                              # defaults for MapParameters fields the client
   budget_policy: evict_farthest   # or: refuse (when a session reaches max_blocks)
   map_threads: 1                  # CPU threads per map job
   mesh_steps_per_voxel: 256       # Draco lattice: step = voxel / this
-  min_confidence: 0.5             # predicted depth below this confidence is not fused
+  min_confidence: 0.5             # predicted depth below this confidence is not fused (TANDEM's confidence mask)
+  device: auto                    # TSDF map: auto = CUDA (CudaTsdfMap) when built with CUDA and a GPU is present,
+                                  # else the CPU (TsdfMap); cpu; cuda (start fails without a GPU). Logged at start.
+
+mvs:                              # CVA-MVSNet (server/mvs), used when depth_source is cva_mvsnet
+  weights: ""                     # weight file; "" = $TANDEM_MVS_WEIGHTS, else the committed weights for the device:
+                                  # CUDA: server/mvs/weights/cva_mvsnet_gpu640x480_seed1_step3000.safetensors (trained at 640x480),
+                                  # CPU: server/mvs/weights/cva_mvsnet_cpu160x128_seed1_step1274.safetensors (trained at 160x128,
+                                  # better at that size); a missing file is an error at start naming the path
+  device: auto                    # auto = CUDA when LibTorch has CUDA and a GPU is present, else cpu; cpu; cuda[:N]
+  cpu_width: 160                  # network input on the CPU (multiples of 32): the camera is scaled to cover it and
+  cpu_height: 128                 # centre-cropped, intrinsics adjusted (640x480 -> x4/15 = 171x128 -> 5 columns off left, 6 right);
+                                  # the CPU weights were trained at 160x128 (abs-rel 0.16 there vs 0.51 at 320x224)
+  cuda_width: 0                   # network input on CUDA; 0 = the camera size cropped to multiples of 32 (640x480 as is)
+  cuda_height: 0
+  num_views: 7                    # reference (second-newest keyframe) + up to 6 sources of the window (TANDEM: 7)
+  cuda_fp16: true                 # half-precision network on CUDA (fp32 geometry, softmax and regression)
+  depth_min_m: 0.01               # depth range rule (TANDEM): d_min
+  initial_sparse_factor: 10.0     # first d_max = 10 x the keyframe's mean sparse VO depth (Keyframe.mean_sparse_depth)
+  follow_factor: 1.5              # later d_max = 1.5 x the previous window's largest predicted depth
+  fallback_mean_sparse_depth: 0   # used when a client sends no mean sparse depth; 0 = such a window is an error
 
 dds:                              # mesh blocks over DDS (server/dds; Cyclone DDS)
   enabled: false                  # true: publish every session's blocks (keyed per session + block, reliable, transient-local)

@@ -1,6 +1,7 @@
 // tandem_server: the TANDEM mapping server.
 //
 //   tandem_server --listen 127.0.0.1:50051 --store DIR [--config configs/server/server.yaml]
+//                 [--depth-source sensor|cva_mvsnet]
 //
 // Serves tandem.v1.Mapping (plus gRPC health and reflection) until SIGTERM or
 // SIGINT, then saves every open session to DIR and exits 0. With tls.cert_file
@@ -13,6 +14,7 @@
 #include <memory>
 #include <string>
 
+#include "map_config.h"
 #include "tandem/common/config.h"
 #include "tandem/service/mapping_server.h"
 #ifdef TANDEM_HAVE_DDS
@@ -25,10 +27,11 @@ namespace {
 
 void Usage() {
   std::fprintf(stderr,
-               "usage: tandem_server --listen HOST:PORT --store DIR [--config FILE.yaml]\n"
-               "  --listen  address to serve on (port 0 picks a free port, printed on start)\n"
-               "  --store   directory of saved sessions (created if missing)\n"
-               "  --config  YAML preset (see configs/server/server.yaml)\n");
+               "usage: tandem_server --listen HOST:PORT --store DIR [--config FILE.yaml] [--depth-source S]\n"
+               "  --listen        address to serve on (port 0 picks a free port, printed on start)\n"
+               "  --store         directory of saved sessions (created if missing)\n"
+               "  --config        YAML preset (see configs/server/server.yaml)\n"
+               "  --depth-source  sensor | cva_mvsnet: overrides the config's depth_source (what sessions fuse)\n");
 }
 
 // The dds: section of the config.
@@ -73,26 +76,15 @@ Status ReadConfig(const std::string& path, service::ServerOptions* o, DdsConfig*
   TANDEM_RETURN_IF_ERROR(sess.Get("burst_s", &o->session.burst_s, 0.001, 3600));
   TANDEM_RETURN_IF_ERROR(sess.Get("max_window", &o->session.max_window, 1, 1024));
 
-  ConfigReader map = cfg.Section("map");
-  tsdf::TsdfOptions& t = o->map.tsdf;
-  TANDEM_RETURN_IF_ERROR(map.Get("voxel_size_m", &t.voxel_size_m, 1e-4, 1.0));
-  TANDEM_RETURN_IF_ERROR(map.Get("truncation_m", &t.truncation_m, 1e-4, 10.0));
-  TANDEM_RETURN_IF_ERROR(map.Get("max_weight", &t.max_weight, 1.0, 1e6));
-  TANDEM_RETURN_IF_ERROR(map.Get("min_depth_m", &t.min_depth_m, 0.0, 1e3));
-  TANDEM_RETURN_IF_ERROR(map.Get("max_depth_m", &t.max_depth_m, 1e-3, 1e3));
-  std::string policy = tsdf::BudgetPolicyName(t.budget_policy);
-  TANDEM_RETURN_IF_ERROR(map.GetChoice("budget_policy", &policy, {"evict_farthest", "refuse"}));
-  t.budget_policy = policy == "refuse" ? tsdf::BudgetPolicy::kRefuse : tsdf::BudgetPolicy::kEvictFarthest;
-  TANDEM_RETURN_IF_ERROR(map.Get("map_threads", &o->map.map_threads, 1, 256));
-  TANDEM_RETURN_IF_ERROR(map.Get("mesh_steps_per_voxel", &o->map.mesh_steps_per_voxel, 1, 4096));
-  TANDEM_RETURN_IF_ERROR(map.Get("min_confidence", &o->map.min_confidence, 0.0, 1.0));
+  // depth_source, map: and mvs: (shared with the one-process commands).
+  TANDEM_RETURN_IF_ERROR(apps::ReadMapConfig(cfg, &o->map));
   return cfg.Finish();
 }
 
 }  // namespace
 
 int main(int argc, char** argv) {
-  std::string listen, store, config;
+  std::string listen, store, config, depth_source;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto value = [&](std::string* out) {
@@ -105,6 +97,7 @@ int main(int argc, char** argv) {
     if (a == "--listen") value(&listen);
     else if (a == "--store") value(&store);
     else if (a == "--config") value(&config);
+    else if (a == "--depth-source") value(&depth_source);
     else if (a == "--help" || a == "-h") {
       Usage();
       return 0;
@@ -127,6 +120,14 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "tandem_server: %s\n", s.ToString().c_str());
       return 2;
     }
+  }
+  if (!depth_source.empty()) {
+    auto kind = service::ParseDepthSourceKind(depth_source);
+    if (!kind.ok()) {
+      std::fprintf(stderr, "tandem_server: --depth-source: %s\n", kind.status().message().c_str());
+      return 2;
+    }
+    options.map.depth_source = *kind;
   }
 #ifdef TANDEM_HAVE_DDS
   std::shared_ptr<dds::MeshPublisher> publisher;

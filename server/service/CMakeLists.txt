@@ -15,12 +15,27 @@ find_package(gRPC CONFIG REQUIRED)
 tandem_library(tandem_server
   SOURCES
     src/depth_source.cpp
+    src/map_backend.cpp
     src/mapping_server.cpp
     src/mesh_cache.cpp
     src/mesh_files.cpp
     src/scheduler.cpp
     src/session.cpp
     src/wire.cpp
+    src/mvs_depth_source.cpp
   INCLUDES ${CMAKE_CURRENT_SOURCE_DIR}/include
   DEPS tandem_proto tandem_tsdf tandem_mesh_codec tandem_image_codec gRPC::grpc++
   PRIVATE_DEPS gRPC::grpc++_reflection)
+# The committed default MVS weights are found under the source tree.
+target_compile_definitions(tandem_server PRIVATE TANDEM_SERVICE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+# CVA-MVSNet depth (depth_source: cva_mvsnet) where server/mvs is built
+# (LibTorch found); without it the server still builds and says so.
+if(TARGET tandem_mvs)
+  target_link_libraries(tandem_server PUBLIC tandem_mvs)
+  target_compile_definitions(tandem_server PRIVATE TANDEM_SERVICE_HAVE_MVS=1)
+endif()
+# The CUDA TSDF map (map.device: auto|cuda) where server/tsdf built it.
+if(TARGET tandem_tsdf_cuda)
+  target_link_libraries(tandem_server PUBLIC tandem_tsdf_cuda)
+  target_compile_definitions(tandem_server PRIVATE TANDEM_SERVICE_HAVE_CUDA_TSDF=1)
+endif()

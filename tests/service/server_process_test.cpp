@@ -35,8 +35,9 @@ Process Launch(const std::string& store) {
     close(out[0]);
     close(out[1]);
     const std::string config = std::string(TANDEM_SOURCE_DIR) + "/configs/server/server.yaml";
+    // The test streams sensor depth (the preset's default source is CVA-MVSNet).
     execl(TANDEM_SERVER_EXE, TANDEM_SERVER_EXE, "--listen", "127.0.0.1:0", "--store", store.c_str(), "--config",
-          config.c_str(), static_cast<char*>(nullptr));
+          config.c_str(), "--depth-source", "sensor", static_cast<char*>(nullptr));
     _exit(127);
   }
   close(out[1]);

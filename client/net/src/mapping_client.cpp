@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <condition_variable>
 #include <cstdio>
 #include <map>
@@ -30,7 +31,7 @@ double SecondsSince(Clock::time_point t) { return std::chrono::duration<double>(
 }  // namespace
 
 Status ClientOptions::Validate() const {
-  if (server_address.empty()) return InvalidArgument("server_address is required (host:port)");
+  if (server_address.empty() && !channel) return InvalidArgument("server_address is required (host:port)");
   if (!(voxel_size >= 0)) return InvalidArgument("voxel_size must be >= 0");
   if (jpeg_quality < 1 || jpeg_quality > 100) return InvalidArgument("jpeg_quality must be in [1, 100]");
   if (!(depth_png_scale > 0)) return InvalidArgument("depth_png_scale must be > 0");
@@ -133,6 +134,7 @@ std::shared_ptr<const v1::ClientMessage> MappingClient::Impl::Encode(const Keyfr
   PoseToProto(kf.T_world_cam, k->mutable_pose());
   k->mutable_brightness()->set_a(kf.affine_a);
   k->mutable_brightness()->set_b(kf.affine_b);
+  if (std::isfinite(kf.mean_sparse_depth) && kf.mean_sparse_depth > 0) k->set_mean_sparse_depth(kf.mean_sparse_depth);
   if (kf.sensor_depth && !kf.sensor_depth->empty()) {
     auto png = service::EncodePng16(service::DepthToU16(*kf.sensor_depth, opt.depth_png_scale));
     if (!png.ok()) {
@@ -504,7 +506,11 @@ StatusOr<std::unique_ptr<MappingClient>> MappingClient::Create(const ClientOptio
   // Reconnect quickly once the server is back (our own back-off paces calls).
   args.SetInt(GRPC_ARG_INITIAL_RECONNECT_BACKOFF_MS, 100);
   args.SetInt(GRPC_ARG_MAX_RECONNECT_BACKOFF_MS, int(options.max_backoff_s * 1000));
-  TANDEM_ASSIGN_OR_RETURN(impl->channel, MakeChannel(options.server_address, options.security, args));
+  if (options.channel) {
+    impl->channel = options.channel;
+  } else {
+    TANDEM_ASSIGN_OR_RETURN(impl->channel, MakeChannel(options.server_address, options.security, args));
+  }
   impl->stub = v1::Mapping::NewStub(impl->channel);
   return std::unique_ptr<MappingClient>(new MappingClient(std::move(impl)));
 }

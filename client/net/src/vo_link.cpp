@@ -62,6 +62,15 @@ void LinkVisualOdometry(vo::VisualOdometry* vo, MappingClient* client, std::shar
     kf.T_world_cam = m.T_world_cam;
     kf.affine_a = m.light.a;
     kf.affine_b = m.light.b;
+    double depth_sum = 0;
+    size_t depth_count = 0;
+    for (const vo::SparseDepthPoint& p : m.sparse_depth) {
+      if (std::isfinite(p.depth) && p.depth > 0) {
+        depth_sum += double(p.depth);
+        ++depth_count;
+      }
+    }
+    kf.mean_sparse_depth = depth_count > 0 ? depth_sum / double(depth_count) : 0.0;
     std::shared_ptr<const ImageRgb> rgb;
     std::shared_ptr<const DepthMap> depth;
     if (!frames || !frames->Get(m.frame_index, &rgb, &depth)) rgb.reset();
@@ -84,6 +93,7 @@ void LinkVisualOdometry(vo::VisualOdometry* vo, MappingClient* client, std::shar
         kf.sensor_depth = std::make_shared<const DepthMap>(std::move(scaled));
       }
     }
+    if (options.on_keyframe_message) options.on_keyframe_message(m);
     if (options.on_keyframe) options.on_keyframe(kf.id);
     client->AddKeyframe(std::move(kf));
     client->Marginalize(std::vector<uint64_t>(m.marginalized_ids.begin(), m.marginalized_ids.end()));

@@ -170,6 +170,7 @@ class MappingServer::Impl final : public v1::Mapping::CallbackService {
   std::unique_ptr<Scheduler> scheduler_;
   std::unique_ptr<grpc::Server> server_;
   int port_ = 0;
+  std::string pipeline_description_;
   Scheduler::LaneId server_lane_ = 0;  // LoadSession work
 
   mutable std::mutex mutex_;
@@ -1036,6 +1037,8 @@ Status MappingServer::Impl::Start(const std::string& address) {
     return InvalidArgument("cannot create the store directory " + opt_.store_dir + ": " + ec.message());
   }
   TANDEM_ASSIGN_OR_RETURN(std::shared_ptr<grpc::ServerCredentials> credentials, MakeServerCredentials(opt_.tls));
+  // The depth source (the MVS network) and map device every session gets.
+  TANDEM_ASSIGN_OR_RETURN(pipeline_description_, PrepareMapDefaults(&opt_.map));
   ScanStore();
   scheduler_ = std::make_unique<Scheduler>(opt_.scheduler);
   server_lane_ = scheduler_->AddLane();
@@ -1043,11 +1046,11 @@ Status MappingServer::Impl::Start(const std::string& address) {
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
-  builder.AddListeningPort(address, credentials, &port_);
+  if (!address.empty()) builder.AddListeningPort(address, credentials, &port_);  // "": in-process only
   builder.SetMaxReceiveMessageSize(opt_.max_receive_message_bytes);
   builder.RegisterService(this);
   server_ = builder.BuildAndStart();
-  if (!server_ || port_ == 0) {
+  if (!server_ || (!address.empty() && port_ == 0)) {
     scheduler_->Stop();
     return InvalidArgument("cannot listen on " + address +
                            (opt_.tls.enabled() ? " (with TLS: are tls.cert_file and tls.key_file a matching pair?)" : ""));
@@ -1057,6 +1060,7 @@ Status MappingServer::Impl::Start(const std::string& address) {
   housekeeping_ = std::thread([this] { HousekeepingLoop(); });
   Log("listening on %s (port %d), store %s, %d workers", address.c_str(), port_, opt_.store_dir.c_str(),
       opt_.scheduler.num_workers);
+  Log("%s", pipeline_description_.c_str());
   if (opt_.tls.enabled()) {
     Log("TLS on (certificate %s%s%s)", opt_.tls.cert_file.c_str(),
         opt_.tls.client_ca_file.empty() ? "; client certificates not requested" : "; client certificates required, CA ",
@@ -1151,5 +1155,18 @@ size_t MappingServer::num_open_sessions() const {
 Scheduler::Stats MappingServer::scheduler_stats() const {
   return impl_->scheduler_ ? impl_->scheduler_->stats() : Scheduler::Stats{};
 }
+std::shared_ptr<grpc::Channel> MappingServer::InProcessChannel() const {
+  if (!impl_->server_) return nullptr;
+  grpc::ChannelArguments args;
+  args.SetMaxReceiveMessageSize(64 << 20);
+  return impl_->server_->InProcessChannel(args);
+}
+StatusOr<StageTotals> MappingServer::SessionStageTotals(const std::string& session_id) const {
+  std::lock_guard<std::mutex> lock(impl_->mutex_);
+  auto it = impl_->sessions_.find(session_id);
+  if (it == impl_->sessions_.end()) return NotFound("session " + session_id + " is not open");
+  return it->second->stage_totals();
+}
+std::string MappingServer::pipeline_description() const { return impl_->pipeline_description_; }
 
 }  // namespace tandem::service

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <iomanip>
@@ -20,6 +21,9 @@ namespace {
 constexpr int kFileFormatVersion = 1;
 
 grpc::Status Error(grpc::StatusCode code, std::string message) { return grpc::Status(code, std::move(message)); }
+
+using Clock = std::chrono::steady_clock;
+double MsSince(Clock::time_point t) { return std::chrono::duration<double, std::milli>(Clock::now() - t).count(); }
 
 std::string KfName(uint64_t id) { return "kf " + std::to_string(id); }
 
@@ -103,16 +107,66 @@ Status MapDefaults::Validate() const {
     return InvalidArgument("map.mesh_steps_per_voxel must be in [1, 4096]");
   }
   if (!(min_confidence >= 0 && min_confidence <= 1)) return InvalidArgument("map.min_confidence must be in [0, 1]");
+  if (depth_source == DepthSourceKind::kCvaMvsNet) {
+    if (Status s = mvs.Validate(); !s.ok()) return s;
+  }
   return Status::Ok();
+}
+
+const char* DepthSourceKindName(DepthSourceKind kind) {
+  return kind == DepthSourceKind::kCvaMvsNet ? "cva_mvsnet" : "sensor";
+}
+
+StatusOr<DepthSourceKind> ParseDepthSourceKind(const std::string& name) {
+  if (name == "sensor") return DepthSourceKind::kSensor;
+  if (name == "cva_mvsnet") return DepthSourceKind::kCvaMvsNet;
+  return InvalidArgument("depth_source \"" + name + "\": expected sensor or cva_mvsnet");
+}
+
+StatusOr<std::string> PrepareMapDefaults(MapDefaults* d) {
+  TANDEM_RETURN_IF_ERROR(d->Validate());
+  TANDEM_ASSIGN_OR_RETURN(MapDevice device, ResolveMapDevice(d->device));
+  std::string line = std::string("TSDF map on ") + (device == MapDevice::kCuda ? "CUDA (CudaTsdfMap)" : "the CPU (TsdfMap)") +
+                     " [map.device " + MapDeviceName(d->device) + "]; depth source " +
+                     DepthSourceKindName(d->depth_source);
+  if (d->depth_source == DepthSourceKind::kCvaMvsNet) {
+    if (!d->mvs_engine) {
+      auto engine = MvsEngine::Create(d->mvs);
+      if (!engine.ok()) return Status(engine.status().code(), "depth_source cva_mvsnet: " + engine.status().message());
+      d->mvs_engine = std::move(*engine);
+    }
+    line += ": " + d->mvs_engine->Describe();
+  } else {
+    line += " (the depth the client sends with each keyframe)";
+  }
+  return line;
 }
 
 Session::Session(Identity identity, const PinholeCamera& camera, const MapDefaults& defaults,
                  const SessionLimits& limits)
     : identity_(std::move(identity)), camera_(camera), defaults_(defaults), limits_(limits) {
-  depth_source_ = std::make_unique<SensorDepthSource>();
   bucket_bytes_ = limits_.max_bytes_per_s * limits_.burst_s;
   bucket_time_s_ = NowUnixSeconds();
   Touch();
+}
+
+Status Session::InitDepthSource() {
+  if (defaults_.depth_source == DepthSourceKind::kSensor) {
+    depth_source_ = std::make_unique<SensorDepthSource>();
+    return Status::Ok();
+  }
+  if (!defaults_.mvs_engine) {
+    return FailedPrecondition("depth_source cva_mvsnet: the server has no MVS engine (PrepareMapDefaults not run)");
+  }
+  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<CvaMvsNetDepthSource> mvs,
+                          CvaMvsNetDepthSource::Create(defaults_.mvs_engine, camera_));
+  depth_source_ = std::move(mvs);
+  return Status::Ok();
+}
+
+StageTotals Session::stage_totals() const {
+  std::lock_guard<std::mutex> lock(totals_mutex_);
+  return totals_;
 }
 
 StatusOr<std::unique_ptr<Session>> Session::Create(Identity identity, const PinholeCamera& camera,
@@ -137,9 +191,11 @@ StatusOr<std::unique_ptr<Session>> Session::Create(Identity identity, const Pinh
   o.num_threads = defaults.map_threads;
   if (Status s = o.Validate(); !s.ok()) return InvalidArgument("map parameters: " + s.message());
   if (o.voxel_size_m < 1e-4f || o.voxel_size_m > 1.0f) return InvalidArgument("map.voxel_size must be in [1e-4, 1]");
-  auto map = tsdf::TsdfMap::Create(o);
-  if (!map.ok()) return InvalidArgument("map parameters: " + map.status().message());
+  if (Status v = o.Validate(); !v.ok()) return InvalidArgument("map parameters: " + v.message());
+  auto map = MapBackend::Create(o, defaults.device);
+  if (!map.ok()) return Status(map.status().code(), "map: " + map.status().message());
   std::unique_ptr<Session> s(new Session(std::move(identity), camera, defaults, limits));
+  TANDEM_RETURN_IF_ERROR(s->InitDepthSource());
   s->map_ = std::move(*map);
   s->max_depth_ = o.max_depth_m;
   s->codec_ = mesh::CodecOptionsForVoxel(o.voxel_size_m, defaults.mesh_steps_per_voxel);
@@ -256,6 +312,10 @@ grpc::Status Session::AddKeyframe(const v1::Keyframe& kf, size_t message_bytes) 
   if (!std::isfinite(r.affine_a) || !std::isfinite(r.affine_b)) {
     return Error(grpc::StatusCode::INVALID_ARGUMENT, KfName(id) + ": brightness is not finite");
   }
+  r.mean_sparse_depth = kf.mean_sparse_depth();
+  if (!std::isfinite(r.mean_sparse_depth) || r.mean_sparse_depth < 0) {
+    return Error(grpc::StatusCode::INVALID_ARGUMENT, KfName(id) + ": mean_sparse_depth must be finite and >= 0");
+  }
   r.codec = img.codec();
   r.image_bytes = img.data();
   if (kf.has_sensor_depth()) {
@@ -274,8 +334,23 @@ grpc::Status Session::AddKeyframe(const v1::Keyframe& kf, size_t message_bytes) 
   }
   grpc::Status decoded = DecodeRecord(&r);
   if (!decoded.ok()) return decoded;
+  // Per-keyframe work of the depth source (MVS features), once, on arrival.
+  const auto t0 = Clock::now();
+  Status prepared = depth_source_->OnKeyframe({r.id, r.T_world_cam, r.affine_a, r.affine_b, r.image, r.sensor_depth,
+                                               r.mean_sparse_depth});
+  const double features_ms = MsSince(t0);
+  if (!prepared.ok()) {
+    // Not fatal: the source retries when a window needs the keyframe.
+    std::fprintf(stderr, "tandem_server: session %s: %s: %s\n", identity_.id.c_str(), depth_source_->name(),
+                 prepared.message().c_str());
+  }
   keyframes_.emplace(id, std::move(r));
   num_keyframes_.store(keyframes_.size());
+  {
+    std::lock_guard<std::mutex> lock(totals_mutex_);
+    ++totals_.keyframes;
+    totals_.features_ms += features_ms;
+  }
   return grpc::Status::OK;
 }
 
@@ -318,7 +393,7 @@ grpc::Status Session::ApplyWindow(const v1::WindowUpdate& w, KeyframeWindow* out
     *first_bad_id = r.id;
     grpc::Status s = DecodeRecord(&r);  // after a load, images are decoded on demand
     if (!s.ok()) return s;
-    out->keyframes.push_back({r.id, r.T_world_cam, r.affine_a, r.affine_b, r.image, r.sensor_depth});
+    out->keyframes.push_back({r.id, r.T_world_cam, r.affine_a, r.affine_b, r.image, r.sensor_depth, r.mean_sparse_depth});
   }
   return grpc::Status::OK;
 }
@@ -334,20 +409,43 @@ grpc::Status Session::ApplyMarginalized(const v1::Marginalized& m, uint64_t* fir
     r.marginalized = true;
     r.image.reset();  // final pose; the compressed bytes stay for saving
     r.sensor_depth.reset();
+    depth_source_->Forget(id);
   }
   return grpc::Status::OK;
 }
 
-void Session::PublishMesh() {
-  map_->UpdateMesh();
+void Session::PublishMesh(MapResult* timing) {
+  auto t0 = Clock::now();
+  auto meshed = map_->UpdateMesh();
+  if (!meshed.ok()) {
+    std::fprintf(stderr, "tandem_server: session %s: meshing: %s\n", identity_.id.c_str(), meshed.status().message().c_str());
+  }
   tsdf::MeshDelta delta = map_->MeshChangesSince(published_generation_);
+  const double meshing_ms = MsSince(t0);
+  t0 = Clock::now();
   std::vector<EncodedBlock> blocks;
   blocks.reserve(delta.blocks.size());
+  uint64_t bytes_total = 0, triangles = 0;
   for (const tsdf::BlockMesh& b : delta.blocks) {
     auto bytes = mesh::EncodeMesh(b.mesh, codec_);
     // A block that cannot be coded (it never happens for marching-cubes
     // output) is sent as deleted rather than stalling the stream.
+    if (bytes.ok()) {
+      bytes_total += bytes->size();
+      triangles += b.mesh.triangles.size();
+    }
     blocks.push_back({b.index, b.version, std::make_shared<const std::string>(bytes.ok() ? std::move(*bytes) : "")});
+  }
+  const double draco_ms = MsSince(t0);
+  if (timing != nullptr) {
+    timing->meshing_ms = meshing_ms;
+    timing->draco_ms = draco_ms;
+    std::lock_guard<std::mutex> lock(totals_mutex_);
+    totals_.meshing_ms += meshing_ms;
+    totals_.draco_ms += draco_ms;
+    totals_.draco_blocks += blocks.size();
+    totals_.draco_bytes += bytes_total;
+    totals_.draco_triangles += triangles;
   }
   published_generation_ = delta.generation;
   num_map_blocks_.store(map_->num_blocks());
@@ -355,6 +453,7 @@ void Session::PublishMesh() {
 }
 
 MapResult Session::RunMapJob(const KeyframeWindow& window) {
+  const auto job_start = Clock::now();
   MapResult result;
   const WindowKeyframe& ref = window.reference();
   result.status.set_keyframe_id(ref.id);
@@ -369,8 +468,20 @@ MapResult Session::RunMapJob(const KeyframeWindow& window) {
     // Depth is fused once per keyframe (the TSDF cannot take it back out).
     result.status.set_code(v1::KeyframeStatus::CODE_FUSED);
     result.status.set_message("already fused");
+  } else if (window.keyframes.size() < depth_source_->min_window_size()) {
+    result.status.set_code(v1::KeyframeStatus::CODE_SKIPPED);
+    result.status.set_message(std::string(depth_source_->name()) + " needs windows of " +
+                              std::to_string(depth_source_->min_window_size()) +
+                              " keyframes; fused with a later window");
   } else {
+    auto t0 = Clock::now();
     auto depth = depth_source_->Estimate(window);
+    result.depth_ms = MsSince(t0);
+    {
+      std::lock_guard<std::mutex> lock(totals_mutex_);
+      ++totals_.depth_estimates;
+      totals_.depth_ms += result.depth_ms;
+    }
     if (!depth.ok()) {
       result.status.set_code(v1::KeyframeStatus::CODE_ERROR);
       result.status.set_error_code(int(ToGrpcCode(depth.status().code())));
@@ -382,7 +493,20 @@ MapResult Session::RunMapJob(const KeyframeWindow& window) {
           if (depth->confidence.data()[p] < defaults_.min_confidence) d.data()[p] = 0.0f;
         }
       }
-      auto stats = map_->Integrate(d, ref.image.get(), window.camera, ref.T_world_cam);
+      const PinholeCamera& depth_camera = depth->camera ? *depth->camera : window.camera;
+      const ImageRgb* color = depth->camera ? depth->color.get() : ref.image.get();
+      if (color != nullptr && (color->width() != d.width() || color->height() != d.height())) color = nullptr;
+      t0 = Clock::now();
+      auto stats = map_->Integrate(d, color, depth_camera, ref.T_world_cam);
+      result.fusion_ms = MsSince(t0);
+      {
+        std::lock_guard<std::mutex> lock(totals_mutex_);
+        ++totals_.fusions;
+        totals_.fusion_ms += result.fusion_ms;
+      }
+      if (stats.ok() && defaults_.depth_observer) {
+        defaults_.depth_observer(identity_.id, ref.id, d, depth_camera, ref.T_world_cam);
+      }
       if (!stats.ok()) {
         result.status.set_code(v1::KeyframeStatus::CODE_ERROR);
         result.status.set_error_code(int(ToGrpcCode(stats.status().code())));
@@ -399,7 +523,7 @@ MapResult Session::RunMapJob(const KeyframeWindow& window) {
     }
   }
   const uint64_t before = published_generation_;
-  PublishMesh();
+  PublishMesh(&result);
   result.blocks_changed = published_generation_ != before ? 1 : 0;
 
   // Depth for the client's tracker at its newest keyframe.
@@ -407,6 +531,7 @@ MapResult Session::RunMapJob(const KeyframeWindow& window) {
   tsdf::RaycastOptions ro;
   ro.max_depth_m = max_depth_;
   ro.compute_color = false;
+  const auto cast_start = Clock::now();
   auto cast = map_->Raycast(window.camera, newest.T_world_cam, ro);
   if (cast.ok()) {
     const double scale = RenderScale(max_depth_);
@@ -421,6 +546,14 @@ MapResult Session::RunMapJob(const KeyframeWindow& window) {
       di->set_width(uint32_t(window.camera.width));
       di->set_height(uint32_t(window.camera.height));
     }
+  }
+  result.raycast_ms = MsSince(cast_start);
+  {
+    std::lock_guard<std::mutex> lock(totals_mutex_);
+    ++totals_.raycasts;
+    totals_.raycast_ms += result.raycast_ms;
+    ++totals_.map_jobs;
+    totals_.map_job_ms += MsSince(job_start);
   }
   return result;
 }
@@ -472,7 +605,7 @@ std::vector<uint64_t> Session::KeyframeIds() const {
 }
 
 TriangleMesh Session::ExtractMesh() {
-  map_->UpdateMesh();
+  (void)map_->UpdateMesh();
   return map_->ExtractMesh();
 }
 
@@ -480,7 +613,7 @@ TriangleMesh Session::ExtractMesh() {
 //
 // <dir>/session.txt   "key value" lines (format version, identity, camera, map)
 // <dir>/keyframes.txt one line per keyframe: id timestamp tx ty tz qx qy qz qw
-//                     a b codec marginalized fused depth_scale
+//                     a b codec marginalized fused depth_scale [mean_sparse_depth]
 // <dir>/kf/<id>.img   the image bytes as the client sent them (JPEG or PNG)
 // <dir>/kf/<id>.depth the sensor depth PNG as sent (when there was one)
 // <dir>/map.tsdf      TsdfMap::Save
@@ -519,7 +652,7 @@ StatusOr<uint64_t> Session::Save(const std::string& dir) {
     const auto& t = r.T_world_cam.translation();
     kfs << id << " " << r.timestamp << " " << t.x() << " " << t.y() << " " << t.z() << " " << q.x() << " " << q.y()
         << " " << q.z() << " " << q.w() << " " << r.affine_a << " " << r.affine_b << " " << int(r.codec) << " "
-        << int(r.marginalized) << " " << int(r.fused) << " " << r.depth_scale << "\n";
+        << int(r.marginalized) << " " << int(r.fused) << " " << r.depth_scale << " " << r.mean_sparse_depth << "\n";
     TANDEM_RETURN_IF_ERROR(WriteFile(tmp + "/kf/" + std::to_string(id) + ".img", r.image_bytes));
     bytes += r.image_bytes.size();
     if (!r.depth_png.empty()) {
@@ -577,8 +710,9 @@ StatusOr<std::unique_ptr<Session>> Session::Load(const std::string& dir, const M
     return DataLoss(dir + "/session.txt: missing session_id, token, camera or map");
   }
   if (Status s = K.Validate(); !s.ok()) return DataLoss(dir + "/session.txt: camera: " + s.message());
-  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::TsdfMap> map, tsdf::TsdfMap::Load(dir + "/map.tsdf"));
+  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<MapBackend> map, MapBackend::Load(dir + "/map.tsdf", defaults.device));
   std::unique_ptr<Session> s(new Session(identity, K, defaults, limits));
+  TANDEM_RETURN_IF_ERROR(s->InitDepthSource());
   s->map_ = std::move(map);
   s->max_depth_ = s->map_->options().max_depth_m;
   s->codec_ = mesh::CodecOptionsForVoxel(s->map_->options().voxel_size_m, defaults.mesh_steps_per_voxel);
@@ -596,6 +730,9 @@ StatusOr<std::unique_ptr<Session>> Session::Load(const std::string& dir, const M
     if (!(ls >> r.id >> r.timestamp >> t[0] >> t[1] >> t[2] >> q[0] >> q[1] >> q[2] >> q[3] >> r.affine_a >> r.affine_b >>
           codec >> marg >> fused >> r.depth_scale)) {
       return DataLoss(dir + "/keyframes.txt:" + std::to_string(line_no) + ": malformed line");
+    }
+    if (!(ls >> r.mean_sparse_depth) || !std::isfinite(r.mean_sparse_depth) || r.mean_sparse_depth < 0) {
+      r.mean_sparse_depth = 0;  // files written before the column existed
     }
     r.T_world_cam = SE3(Eigen::Quaterniond(q[3], q[0], q[1], q[2]), Eigen::Vector3d(t[0], t[1], t[2]));
     r.codec = v1::EncodedImage::Codec(codec);

@@ -40,6 +40,10 @@
 #include "tandem/common/status.h"
 #include "tandem/net/channel_security.h"
 
+namespace grpc {
+class Channel;
+}
+
 namespace tandem::net {
 
 struct ClientOptions {
@@ -54,6 +58,10 @@ struct ClientOptions {
   double rpc_timeout_s = 5.0;              ///< OpenSession / LoadSession deadline
   int max_receive_message_bytes = 64 << 20;
   ChannelSecurity security;                ///< TLS when security.ca_file is set; else insecure
+  /// Optional: a ready channel to use instead of connecting to
+  /// server_address (e.g. MappingServer::InProcessChannel() for the
+  /// one-process pipeline); server_address is then only a label.
+  std::shared_ptr<grpc::Channel> channel;
   Status Validate() const;
 };
 
@@ -70,6 +78,9 @@ struct KeyframeUpload {
   SE3 T_world_cam;          ///< VO scale
   double affine_a = 0, affine_b = 0;
   std::shared_ptr<const DepthMap> sensor_depth;  ///< z-depth in VO units, or null
+  /// Mean depth of the VO's sparse points seen from it (VO units; 0 =
+  /// unknown): the server's MVS depth range starts from it.
+  double mean_sparse_depth = 0;
 };
 
 struct WindowMemberPose {

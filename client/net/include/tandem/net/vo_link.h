@@ -47,6 +47,9 @@ struct VoLinkOptions {
   int min_scale_matches = 20;  ///< sparse points with sensor depth needed for a ratio
   /// Optional: called (on the VO's mapping thread) with each message's newest keyframe id.
   std::function<void(uint64_t keyframe_id)> on_keyframe;
+  /// Optional: called (on the VO's mapping thread) with each whole message,
+  /// before it is queued (evaluation tools map keyframe ids to frames).
+  std::function<void(const vo::KeyframeMessage& message)> on_keyframe_message;
 };
 
 /// Sets the VO's keyframe callback and the client's depth callback. `vo`,

@@ -22,6 +22,10 @@
 #include "tandem/service/scheduler.h"
 #include "tandem/service/session.h"
 
+namespace grpc {
+class Channel;
+}
+
 namespace tandem::service {
 
 /// Optional observer of every session's mesh (the DDS publisher of the
@@ -73,7 +77,8 @@ class MappingServer {
   MappingServer(const MappingServer&) = delete;
   MappingServer& operator=(const MappingServer&) = delete;
 
-  /// Listens on `address` ("host:port"; port 0 picks a free one).
+  /// Listens on `address` ("host:port"; port 0 picks a free one; "" = no
+  /// port, in-process channels only).
   Status Start(const std::string& address);
   /// The port actually bound (after Start).
   int port() const;
@@ -85,6 +90,13 @@ class MappingServer {
 
   size_t num_open_sessions() const;
   Scheduler::Stats scheduler_stats() const;
+  /// A channel to this server inside the process (no socket; after Start):
+  /// the one-process pipeline (tandem_run) connects its client through it.
+  std::shared_ptr<grpc::Channel> InProcessChannel() const;
+  /// Per-stage time totals of an open session (NotFound otherwise).
+  StatusOr<StageTotals> SessionStageTotals(const std::string& session_id) const;
+  /// The line PrepareMapDefaults gave at Start (depth source, map device).
+  std::string pipeline_description() const;
 
   class Impl;
 

@@ -6,6 +6,7 @@
 
 #include <atomic>
 #include <cstdint>
+#include <functional>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -18,7 +19,9 @@
 #include "tandem/common/geometry.h"
 #include "tandem/mesh/mesh_codec.h"
 #include "tandem/service/depth_source.h"
+#include "tandem/service/map_backend.h"
 #include "tandem/service/mesh_cache.h"
+#include "tandem/service/mvs_depth_source.h"
 #include "tandem/service/scheduler.h"
 #include "tandem/tsdf/tsdf_map.h"
 #include "tandem/v1/mapping.pb.h"
@@ -35,13 +38,57 @@ struct SessionLimits {
   Status Validate() const;
 };
 
+/// Where each session's fused depth comes from (depth_source.h).
+enum class DepthSourceKind {
+  kSensor,     ///< the depth the client sends with each keyframe
+  kCvaMvsNet,  ///< CVA-MVSNet on the keyframe window (needs LibTorch)
+};
+const char* DepthSourceKindName(DepthSourceKind kind);  ///< "sensor", "cva_mvsnet"
+StatusOr<DepthSourceKind> ParseDepthSourceKind(const std::string& name);
+
+/// Called after a window's depth was fused (on a scheduler worker; keep it
+/// short): the depth as fused (confidence mask applied) in `camera` at the
+/// reference keyframe's pose. For evaluation tools.
+using DepthObserver = std::function<void(const std::string& session_id, uint64_t keyframe_id, const DepthMap& depth,
+                                         const PinholeCamera& camera, const SE3& T_world_cam)>;
+
 /// Server defaults for MapParameters fields left at 0, and the map work.
 struct MapDefaults {
   tsdf::TsdfOptions tsdf;              ///< voxel, truncation, max weight, depth range, policy
   int map_threads = 1;                 ///< CPU threads per map job (scheduler workers run in parallel)
   int mesh_steps_per_voxel = mesh::kDefaultStepsPerVoxel;
   float min_confidence = 0.5f;         ///< depth pixels below this confidence are not fused
+  MapDevice device = MapDevice::kAuto; ///< TSDF on CUDA when available (auto), or forced
+  DepthSourceKind depth_source = DepthSourceKind::kSensor;
+  MvsDepthOptions mvs;                 ///< for kCvaMvsNet
+  /// The shared network for kCvaMvsNet; MappingServer::Start creates it from
+  /// `mvs` when null (PrepareMapDefaults).
+  std::shared_ptr<MvsEngine> mvs_engine;
+  DepthObserver depth_observer;        ///< optional
   Status Validate() const;
+};
+
+/// Creates what `defaults` needs before sessions open (the MVS engine for
+/// kCvaMvsNet) and returns a log line saying which depth source and map
+/// device sessions get; the error says what is missing (no LibTorch, no
+/// weight file, no CUDA for device cuda).
+StatusOr<std::string> PrepareMapDefaults(MapDefaults* defaults);
+
+/// Time spent per stage of a session, summed (milliseconds), and counts.
+struct StageTotals {
+  uint64_t keyframes = 0;       ///< stored
+  double features_ms = 0;       ///< depth source per keyframe (MVS features)
+  uint64_t map_jobs = 0;        ///< windows whose map work ran
+  uint64_t depth_estimates = 0; ///< windows whose depth source ran
+  double depth_ms = 0;          ///< depth source per window (MVS cost volumes + regularisation)
+  uint64_t fusions = 0;
+  double fusion_ms = 0;
+  double meshing_ms = 0;        ///< incremental marching cubes of changed blocks
+  double draco_ms = 0;          ///< Draco encoding of changed blocks
+  uint64_t raycasts = 0;
+  double raycast_ms = 0;        ///< ray-cast at the newest keyframe + 16-bit PNG encoding
+  double map_job_ms = 0;        ///< whole map job
+  uint64_t draco_blocks = 0, draco_bytes = 0, draco_triangles = 0;
 };
 
 /// A stored keyframe. Encoded bytes are kept for saving; decoded images only
@@ -55,6 +102,7 @@ struct KeyframeRecord {
   std::string image_bytes;
   std::string depth_png;   ///< sensor depth as sent (16-bit PNG), or empty
   double depth_scale = 0;
+  double mean_sparse_depth = 0;  ///< Keyframe.mean_sparse_depth (0 = not sent)
   bool marginalized = false;
   bool fused = false;
   std::shared_ptr<const ImageRgb> image;
@@ -67,6 +115,7 @@ struct MapResult {
   bool has_depth = false;
   v1::RenderedDepth rendered;         ///< at the newest member's pose
   size_t blocks_changed = 0;
+  double depth_ms = 0, fusion_ms = 0, meshing_ms = 0, draco_ms = 0, raycast_ms = 0;
 };
 
 class Session {
@@ -92,6 +141,9 @@ class Session {
   const mesh::MeshCodecOptions& codec() const { return codec_; }
   MeshCache& mesh_cache() { return mesh_cache_; }
   const MeshCache& mesh_cache() const { return mesh_cache_; }
+  /// "sensor" or "cva_mvsnet"; "cpu" or "cuda".
+  const char* depth_source_name() const { return depth_source_->name(); }
+  const char* map_device_name() const { return map_->device_name(); }
 
   Scheduler::LaneId lane = 0;  ///< set by the owner
 
@@ -127,6 +179,7 @@ class Session {
   void Touch();
   double last_activity_unix_s() const { return last_activity_.load(); }
   void FillInfo(v1::SessionInfo* info) const;
+  StageTotals stage_totals() const;
   std::atomic<int> track_streams{0};
   std::atomic<int> viewer_streams{0};
   /// Set when the session is closed or expired (its streams then end).
@@ -134,8 +187,9 @@ class Session {
 
  private:
   Session(Identity identity, const PinholeCamera& camera, const MapDefaults& defaults, const SessionLimits& limits);
+  Status InitDepthSource();
   grpc::Status DecodeRecord(KeyframeRecord* r) const;
-  void PublishMesh();
+  void PublishMesh(MapResult* timing = nullptr);
 
   Identity identity_;
   mutable std::mutex identity_mutex_;
@@ -144,7 +198,7 @@ class Session {
   SessionLimits limits_;
   float max_depth_ = 10.0f;
   mesh::MeshCodecOptions codec_;
-  std::unique_ptr<tsdf::TsdfMap> map_;
+  std::unique_ptr<MapBackend> map_;
   std::unique_ptr<DepthSource> depth_source_;
   std::map<uint64_t, KeyframeRecord> keyframes_;
   std::map<uint64_t, v1::KeyframeStatus> map_states_;  ///< SKIPPED / ERROR of keyframes not fused (saved)
@@ -155,6 +209,8 @@ class Session {
   // Counters read by FillInfo.
   std::atomic<uint64_t> num_keyframes_{0}, num_fused_{0}, num_map_blocks_{0};
   std::atomic<double> last_activity_{0};
+  mutable std::mutex totals_mutex_;
+  StageTotals totals_;
 };
 
 /// Wall-clock seconds since the epoch.

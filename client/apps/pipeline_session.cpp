@@ -1,0 +1,111 @@
+#include "pipeline_session.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <mutex>
+#include <thread>
+
+#include "tandem/net/vo_link.h"
+
+namespace tandem::apps {
+
+using Clock = std::chrono::steady_clock;
+
+double Percentile(std::vector<double> v, double p) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  const double pos = std::clamp(p, 0.0, 100.0) / 100.0 * double(v.size() - 1);
+  const size_t i = size_t(pos);
+  const double f = pos - double(i);
+  return i + 1 < v.size() ? v[i] * (1 - f) + v[i + 1] * f : v[i];
+}
+
+void PrintStageTable(const service::StageTotals& t, const vo::VoStats& v) {
+  auto per = [](double total, uint64_t n) { return n ? total / double(n) : 0.0; };
+  auto row = [](const char* stage, const char* unit, double ms, uint64_t n) {
+    std::printf("  %-26s %-10s %10.2f %8llu\n", stage, unit, ms, static_cast<unsigned long long>(n));
+  };
+  std::printf("  %-26s %-10s %10s %8s\n", "stage", "per", "ms", "count");
+  row("coarse tracking", "frame", per(v.tracking_ms_total, v.frames_tracked), v.frames_tracked);
+  row("tracker thread (all)", "frame", per(v.frame_ms_total, v.frames_tracked), v.frames_tracked);
+  row("BA", "keyframe", per(v.ba_ms_total, v.keyframes), v.keyframes);
+  row("MVS features", "keyframe", per(t.features_ms, t.keyframes), t.keyframes);
+  row("MVS depth (cached feat.)", "window", per(t.depth_ms, t.depth_estimates), t.depth_estimates);
+  row("fusion", "window", per(t.fusion_ms, t.fusions), t.fusions);
+  row("ray-cast (+PNG)", "window", per(t.raycast_ms, t.raycasts), t.raycasts);
+  row("meshing", "window", per(t.meshing_ms, t.map_jobs), t.map_jobs);
+  row("Draco", "window", per(t.draco_ms, t.map_jobs), t.map_jobs);
+  row("whole map job", "window", per(t.map_job_ms, t.map_jobs), t.map_jobs);
+}
+
+StatusOr<PipelineSessionResult> RunPipelineSession(const Dataset& dataset, const PipelineSessionOptions& o) {
+  const PinholeCamera& K = dataset.camera();
+  vo::app::RunConfig cfg = o.vo;
+  if (o.feed_fps > 0) cfg.vo.real_time = true;
+  TANDEM_ASSIGN_OR_RETURN(vo::PhotometricCalibration calib, vo::app::MakeCalibration(cfg, K));
+  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<vo::VisualOdometry> vo, vo::VisualOdometry::Create(K, cfg.vo, calib));
+
+  net::ClientOptions co;
+  co.server_address = o.channel ? "in-process" : o.address;
+  co.channel = o.channel;
+  co.client_name = o.client_name;
+  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<net::MappingClient> client, net::MappingClient::Create(co, K));
+  TANDEM_RETURN_IF_ERROR(client->Open());
+
+  PipelineSessionResult result;
+  result.credentials = client->credentials();
+  result.session_id = result.credentials.session_id;
+  std::mutex mutex;  // guards the fields of `result` the callbacks fill
+  std::map<uint64_t, Clock::time_point> keyframe_time;
+
+  auto frames = std::make_shared<net::RecentFrames>(64);
+  net::VoLinkOptions link;
+  link.on_keyframe_message = [&](const vo::KeyframeMessage& m) {
+    std::lock_guard<std::mutex> lock(mutex);
+    result.keyframe_frame[uint64_t(m.keyframe_id)] = m.frame_index;
+    keyframe_time[uint64_t(m.keyframe_id)] = Clock::now();
+  };
+  net::LinkVisualOdometry(vo.get(), client.get(), frames, link);
+  // The VO's depth callback, wrapped to time and keep what comes back.
+  vo::VisualOdometry* vo_ptr = vo.get();
+  const bool keep = o.keep_rendered_depth;
+  client->SetDepthCallback([&, vo_ptr, keep](uint64_t id, const SE3& T, DepthMap depth) {
+    {
+      std::lock_guard<std::mutex> lock(mutex);
+      auto it = keyframe_time.find(id);
+      if (it != keyframe_time.end()) {
+        result.latency_ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - it->second).count());
+        keyframe_time.erase(it);
+      }
+      if (keep) result.rendered.push_back({id, T, depth});
+    }
+    vo_ptr->SetDenseDepth(int(id), std::move(depth));
+  });
+  client->Start();
+
+  const auto t0 = Clock::now();
+  const size_t end = std::min(o.last, dataset.size());
+  for (size_t i = o.first; i < end; ++i) {
+    TANDEM_ASSIGN_OR_RETURN(Frame f, dataset.Load(i));
+    if (o.feed_fps > 0) {
+      std::this_thread::sleep_until(t0 + std::chrono::duration_cast<Clock::duration>(
+                                             std::chrono::duration<double>(double(i - o.first) / o.feed_fps)));
+    }
+    frames->Put(i, std::make_shared<const ImageRgb>(std::move(f.rgb)), nullptr);
+    vo->AddFrame(f.gray, f.timestamp, cfg.use_exposure ? f.exposure : 0.0, i);
+    ++result.frames_fed;
+  }
+  vo->Finish();
+  result.vo_wall_s = std::chrono::duration<double>(Clock::now() - t0).count();
+  Status finished = client->Finish(o.finish_timeout_s);
+  result.wall_s = std::chrono::duration<double>(Clock::now() - t0).count();
+  result.trajectory = vo->FrameTrajectory();
+  result.vo = vo->stats();
+  result.client = client->stats();
+  client.reset();  // joins the stream threads before `result` is returned
+  if (!finished.ok()) return Status(finished.code(), "session " + result.session_id + ": " + finished.message());
+  return result;
+}
+
+}  // namespace tandem::apps

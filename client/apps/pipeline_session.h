@@ -1,0 +1,69 @@
+// One tracking session of the whole pipeline, shared by tandem_run (one
+// process, in-process channel) and tandem_bench_service (sessions over
+// loopback TCP): the client VO on a dataset streaming to a mapping server
+// through net::MappingClient and net::LinkVisualOdometry (the same code
+// as tandem_client), recording what the evaluation needs: the trajectory,
+// keyframe -> frame index, keyframe-to-rendered-depth latencies and
+// (optionally) the rendered depth maps.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "tandem/common/status.h"
+#include "tandem/dataset/dataset.h"
+#include "tandem/net/mapping_client.h"
+#include "tandem/service/session.h"
+#include "tandem/vo/visual_odometry.h"
+#include "vo_app_common.h"
+
+namespace tandem::apps {
+
+struct PipelineSessionOptions {
+  std::shared_ptr<grpc::Channel> channel;  ///< in-process channel, or null to connect to `address`
+  std::string address;                     ///< "host:port" when channel is null
+  std::string client_name = "tandem_run";
+  vo::app::RunConfig vo;
+  size_t first = 0, last = SIZE_MAX;       ///< frames [first, last)
+  /// Frames per second to feed (0 = as fast as the VO takes them). With a
+  /// rate the VO runs in real-time mode (it drops frames it cannot keep up with).
+  double feed_fps = 0;
+  bool keep_rendered_depth = false;  ///< keep every RenderedDepth (for evaluation)
+  double finish_timeout_s = 600;
+};
+
+struct RenderedSample {
+  uint64_t keyframe_id = 0;
+  SE3 T_world_cam;  ///< VO frame
+  DepthMap depth;   ///< VO scale
+};
+
+struct PipelineSessionResult {
+  net::SessionCredentials credentials;
+  std::string session_id;
+  Trajectory trajectory;                    ///< frames, VO frame and scale
+  vo::VoStats vo;
+  net::ClientStats client;
+  std::map<uint64_t, size_t> keyframe_frame;  ///< keyframe id -> dataset frame index
+  std::vector<double> latency_ms;             ///< keyframe (VO callback) -> its RenderedDepth arrived
+  std::vector<RenderedSample> rendered;       ///< when keep_rendered_depth
+  size_t frames_fed = 0;
+  double wall_s = 0;     ///< first frame to the end of the stream
+  double vo_wall_s = 0;  ///< first frame to the VO's finish
+};
+
+/// Runs one session (opens it, streams, finishes the stream; the session
+/// stays open on the server). Fails on a dataset, VO or connection error.
+StatusOr<PipelineSessionResult> RunPipelineSession(const Dataset& dataset, const PipelineSessionOptions& options);
+
+/// The paper-style per-stage table (client VO per frame / keyframe, server
+/// stages per keyframe / window), to stdout.
+void PrintStageTable(const service::StageTotals& server, const vo::VoStats& client);
+
+/// p-th percentile (0..100) of `values` (linear interpolation; 0 when empty).
+double Percentile(std::vector<double> values, double p);
+
+}  // namespace tandem::apps

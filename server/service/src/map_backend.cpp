@@ -1,0 +1,127 @@
+#include "tandem/service/map_backend.h"
+
+#ifdef TANDEM_SERVICE_HAVE_CUDA_TSDF
+#include "tandem/tsdf/tsdf_map_cuda.h"
+#endif
+
+namespace tandem::service {
+
+const char* MapDeviceName(MapDevice device) {
+  switch (device) {
+    case MapDevice::kAuto: return "auto";
+    case MapDevice::kCpu: return "cpu";
+    case MapDevice::kCuda: return "cuda";
+  }
+  return "?";
+}
+
+StatusOr<MapDevice> ParseMapDevice(const std::string& name) {
+  if (name == "auto") return MapDevice::kAuto;
+  if (name == "cpu") return MapDevice::kCpu;
+  if (name == "cuda") return MapDevice::kCuda;
+  return InvalidArgument("map device \"" + name + "\": expected auto, cpu or cuda");
+}
+
+bool CudaMapAvailable() {
+#ifdef TANDEM_SERVICE_HAVE_CUDA_TSDF
+  return tsdf::CudaTsdfAvailable();
+#else
+  return false;
+#endif
+}
+
+StatusOr<MapDevice> ResolveMapDevice(MapDevice device) {
+  if (device == MapDevice::kCpu) return device;
+  if (CudaMapAvailable()) return MapDevice::kCuda;
+  if (device == MapDevice::kAuto) return MapDevice::kCpu;
+#ifdef TANDEM_SERVICE_HAVE_CUDA_TSDF
+  return FailedPrecondition("map device cuda: no usable CUDA device is present");
+#else
+  return FailedPrecondition("map device cuda: this server was built without the CUDA TSDF (server/tsdf, TANDEM_CUDA)");
+#endif
+}
+
+namespace {
+
+class CpuBackend final : public MapBackend {
+ public:
+  explicit CpuBackend(std::unique_ptr<tsdf::TsdfMap> map) : map_(std::move(map)) {}
+  const char* device_name() const override { return "cpu"; }
+  const tsdf::TsdfOptions& options() const override { return map_->options(); }
+  size_t num_blocks() const override { return map_->num_blocks(); }
+  StatusOr<tsdf::IntegrateStats> Integrate(const DepthMap& depth, const ImageRgb* color, const PinholeCamera& camera,
+                                           const SE3& T_world_cam) override {
+    return map_->Integrate(depth, color, camera, T_world_cam);
+  }
+  StatusOr<tsdf::RaycastResult> Raycast(const PinholeCamera& camera, const SE3& T_world_cam,
+                                        const tsdf::RaycastOptions& options) override {
+    return map_->Raycast(camera, T_world_cam, options);
+  }
+  StatusOr<size_t> UpdateMesh() override { return map_->UpdateMesh(); }
+  tsdf::MeshDelta MeshChangesSince(uint64_t since) const override { return map_->MeshChangesSince(since); }
+  TriangleMesh ExtractMesh() const override { return map_->ExtractMesh(); }
+  Status Save(const std::string& path) const override { return map_->Save(path); }
+
+ private:
+  std::unique_ptr<tsdf::TsdfMap> map_;
+};
+
+#ifdef TANDEM_SERVICE_HAVE_CUDA_TSDF
+class CudaBackend final : public MapBackend {
+ public:
+  explicit CudaBackend(std::unique_ptr<tsdf::CudaTsdfMap> map) : map_(std::move(map)) {}
+  const char* device_name() const override { return "cuda"; }
+  const tsdf::TsdfOptions& options() const override { return map_->options(); }
+  size_t num_blocks() const override { return map_->num_blocks(); }
+  StatusOr<tsdf::IntegrateStats> Integrate(const DepthMap& depth, const ImageRgb* color, const PinholeCamera& camera,
+                                           const SE3& T_world_cam) override {
+    return map_->Integrate(depth, color, camera, T_world_cam);
+  }
+  StatusOr<tsdf::RaycastResult> Raycast(const PinholeCamera& camera, const SE3& T_world_cam,
+                                        const tsdf::RaycastOptions& options) override {
+    return map_->Raycast(camera, T_world_cam, options);
+  }
+  StatusOr<size_t> UpdateMesh() override { return map_->TryUpdateMesh(); }
+  tsdf::MeshDelta MeshChangesSince(uint64_t since) const override { return map_->MeshChangesSince(since); }
+  TriangleMesh ExtractMesh() const override { return map_->ExtractMesh(); }
+  Status Save(const std::string& path) const override {
+    TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::TsdfMap> cpu, map_->ToCpu());
+    return cpu->Save(path);
+  }
+
+ private:
+  std::unique_ptr<tsdf::CudaTsdfMap> map_;
+};
+#endif
+
+}  // namespace
+
+StatusOr<std::unique_ptr<MapBackend>> MapBackend::Create(const tsdf::TsdfOptions& options, MapDevice device) {
+  TANDEM_ASSIGN_OR_RETURN(MapDevice resolved, ResolveMapDevice(device));
+#ifdef TANDEM_SERVICE_HAVE_CUDA_TSDF
+  if (resolved == MapDevice::kCuda) {
+    TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::CudaTsdfMap> map,
+                            tsdf::CudaTsdfMap::Create(options, tsdf::CudaTsdfConfig{}));
+    return std::unique_ptr<MapBackend>(new CudaBackend(std::move(map)));
+  }
+#endif
+  (void)resolved;
+  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::TsdfMap> map, tsdf::TsdfMap::Create(options));
+  return std::unique_ptr<MapBackend>(new CpuBackend(std::move(map)));
+}
+
+StatusOr<std::unique_ptr<MapBackend>> MapBackend::Load(const std::string& path, MapDevice device) {
+  TANDEM_ASSIGN_OR_RETURN(MapDevice resolved, ResolveMapDevice(device));
+  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::TsdfMap> map, tsdf::TsdfMap::Load(path));
+#ifdef TANDEM_SERVICE_HAVE_CUDA_TSDF
+  if (resolved == MapDevice::kCuda) {
+    TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::CudaTsdfMap> cuda,
+                            tsdf::CudaTsdfMap::FromCpu(*map, tsdf::CudaTsdfConfig{}));
+    return std::unique_ptr<MapBackend>(new CudaBackend(std::move(cuda)));
+  }
+#endif
+  (void)resolved;
+  return std::unique_ptr<MapBackend>(new CpuBackend(std::move(map)));
+}
+
+}  // namespace tandem::service
