@@ -24,54 +24,30 @@
 namespace tandem::service::testing {
 namespace {
 
-struct Server {
-  pid_t pid = -1;
-  int port = 0;
-  // Stops the process on every exit path of the test (a failed ASSERT too).
-  ~Server() {
-    if (pid > 0) {
-      kill(pid, SIGKILL);
-      waitpid(pid, nullptr, 0);
+// Stops the server on every exit path of the test (a failed ASSERT too).
+struct KillOnExit {
+  ServerProcess* server;
+  ~KillOnExit() {
+    if (server->pid > 0) {
+      kill(server->pid, SIGKILL);
+      waitpid(server->pid, nullptr, 0);
     }
   }
 };
-
-Server Launch(const std::string& store, const std::string& config) {
-  int out[2];
-  EXPECT_EQ(pipe(out), 0);
-  Server p;
-  p.pid = fork();
-  if (p.pid == 0) {
-    dup2(out[1], STDOUT_FILENO);
-    close(out[0]);
-    close(out[1]);
-    execl(TANDEM_SERVER_EXE, TANDEM_SERVER_EXE, "--listen", "127.0.0.1:0", "--store", store.c_str(), "--config",
-          config.c_str(), static_cast<char*>(nullptr));
-    _exit(127);
-  }
-  close(out[1]);
-  FILE* f = fdopen(out[0], "r");
-  char line[256];
-  while (f && std::fgets(line, sizeof line, f)) {
-    if (std::sscanf(line, "tandem_server: serving on port %d", &p.port) == 1) break;
-  }
-  if (f) std::fclose(f);
-  return p;
-}
 
 TEST(MvsSessionTest, FullSessionWithCvaMvsNetDepthOverTheServerProcess) {
   if (!CvaMvsNetAvailable()) GTEST_SKIP() << "this build has no LibTorch, so no CVA-MVSNet";
   const std::string weights = DefaultMvsWeightsPath("cpu");
   if (!std::ifstream(weights).good()) GTEST_SKIP() << "no MVS weight file at " << weights;
   const std::string dir = tandem::testing::MakeTempDir("mvs_session_test");
-  const std::string config = dir + "/server.yaml";
   // Small CPU network input (320x240 -> 160x128) and 3 views: seconds on 2 cores.
-  std::ofstream(config) << "depth_source: cva_mvsnet\n"
-                           "map:\n  device: cpu\n  min_confidence: 0.5\n"
-                           "mvs:\n  device: cpu\n  cpu_width: 160\n  cpu_height: 128\n  num_views: 3\n"
-                           "  weights: \"" << weights << "\"\n";
-  Server server = Launch(dir + "/store", config);
-  ASSERT_GT(server.port, 0) << "tandem_server did not start";
+  const std::string config = "depth_source: cva_mvsnet\n"
+                             "map:\n  device: cpu\n  min_confidence: 0.5\n"
+                             "mvs:\n  device: cpu\n  cpu_width: 160\n  cpu_height: 128\n  num_views: 3\n"
+                             "  weights: \"" + weights + "\"\n";
+  ServerProcess server = LaunchServer(TANDEM_SERVER_EXE, dir + "/store", config);
+  KillOnExit guard{&server};
+  ASSERT_GT(server.port, 0) << "tandem_server did not start: " << server.Log();
 
   const Sequence seq = MakeSequence(7, 5);
   auto stub = Connect(server.port);
@@ -137,11 +113,7 @@ TEST(MvsSessionTest, FullSessionWithCvaMvsNetDepthOverTheServerProcess) {
   ASSERT_TRUE(mesh.status.ok());
   EXPECT_GT(mesh.blocks.size(), 20u);
 
-  kill(server.pid, SIGTERM);
-  int status = 0;
-  waitpid(server.pid, &status, 0);
-  EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0);
-  server.pid = -1;
+  EXPECT_EQ(server.Terminate(), 0) << server.Log();
 }
 
 }  // namespace

@@ -19,50 +19,20 @@ namespace {
 
 using namespace testing;
 
-struct Process {
-  pid_t pid = -1;
-  int port = 0;
-};
-
-// Starts tandem_server and reads the port it prints.
-Process Launch(const std::string& store) {
-  int out[2];
-  EXPECT_EQ(pipe(out), 0);
-  Process p;
-  p.pid = fork();
-  if (p.pid == 0) {
-    dup2(out[1], STDOUT_FILENO);
-    close(out[0]);
-    close(out[1]);
-    const std::string config = std::string(TANDEM_SOURCE_DIR) + "/configs/server/server.yaml";
-    // The test streams sensor depth (the preset's default source is CVA-MVSNet).
-    execl(TANDEM_SERVER_EXE, TANDEM_SERVER_EXE, "--listen", "127.0.0.1:0", "--store", store.c_str(), "--config",
-          config.c_str(), "--depth-source", "sensor", static_cast<char*>(nullptr));
-    _exit(127);
-  }
-  close(out[1]);
-  FILE* f = fdopen(out[0], "r");
-  char line[256];
-  while (f && std::fgets(line, sizeof line, f)) {
-    if (std::sscanf(line, "tandem_server: serving on port %d", &p.port) == 1) break;
-  }
-  if (f) std::fclose(f);
-  return p;
-}
-
-int Terminate(const Process& p) {
-  kill(p.pid, SIGTERM);
-  int status = 0;
-  waitpid(p.pid, &status, 0);
-  return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+// Starts tandem_server with the repository's preset; the test streams sensor
+// depth (the preset's default source is CVA-MVSNet).
+ServerProcess Launch(const std::string& store) {
+  return LaunchServer(TANDEM_SERVER_EXE, store, "",
+                      {"--config", std::string(TANDEM_SOURCE_DIR) + "/configs/server/server.yaml",
+                       "--depth-source", "sensor"});
 }
 
 TEST(ServerProcessTest, SigtermSavesAndARestartedServerServesTheSameMesh) {
   const std::string store = tandem::testing::MakeTempDir("server_process_test");
   const Sequence seq = MakeSequence(91, 5);
 
-  Process first = Launch(store);
-  ASSERT_GT(first.port, 0) << "tandem_server did not start";
+  ServerProcess first = Launch(store);
+  ASSERT_GT(first.port, 0) << "tandem_server did not start: " << first.Log();
   auto stub = Connect(first.port);
   v1::OpenSessionResponse s;
   {
@@ -77,10 +47,10 @@ TEST(ServerProcessTest, SigtermSavesAndARestartedServerServesTheSameMesh) {
   ASSERT_TRUE(before.status.ok());
   ASSERT_GT(before.blocks.size(), 100u);
   stub.reset();
-  EXPECT_EQ(Terminate(first), 0);
+  EXPECT_EQ(first.Terminate(), 0) << first.Log();
 
-  Process second = Launch(store);
-  ASSERT_GT(second.port, 0);
+  ServerProcess second = Launch(store);
+  ASSERT_GT(second.port, 0) << second.Log();
   stub = Connect(second.port);
   {  // Listed as saved; not usable until loaded.
     grpc::ClientContext ctx;
@@ -109,7 +79,7 @@ TEST(ServerProcessTest, SigtermSavesAndARestartedServerServesTheSameMesh) {
             grpc::StatusCode::PERMISSION_DENIED);
   EXPECT_TRUE(RunTrack(stub.get(), s.session_id(), loaded.token(), {WindowMessage(seq, 2, 4)}).status.ok());
   stub.reset();
-  EXPECT_EQ(Terminate(second), 0);
+  EXPECT_EQ(second.Terminate(), 0) << second.Log();
   std::filesystem::remove_all(store);
 }
 

@@ -232,7 +232,8 @@ int ServerProcess::Terminate() {
   return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
 }
 
-ServerProcess LaunchServer(const std::string& exe, const std::string& store, const std::string& config_yaml) {
+ServerProcess LaunchServer(const std::string& exe, const std::string& store, const std::string& config_yaml,
+                           const std::vector<std::string>& extra_args) {
   ServerProcess p;
   const std::string base = store + "_server";
   p.log_path = base + ".log";
@@ -241,6 +242,14 @@ ServerProcess LaunchServer(const std::string& exe, const std::string& store, con
     config = base + ".yaml";
     EXPECT_TRUE(WriteFile(config, config_yaml).ok());
   }
+  // The argument vector is built before fork(): the child only calls
+  // async-signal-safe functions until execv.
+  std::vector<std::string> args = {exe, "--listen", "127.0.0.1:0", "--store", store};
+  if (!config.empty()) args.insert(args.end(), {"--config", config});
+  args.insert(args.end(), extra_args.begin(), extra_args.end());
+  std::vector<char*> argv;
+  for (std::string& a : args) argv.push_back(a.data());
+  argv.push_back(nullptr);
   int out[2];
   EXPECT_EQ(pipe(out), 0);
   p.pid = fork();
@@ -250,12 +259,7 @@ ServerProcess LaunchServer(const std::string& exe, const std::string& store, con
     close(out[1]);
     FILE* err = std::freopen(p.log_path.c_str(), "w", stderr);
     (void)err;
-    if (config.empty()) {
-      execl(exe.c_str(), exe.c_str(), "--listen", "127.0.0.1:0", "--store", store.c_str(), static_cast<char*>(nullptr));
-    } else {
-      execl(exe.c_str(), exe.c_str(), "--listen", "127.0.0.1:0", "--store", store.c_str(), "--config", config.c_str(),
-            static_cast<char*>(nullptr));
-    }
+    execv(exe.c_str(), argv.data());
     _exit(127);
   }
   close(out[1]);

@@ -74,9 +74,10 @@ struct ServerProcess {
   int Terminate();
 };
 /// Starts `exe` --listen 127.0.0.1:0 --store `store` with `config_yaml`
-/// written to store/../<name>.yaml (when not empty) and reads the port it
-/// prints (up to 30 s).
-ServerProcess LaunchServer(const std::string& exe, const std::string& store, const std::string& config_yaml);
+/// written to store/../<name>.yaml (when not empty), then `extra_args`, and
+/// reads the port it prints (up to 30 s).
+ServerProcess LaunchServer(const std::string& exe, const std::string& store, const std::string& config_yaml,
+                           const std::vector<std::string>& extra_args = {});
 
 /// A channel to a TLS port: `ca_pem` the CA, optional client pair.
 std::unique_ptr<v1::Mapping::Stub> ConnectTls(int port, const std::string& ca_pem, const std::string& cert_pem = "",
