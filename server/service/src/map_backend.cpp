@@ -43,34 +43,25 @@ StatusOr<MapDevice> ResolveMapDevice(MapDevice device) {
 
 namespace {
 
-class CpuBackend final : public MapBackend {
- public:
-  explicit CpuBackend(std::unique_ptr<tsdf::TsdfMap> map) : map_(std::move(map)) {}
-  const char* device_name() const override { return "cpu"; }
-  const tsdf::TsdfOptions& options() const override { return map_->options(); }
-  size_t num_blocks() const override { return map_->num_blocks(); }
-  StatusOr<tsdf::IntegrateStats> Integrate(const DepthMap& depth, const ImageRgb* color, const PinholeCamera& camera,
-                                           const SE3& T_world_cam) override {
-    return map_->Integrate(depth, color, camera, T_world_cam);
-  }
-  StatusOr<tsdf::RaycastResult> Raycast(const PinholeCamera& camera, const SE3& T_world_cam,
-                                        const tsdf::RaycastOptions& options) override {
-    return map_->Raycast(camera, T_world_cam, options);
-  }
-  StatusOr<size_t> UpdateMesh() override { return map_->UpdateMesh(); }
-  tsdf::MeshDelta MeshChangesSince(uint64_t since) const override { return map_->MeshChangesSince(since); }
-  TriangleMesh ExtractMesh() const override { return map_->ExtractMesh(); }
-  Status Save(const std::string& path) const override { return map_->Save(path); }
-
- private:
-  std::unique_ptr<tsdf::TsdfMap> map_;
-};
-
+// What the two maps do differently behind the one interface: the CUDA map's
+// mesh update can fail (a stream error), and it is saved through a CPU copy
+// (the map file format is the CPU map's).
+StatusOr<size_t> UpdateMeshOf(tsdf::TsdfMap& map) { return map.UpdateMesh(); }
+Status SaveOf(const tsdf::TsdfMap& map, const std::string& path) { return map.Save(path); }
 #ifdef TANDEM_SERVICE_HAVE_CUDA_TSDF
-class CudaBackend final : public MapBackend {
+StatusOr<size_t> UpdateMeshOf(tsdf::CudaTsdfMap& map) { return map.TryUpdateMesh(); }
+Status SaveOf(const tsdf::CudaTsdfMap& map, const std::string& path) {
+  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::TsdfMap> cpu, map.ToCpu());
+  return cpu->Save(path);
+}
+#endif
+
+// MapBackend over TsdfMap or CudaTsdfMap (the same calls on both).
+template <typename Map>
+class Backend final : public MapBackend {
  public:
-  explicit CudaBackend(std::unique_ptr<tsdf::CudaTsdfMap> map) : map_(std::move(map)) {}
-  const char* device_name() const override { return "cuda"; }
+  Backend(std::unique_ptr<Map> map, const char* device_name) : map_(std::move(map)), device_name_(device_name) {}
+  const char* device_name() const override { return device_name_; }
   const tsdf::TsdfOptions& options() const override { return map_->options(); }
   size_t num_blocks() const override { return map_->num_blocks(); }
   StatusOr<tsdf::IntegrateStats> Integrate(const DepthMap& depth, const ImageRgb* color, const PinholeCamera& camera,
@@ -81,18 +72,15 @@ class CudaBackend final : public MapBackend {
                                         const tsdf::RaycastOptions& options) override {
     return map_->Raycast(camera, T_world_cam, options);
   }
-  StatusOr<size_t> UpdateMesh() override { return map_->TryUpdateMesh(); }
+  StatusOr<size_t> UpdateMesh() override { return UpdateMeshOf(*map_); }
   tsdf::MeshDelta MeshChangesSince(uint64_t since) const override { return map_->MeshChangesSince(since); }
   TriangleMesh ExtractMesh() const override { return map_->ExtractMesh(); }
-  Status Save(const std::string& path) const override {
-    TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::TsdfMap> cpu, map_->ToCpu());
-    return cpu->Save(path);
-  }
+  Status Save(const std::string& path) const override { return SaveOf(*map_, path); }
 
  private:
-  std::unique_ptr<tsdf::CudaTsdfMap> map_;
+  std::unique_ptr<Map> map_;
+  const char* device_name_;
 };
-#endif
 
 }  // namespace
 
@@ -102,12 +90,12 @@ StatusOr<std::unique_ptr<MapBackend>> MapBackend::Create(const tsdf::TsdfOptions
   if (resolved == MapDevice::kCuda) {
     TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::CudaTsdfMap> map,
                             tsdf::CudaTsdfMap::Create(options, tsdf::CudaTsdfConfig{}));
-    return std::unique_ptr<MapBackend>(new CudaBackend(std::move(map)));
+    return std::unique_ptr<MapBackend>(new Backend<tsdf::CudaTsdfMap>(std::move(map), "cuda"));
   }
 #endif
   (void)resolved;
   TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::TsdfMap> map, tsdf::TsdfMap::Create(options));
-  return std::unique_ptr<MapBackend>(new CpuBackend(std::move(map)));
+  return std::unique_ptr<MapBackend>(new Backend<tsdf::TsdfMap>(std::move(map), "cpu"));
 }
 
 StatusOr<std::unique_ptr<MapBackend>> MapBackend::Load(const std::string& path, MapDevice device) {
@@ -117,11 +105,11 @@ StatusOr<std::unique_ptr<MapBackend>> MapBackend::Load(const std::string& path, 
   if (resolved == MapDevice::kCuda) {
     TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::CudaTsdfMap> cuda,
                             tsdf::CudaTsdfMap::FromCpu(*map, tsdf::CudaTsdfConfig{}));
-    return std::unique_ptr<MapBackend>(new CudaBackend(std::move(cuda)));
+    return std::unique_ptr<MapBackend>(new Backend<tsdf::CudaTsdfMap>(std::move(cuda), "cuda"));
   }
 #endif
   (void)resolved;
-  return std::unique_ptr<MapBackend>(new CpuBackend(std::move(map)));
+  return std::unique_ptr<MapBackend>(new Backend<tsdf::TsdfMap>(std::move(map), "cpu"));
 }
 
 }  // namespace tandem::service
