@@ -1,7 +1,8 @@
 // The project's CVA-MVSNet with the authors' weights (imported from their
 // TorchScript export) must give the authors' module's depth, on random and on
 // rendered windows: max |depth difference| <= 1e-3 of the depth range.
-// Runs on the CPU at 160x128 (the CPU export takes ~1 min at 640x480).
+// Runs on the CPU at 160x128 (the CPU export takes ~1 min at 640x480), and
+// on a GPU at 640x480 against the authors' CUDA export.
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -11,6 +12,7 @@
 #include <gtest/gtest.h>
 
 #include "tandem/mvs/cva_mvsnet.h"
+#include "tandem/mvs/mvs_device.h"
 #include "tandem/mvs/torchscript_mvsnet.h"
 #include "tandem/render/renderer.h"
 #include "tandem/render/scene.h"
@@ -65,16 +67,17 @@ void ExpectEqualToReference(const std::string& model, const MvsWindow& window, c
   EXPECT_GT(*hi - *lo, 0.05 * range) << what;
 }
 
-MvsWindow RandomWindow(uint32_t seed) {
+MvsWindow RandomWindow(uint32_t seed, int width = kWidth, int height = kHeight) {
   std::mt19937 rng(seed);
   std::uniform_int_distribution<int> byte(0, 255);
   std::uniform_real_distribution<double> u(-1.0, 1.0);
   MvsWindow w;
-  w.camera = PinholeCamera{140.0, 140.0, 79.5, 63.5, kWidth, kHeight};
+  const double f = 140.0 * width / kWidth;
+  w.camera = PinholeCamera{f, f, 0.5 * width - 0.5, 0.5 * height - 0.5, width, height};
   w.depth_min_m = 0.5;
   w.depth_max_m = 6.0;
   for (int v = 0; v < 7; ++v) {
-    ImageRgb img(kWidth, kHeight);
+    ImageRgb img(width, height);
     for (Rgb8& p : img.pixels()) p = Rgb8{uint8_t(byte(rng)), uint8_t(byte(rng)), uint8_t(byte(rng))};
     w.images.push_back(std::move(img));
     Vec6 xi;
@@ -84,7 +87,7 @@ MvsWindow RandomWindow(uint32_t seed) {
   return w;
 }
 
-MvsWindow RenderedWindow(uint64_t seed) {
+MvsWindow RenderedWindow(uint64_t seed, int width = kWidth, int height = kHeight) {
   MvsWindow w;
   auto scene = render::GenerateScene({}, seed);
   EXPECT_TRUE(scene.ok()) << scene.status().ToString();
@@ -92,7 +95,7 @@ MvsWindow RenderedWindow(uint64_t seed) {
   topt.num_frames = 61;
   auto poses = render::GenerateTrajectory(*scene, topt, seed);
   EXPECT_TRUE(poses.ok()) << poses.status().ToString();
-  w.camera = render::DefaultCamera().Resized(kWidth, kHeight);
+  w.camera = render::DefaultCamera().Resized(width, height);
   render::Renderer renderer(*scene, w.camera);
   for (int v = 0; v < 7; ++v) {
     const SE3& T = (*poses)[size_t(10 * v)];
@@ -146,6 +149,28 @@ TEST(MvsReferenceTest, MatchesTheAuthorsModuleOnRandomInputs) {
 TEST(MvsReferenceTest, MatchesTheAuthorsModuleOnARenderedWindow) {
   TANDEM_REQUIRE_SHARED(model, kModel);
   ExpectEqualToReference(model, RenderedWindow(3), MvsOptions{}, "rendered");
+}
+
+// The GPU check: the authors' CUDA export (batch norm folded into
+// cuDNN convolution+ReLU) against the project's network with the imported
+// weights, both FP32 on the GPU at the export's 640x480. TF32 is off for
+// the comparison: with it (LibTorch's default) each convolution keeps 10
+// mantissa bits and the two networks' different cuDNN algorithms differ by
+// more than the tolerance at a few ambiguous pixels (bench: 9.9e-3 of the
+// range at most, median 2e-6).
+TEST(MvsReferenceTest, MatchesTheAuthorsCudaModuleAt640x480) {
+  TANDEM_REQUIRE_SHARED(cuda_model, "reference_cva_mvsnet/tandem_cva_mvsnet_640x480_7views.pt");
+  if (CudaDeviceCount() == 0) {
+    GTEST_SKIP() << "no CUDA device for this build (LibTorch " << TorchVersion()
+                 << (BuiltWithCuda() ? ", built with CUDA" : ", CPU-only") << ")";
+  }
+  MvsOptions options;
+  options.device = "cuda";
+  const bool tf32 = CudnnTf32Allowed();
+  SetCudnnTf32Allowed(false);
+  ExpectEqualToReference(cuda_model, RandomWindow(7, 640, 480), options, "random, CUDA");
+  ExpectEqualToReference(cuda_model, RenderedWindow(3, 640, 480), options, "rendered, CUDA");
+  SetCudnnTf32Allowed(tf32);
 }
 
 TEST(MvsReferenceTest, EdgeFilterMatchesTheAuthorsModule) {

@@ -35,6 +35,10 @@ bool BuiltWithCuda() {
 #endif
 }
 
+bool CudnnTf32Allowed() { return at::globalContext().allowTF32CuDNN(); }
+
+void SetCudnnTf32Allowed(bool allowed) { at::globalContext().setAllowTF32CuDNN(allowed); }
+
 int CudaDeviceCount() { return torch::cuda::is_available() ? int(torch::cuda::device_count()) : 0; }
 
 StatusOr<std::string> DeviceDescription(const std::string& device) {

@@ -22,6 +22,13 @@ int CudaDeviceCount();
 /// "cpu", or "CUDA device N of M" for "cuda[:N]".
 StatusOr<std::string> DeviceDescription(const std::string& device);
 
+/// Whether cuDNN convolutions may use TF32 on Ampere and newer GPUs
+/// (LibTorch's default: yes). TF32 keeps 10 mantissa bits, so FP32 results
+/// then depend on the convolution algorithm cuDNN picks; turn it off to
+/// compare two FP32 networks exactly. Process-wide; no-op on the CPU.
+bool CudnnTf32Allowed();
+void SetCudnnTf32Allowed(bool allowed);
+
 /// A stream from LibTorch's CUDA stream pool on `device` ("cuda[:N]"); the
 /// pool owns it and it lives as long as the process. Null on the CPU.
 StatusOr<CudaStream> PoolStream(const std::string& device);
