@@ -26,6 +26,7 @@
 
 #include <unistd.h>
 
+#include "bench_report.h"
 #include "map_config.h"
 #include "pipeline_session.h"
 #include "tandem/common/config.h"
@@ -47,39 +48,6 @@ void Usage() {
                "  --max-skip    real-time bound on the share of windows skipped (default 0.5)\n");
 }
 
-std::vector<int> ParseList(const std::string& s) {
-  std::vector<int> out;
-  size_t pos = 0;
-  while (pos <= s.size()) {
-    const size_t comma = s.find(',', pos);
-    const std::string item = s.substr(pos, comma == std::string::npos ? std::string::npos : comma - pos);
-    const int n = std::stoi(item);
-    if (n < 1 || n > 64) throw std::invalid_argument("session count");
-    out.push_back(n);
-    if (comma == std::string::npos) break;
-    pos = comma + 1;
-  }
-  return out;
-}
-
-void Add(service::StageTotals* a, const service::StageTotals& b) {
-  a->keyframes += b.keyframes;
-  a->features_ms += b.features_ms;
-  a->map_jobs += b.map_jobs;
-  a->depth_estimates += b.depth_estimates;
-  a->depth_ms += b.depth_ms;
-  a->fusions += b.fusions;
-  a->fusion_ms += b.fusion_ms;
-  a->meshing_ms += b.meshing_ms;
-  a->draco_ms += b.draco_ms;
-  a->raycasts += b.raycasts;
-  a->raycast_ms += b.raycast_ms;
-  a->map_job_ms += b.map_job_ms;
-  a->draco_blocks += b.draco_blocks;
-  a->draco_bytes += b.draco_bytes;
-  a->draco_triangles += b.draco_triangles;
-}
-
 void AddVo(vo::VoStats* a, const vo::VoStats& b) {
   a->frames_in += b.frames_in;
   a->frames_tracked += b.frames_tracked;
@@ -89,20 +57,13 @@ void AddVo(vo::VoStats* a, const vo::VoStats& b) {
   a->ba_ms_total += b.ba_ms_total;
 }
 
-struct Row {
-  int sessions = 0;
-  double fed_fps = 0, tracked_fps = 0, e2e_fps = 0, p50 = 0, p95 = 0, skip = 0, up = 0, down = 0, draco_bpt = 0;
-  double tracked_share = 0;
-  bool real_time = false;
-  std::string error;
-};
-
 }  // namespace
 
 int main(int argc, char** argv) {
   std::string dataset_dir, server_config = "configs/server/server.yaml", vo_config, depth_source, store;
   std::vector<int> counts = {1, 2, 3};
-  double fps = 10, max_p95 = 3000, max_skip = 0.5;
+  double fps = 10;
+  bench::RealTimeCriteria criteria;
   size_t first = 0, last = SIZE_MAX;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -119,10 +80,17 @@ int main(int argc, char** argv) {
       else if (a == "--vo-config") vo_config = next();
       else if (a == "--depth-source") depth_source = next();
       else if (a == "--store") store = next();
-      else if (a == "--sessions") counts = ParseList(next());
+      else if (a == "--sessions") {
+        auto parsed = bench::ParseSessionCounts(next());
+        if (!parsed.ok()) {
+          std::fprintf(stderr, "tandem_bench_service: --sessions: %s\n", parsed.status().message().c_str());
+          return 2;
+        }
+        counts = *parsed;
+      }
       else if (a == "--fps") fps = std::stod(next());
-      else if (a == "--max-p95-ms") max_p95 = std::stod(next());
-      else if (a == "--max-skip") max_skip = std::stod(next());
+      else if (a == "--max-p95-ms") criteria.max_p95_ms = std::stod(next());
+      else if (a == "--max-skip") criteria.max_skip = std::stod(next());
       else if (a == "--first") first = std::stoul(next());
       else if (a == "--last") last = std::stoul(next());
       else if (a == "--help" || a == "-h") {
@@ -180,7 +148,7 @@ int main(int argc, char** argv) {
               dataset_dir.c_str(), first, end, fps > 0 ? (std::to_string(fps) + " frames/s").c_str() : "full speed",
               std::thread::hardware_concurrency());
 
-  std::vector<Row> rows;
+  std::vector<bench::LoadRow> rows;
   for (int n : counts) {
     service::ServerOptions o = so;
     o.store_dir = store + "/n" + std::to_string(n);
@@ -209,64 +177,37 @@ int main(int argc, char** argv) {
     }
     for (auto& t : threads) t.join();
     const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    Row row;
-    row.sessions = n;
+    std::vector<bench::SessionMeasurement> measured;
+    std::vector<std::string> errors;
     service::StageTotals totals;
     vo::VoStats vo_totals;
-    std::vector<double> latency;
-    double fused = 0, skipped = 0, fed = 0, tracked = 0, up = 0, down = 0, vo_wall = 0, e2e = 0;
     for (auto& r : results) {
       if (!r.ok()) {
-        row.error = r.status().ToString();
+        errors.push_back(r.status().ToString());
         continue;
       }
+      bench::SessionMeasurement m;
       auto t = server.SessionStageTotals(r->session_id);
-      if (t.ok()) Add(&totals, *t);
+      if (t.ok()) m.stages = *t;
+      bench::AddStageTotals(&totals, m.stages);
       AddVo(&vo_totals, r->vo);
-      latency.insert(latency.end(), r->latency_ms.begin(), r->latency_ms.end());
-      fused += double(r->client.fused);
-      skipped += double(r->client.skipped);
-      fed += double(r->frames_fed);
-      tracked += double(r->vo.frames_tracked);
-      up += double(r->client.bytes_up) / r->wall_s;
-      down += double(r->client.bytes_down) / r->wall_s;
-      vo_wall += r->vo_wall_s;
-      e2e += double(r->frames_fed) / r->wall_s;
+      m.latency_ms = r->latency_ms;
+      m.fused = r->client.fused;
+      m.skipped = r->client.skipped;
+      m.bytes_up = r->client.bytes_up;
+      m.bytes_down = r->client.bytes_down;
+      m.frames_fed = r->frames_fed;
+      m.frames_tracked = r->vo.frames_tracked;
+      m.feed_wall_s = r->vo_wall_s;
+      m.wall_s = r->wall_s;
+      measured.push_back(std::move(m));
     }
     server.Shutdown();
     std::printf("\n-- %d session%s at once (%.1f s) --\n", n, n > 1 ? "s" : "", wall);
     apps::PrintStageTable(totals, vo_totals);
-    const double ok = double(n);
-    row.fed_fps = fed / std::max(1e-9, vo_wall);
-    row.tracked_fps = tracked / std::max(1e-9, vo_wall);
-    row.tracked_share = fed > 0 ? tracked / fed : 0;
-    row.e2e_fps = e2e / ok;
-    row.p50 = apps::Percentile(latency, 50);
-    row.p95 = apps::Percentile(latency, 95);
-    row.skip = fused + skipped > 0 ? skipped / (fused + skipped) : 0;
-    row.up = up / ok;
-    row.down = down / ok;
-    row.draco_bpt = totals.draco_triangles ? double(totals.draco_bytes) / double(totals.draco_triangles) : 0;
-    row.real_time = row.error.empty() && !latency.empty() && row.p95 <= max_p95 && row.skip <= max_skip &&
-                    row.tracked_share >= 0.9;
-    rows.push_back(row);
-    if (!row.error.empty()) std::printf("  error: %s\n", row.error.c_str());
+    rows.push_back(bench::SummarizeSessions(n, measured, errors, criteria));
   }
-  std::printf("\n%8s %9s %9s %8s %9s %9s %7s %11s %11s %9s %9s\n", "sessions", "fed fps", "tracked", "e2e fps",
-              "lat p50", "lat p95", "skip", "up B/s", "down B/s", "Draco B/t", "realtime");
-  for (const Row& r : rows) {
-    std::printf("%8d %9.2f %8.0f%% %8.2f %7.0fms %7.0fms %6.0f%% %11.0f %11.0f %9.2f %9s\n", r.sessions,
-                r.fed_fps, 100 * r.tracked_share, r.e2e_fps, r.p50, r.p95, 100 * r.skip, r.up, r.down, r.draco_bpt,
-                r.real_time ? "yes" : "no");
-  }
-  std::printf("(fed/tracked fps per session, summed over sessions for 'fed fps'; up/down per session; realtime: "
-              "p95 <= %.0f ms, skip <= %.0f %%, >= 90 %% of fed frames tracked)\n",
-              max_p95, 100 * max_skip);
-  int kept = 0;
-  for (const Row& r : rows) {
-    if (r.real_time) kept = std::max(kept, r.sessions);
-  }
-  std::printf("sessions kept in real time: %d\n", kept);
+  bench::PrintLoadTable(rows, criteria, /*with_tracking=*/true);
   std::error_code ec;
   fs::remove_all(store, ec);
   return 0;
