@@ -73,9 +73,14 @@ StatusOr<RunConfig> LoadRunConfig(const std::string& path) {
   return c;
 }
 
-StatusOr<PhotometricCalibration> MakeCalibration(const RunConfig& cfg, const PinholeCamera& cam) {
-  if (!cfg.photometric_response_file.empty() || !cfg.photometric_vignette_file.empty())
-    return PhotometricCalibration::FromFiles(cfg.photometric_response_file, cfg.photometric_vignette_file);
+StatusOr<PhotometricCalibration> MakeCalibration(const RunConfig& cfg, const PinholeCamera& cam,
+                                                 const Rectifier* rectifier) {
+  if (!cfg.photometric_response_file.empty() || !cfg.photometric_vignette_file.empty()) {
+    TANDEM_ASSIGN_OR_RETURN(PhotometricCalibration c, PhotometricCalibration::FromFiles(cfg.photometric_response_file,
+                                                                                        cfg.photometric_vignette_file));
+    TANDEM_RETURN_IF_ERROR(c.FitVignetteTo(cam, rectifier));
+    return c;
+  }
   if (cfg.photometric_gamma != 1.0 || cfg.photometric_vignette_strength > 0.0)
     return PhotometricCalibration::FromGammaAndCos4(cfg.photometric_gamma, cfg.photometric_vignette_strength, cam.width,
                                                     cam.height, cam.fx, cam.cx, cam.cy);
@@ -93,7 +98,7 @@ VisualOdometry::DenseDepthProvider GroundTruthDepthProvider(std::shared_ptr<cons
 StatusOr<RunResult> RunOnDataset(std::shared_ptr<const Dataset> dataset, const RunConfig& cfg, bool dense_from_gt,
                                  size_t first, size_t last, bool progress) {
   last = std::min(last, dataset->size());
-  TANDEM_ASSIGN_OR_RETURN(PhotometricCalibration calib, MakeCalibration(cfg, dataset->camera()));
+  TANDEM_ASSIGN_OR_RETURN(PhotometricCalibration calib, MakeCalibration(cfg, dataset->camera(), dataset->rectifier()));
   TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<VisualOdometry> vo,
                           VisualOdometry::Create(dataset->camera(), cfg.vo, std::move(calib)));
   if (dense_from_gt) vo->SetDenseDepthProvider(GroundTruthDepthProvider(dataset));

@@ -20,7 +20,11 @@ struct RunConfig {
 
 /// Reads configs/client/vo.yaml (every key optional; unknown keys fail).
 StatusOr<RunConfig> LoadRunConfig(const std::string& path);
-StatusOr<PhotometricCalibration> MakeCalibration(const RunConfig& cfg, const PinholeCamera& camera);
+/// The configured photometric calibration for frames of `camera`; a vignette
+/// file of the raw sensor's size is remapped with `rectifier` (the
+/// dataset's, when it rectifies), any other size mismatch is an error.
+StatusOr<PhotometricCalibration> MakeCalibration(const RunConfig& cfg, const PinholeCamera& camera,
+                                                 const Rectifier* rectifier = nullptr);
 
 /// A provider of dense depth from the dataset's ground-truth depth, scaled
 /// to VO scale by the median ratio to the keyframe's sparse depths.

@@ -8,3 +8,7 @@ tandem_test(tandem_vo_test
   DEPS tandem_vo tandem_render tandem_dataset tandem_eval
   LABELS client
   TIMEOUT 300)
+tandem_test(tandem_photometric_test
+  SOURCES photometric_test.cpp
+  DEPS tandem_vo
+  LABELS client)

@@ -73,10 +73,34 @@ StatusOr<PhotometricCalibration> PhotometricCalibration::FromFiles(const std::st
   return c;
 }
 
+Status PhotometricCalibration::FitVignetteTo(const PinholeCamera& output, const Rectifier* rectifier) {
+  if (vignette_.empty()) return Status::Ok();
+  if (vignette_.width() == output.width && vignette_.height() == output.height) return Status::Ok();
+  auto size = [](int w, int h) { return std::to_string(w) + "x" + std::to_string(h); };
+  if (rectifier && rectifier->target().width == output.width && rectifier->target().height == output.height &&
+      vignette_.width() == rectifier->raw().pinhole.width && vignette_.height() == rectifier->raw().pinhole.height) {
+    // Outside the sensor the remap gives 0: no vignetting there (those
+    // pixels are 0 in the images too).
+    ImageF remapped = rectifier->Apply(vignette_);
+    for (float& v : remapped.pixels()) {
+      if (!(v > 0.0f)) v = 1.0f;
+    }
+    vignette_ = std::move(remapped);
+    return Status::Ok();
+  }
+  std::string msg = "photometric vignette is " + size(vignette_.width(), vignette_.height()) +
+                    " but the VO's images are " + size(output.width, output.height);
+  if (rectifier) {
+    msg += " (rectified from the sensor's " + size(rectifier->raw().pinhole.width, rectifier->raw().pinhole.height) +
+           ")";
+  }
+  return InvalidArgument(msg + ": give a vignette of the sensor's or the images' size");
+}
+
 ImageF PhotometricCalibration::Apply(const ImageF& image) const {
   if (!enabled()) return image;
-  ImageF out(image.width(), image.height());
   const bool vig = !vignette_.empty() && vignette_.width() == image.width() && vignette_.height() == image.height();
+  ImageF out(image.width(), image.height());
   for (size_t i = 0; i < image.size(); ++i) {
     float v = image.data()[i];
     if (has_response_) {

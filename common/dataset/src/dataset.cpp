@@ -242,6 +242,7 @@ class EurocDataset : public Dataset {
   size_t size() const override { return images_.size(); }
   double timestamp(size_t i) const override { return images_[i].timestamp; }
   const Trajectory& ground_truth() const override { return gt_; }
+  const Rectifier* rectifier() const override { return &rectifier_; }
 
   StatusOr<Frame> Load(size_t i) const override {
     if (i >= images_.size()) return OutOfRange("frame " + std::to_string(i) + " of " + std::to_string(size()));

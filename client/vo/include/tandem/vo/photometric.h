@@ -14,6 +14,7 @@
 #include <cmath>
 #include <string>
 
+#include "tandem/common/camera.h"
 #include "tandem/common/image.h"
 #include "tandem/common/status.h"
 
@@ -51,7 +52,24 @@ class PhotometricCalibration {
                                                     const std::string& vignette_path);
 
   bool enabled() const { return has_response_ || !vignette_.empty(); }
-  /// I' = G^-1(I) / V, same size as the input (the vignette must match it).
+  /// The vignette's size (0 x 0 without one).
+  int vignette_width() const { return vignette_.width(); }
+  int vignette_height() const { return vignette_.height(); }
+
+  /// Brings the vignette into the frames the VO gets, of camera `output`.
+  /// A vignette describes the sensor, so a vignette file usually has the
+  /// raw image size; when the dataset rectifies (`rectifier`, raw ->
+  /// output), a raw-sized vignette is remapped with the same map as the
+  /// images (pixels that map outside the sensor keep V = 1). A vignette of
+  /// the output size is kept as it is. Any other size is an error naming
+  /// the sizes. (The inverse response is applied after rectification: the
+  /// bilinear remap mixes G-encoded values, a second-order difference.)
+  Status FitVignetteTo(const PinholeCamera& output, const Rectifier* rectifier = nullptr);
+
+  /// I' = G^-1(I) / V, same size as the input. The vignette must have the
+  /// input's size: FitVignetteTo checks it once (the run commands call it
+  /// through MakeCalibration); here an image of another size gets the
+  /// response only.
   ImageF Apply(const ImageF& image) const;
 
  private:

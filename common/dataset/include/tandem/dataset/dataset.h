@@ -45,6 +45,10 @@ class Dataset {
   /// Ground-truth camera poses (T_world_cam), possibly at other time stamps
   /// than the frames; empty when the dataset has none.
   virtual const Trajectory& ground_truth() const = 0;
+  /// The map from raw sensor images to the frames Load returns (EuRoC:
+  /// 752x480 radial-tangential -> 640x480 pinhole); null when frames are
+  /// the files' pixels as they are.
+  virtual const Rectifier* rectifier() const { return nullptr; }
 };
 
 struct EurocOptions {
