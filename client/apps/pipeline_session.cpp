@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <condition_variable>
 #include <cstdio>
 #include <mutex>
 #include <thread>
@@ -37,6 +38,13 @@ void PrintStageTable(const service::StageTotals& t, const vo::VoStats& v) {
   row("meshing", "window", per(t.meshing_ms, t.map_jobs), t.map_jobs);
   row("Draco", "window", per(t.draco_ms, t.map_jobs), t.map_jobs);
   row("whole map job", "window", per(t.map_job_ms, t.map_jobs), t.map_jobs);
+  if (t.depth_pixels_predicted > 0) {
+    std::printf("  depth pixels fused: %llu of %llu predicted (%.1f %%; confidence mask and consistency filter, "
+                "map.min_confidence / map.consistency_*); %llu references unconfirmed (not fused)\n",
+                (unsigned long long)t.depth_pixels_fused, (unsigned long long)t.depth_pixels_predicted,
+                100.0 * double(t.depth_pixels_fused) / double(t.depth_pixels_predicted),
+                (unsigned long long)t.unconfirmed_references);
+  }
 }
 
 StatusOr<PipelineSessionResult> RunPipelineSession(const Dataset& dataset, const PipelineSessionOptions& o) {
@@ -57,7 +65,11 @@ StatusOr<PipelineSessionResult> RunPipelineSession(const Dataset& dataset, const
   result.credentials = client->credentials();
   result.session_id = result.credentials.session_id;
   std::mutex mutex;  // guards the fields of `result` the callbacks fill
+  std::condition_variable answered_cv;
   std::map<uint64_t, Clock::time_point> keyframe_time;
+  // wait_for_map: the newest keyframe sent with a window, the newest whose
+  // window was answered with its RenderedDepth.
+  int64_t newest_sent = -1, newest_answered = -1;
 
   auto frames = std::make_shared<net::RecentFrames>(64);
   net::VoLinkOptions link;
@@ -65,6 +77,7 @@ StatusOr<PipelineSessionResult> RunPipelineSession(const Dataset& dataset, const
     std::lock_guard<std::mutex> lock(mutex);
     result.keyframe_frame[uint64_t(m.keyframe_id)] = m.frame_index;
     keyframe_time[uint64_t(m.keyframe_id)] = Clock::now();
+    newest_sent = std::max(newest_sent, int64_t(m.keyframe_id));
   };
   net::LinkVisualOdometry(vo.get(), client.get(), frames, link);
   // The VO's depth callback, wrapped to time and keep what comes back.
@@ -79,7 +92,9 @@ StatusOr<PipelineSessionResult> RunPipelineSession(const Dataset& dataset, const
         keyframe_time.erase(it);
       }
       if (keep) result.rendered.push_back({id, T, depth});
+      newest_answered = std::max(newest_answered, int64_t(id));
     }
+    answered_cv.notify_all();
     vo_ptr->SetDenseDepth(int(id), std::move(depth));
   });
   client->Start();
@@ -91,6 +106,21 @@ StatusOr<PipelineSessionResult> RunPipelineSession(const Dataset& dataset, const
     if (o.feed_fps > 0) {
       std::this_thread::sleep_until(t0 + std::chrono::duration_cast<Clock::duration>(
                                              std::chrono::duration<double>(double(i - o.first) / o.feed_fps)));
+    }
+    if (o.wait_for_map) {
+      // The window of the newest keyframe is answered before the VO gets
+      // another frame. Offline, the VO emits a keyframe's window within
+      // offline_keyframe_lag frames, so a window is never coalesced.
+      const auto wait_start = Clock::now();
+      std::unique_lock<std::mutex> lock(mutex);
+      const bool answered =
+          answered_cv.wait_for(lock, std::chrono::duration<double>(o.map_wait_timeout_s),
+                               [&] { return newest_answered >= newest_sent; });
+      if (!answered) {
+        ++result.map_wait_timeouts;
+        newest_answered = newest_sent;  // feed on; wait again for the next window only
+      }
+      result.map_wait_s += std::chrono::duration<double>(Clock::now() - wait_start).count();
     }
     frames->Put(i, std::make_shared<const ImageRgb>(std::move(f.rgb)), nullptr);
     vo->AddFrame(f.gray, f.timestamp, cfg.use_exposure ? f.exposure : 0.0, i);

@@ -33,6 +33,17 @@ struct PipelineSessionOptions {
   double feed_fps = 0;
   bool keep_rendered_depth = false;  ///< keep every RenderedDepth (for evaluation)
   double finish_timeout_s = 600;
+  /// Every window mapped (evaluation, the one-process demo): before each
+  /// frame the feeder waits until the server has answered the window of the
+  /// newest keyframe (its RenderedDepth came back), so at most one window is
+  /// ever in flight and neither the client's nor the server's latest-wins
+  /// coalescing drops one. Off (the real-time client's behaviour): frames
+  /// are fed regardless and the server maps the newest window it can.
+  bool wait_for_map = false;
+  /// wait_for_map: longest wait for one answer before feeding on (a window
+  /// whose map job sends no depth, e.g. a rejected window, must not stall
+  /// the run); counted in PipelineSessionResult::map_wait_timeouts.
+  double map_wait_timeout_s = 60;
 };
 
 struct RenderedSample {
@@ -51,6 +62,8 @@ struct PipelineSessionResult {
   std::vector<double> latency_ms;             ///< keyframe (VO callback) -> its RenderedDepth arrived
   std::vector<RenderedSample> rendered;       ///< when keep_rendered_depth
   size_t frames_fed = 0;
+  double map_wait_s = 0;          ///< wait_for_map: time the feeder waited for the server
+  size_t map_wait_timeouts = 0;   ///< wait_for_map: waits that gave up after map_wait_timeout_s
   double wall_s = 0;     ///< first frame to the end of the stream
   double vo_wall_s = 0;  ///< first frame to the VO's finish
 };

@@ -2,7 +2,7 @@
 //
 //   tandem_run --dataset DIR [--out DIR] [--server-config configs/server/server.yaml]
 //              [--vo-config configs/client/vo.yaml] [--depth-source cva_mvsnet|sensor]
-//              [--first N] [--last N] [--quiet]
+//              [--windows all|latest] [--first N] [--last N] [--quiet]
 //
 // A MappingServer (server/service, the same library as tandem_server) runs
 // in this process with no port; the client VO streams to it through
@@ -10,7 +10,13 @@
 // tandem_client). The server predicts each keyframe window's depth with
 // CVA-MVSNet (depth_source of the config; sensor depth is refused here
 // because the client sends none), fuses it into its TSDF, ray-casts depth
-// back to the VO and meshes. At the end it prints, against the synthetic
+// back to the VO and meshes. By default (--windows all) every keyframe
+// window is mapped: the client feeds the VO its next frame only once the
+// server has answered the newest window (PipelineSessionOptions::
+// wait_for_map), so nothing is coalesced and the map does not depend on
+// how fast this machine is; --windows latest runs as tandem_client does
+// (frames fed regardless, latest-wins on the server: on a slow CPU most
+// windows are skipped). At the end it prints, against the synthetic
 // sequence's ground truth (sequence.yaml folder of tandem_render_sequence):
 //   - ATE of the frame trajectory after Sim(3) alignment;
 //   - depth accuracy (Abs, a1, ...; TANDEM's definitions) of the MVS depth
@@ -27,6 +33,7 @@
 // (ground-truth frame), DIR/run.json and the saved session under DIR/store.
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <map>
@@ -56,7 +63,8 @@ namespace {
 void Usage() {
   std::fprintf(stderr,
                "usage: tandem_run --dataset DIR [--out DIR] [--server-config FILE] [--vo-config FILE]\n"
-               "                  [--depth-source cva_mvsnet|sensor] [--first N] [--last N] [--quiet]\n"
+               "                  [--depth-source cva_mvsnet|sensor] [--windows all|latest] [--first N] [--last N]\n"
+               "                  [--quiet]\n"
                "  --dataset        synthetic sequence (tandem_render_sequence output: sequence.yaml, depth/, mesh.ply)\n"
                "  --out            output folder (default out/run)\n"
                "  --server-config  server preset; its depth_source, map:, mvs: and scheduler: keys are used\n"
@@ -64,6 +72,10 @@ void Usage() {
                "  --vo-config      client VO preset (default: the VO defaults)\n"
                "  --depth-source   overrides the preset; sensor needs a client that sends depth, so tandem_run\n"
                "                   accepts only cva_mvsnet\n"
+               "  --windows        all (default): the client waits for the server's answer to each keyframe window\n"
+               "                   before the next frame, so every window is mapped (evaluation); latest: frames are\n"
+               "                   fed regardless and the server's latest-wins scheduling skips windows it cannot keep\n"
+               "                   up with (what tandem_client does in real time)\n"
                "  --first/--last   frame range [first, last)\n");
 }
 
@@ -71,6 +83,7 @@ struct Options {
   std::string dataset, out = "out/run", server_config = "configs/server/server.yaml", vo_config, depth_source;
   size_t first = 0, last = SIZE_MAX;
   bool quiet = false;
+  bool every_window = true;  // --windows all (default) | latest
 };
 
 struct FusedDepth {
@@ -145,6 +158,14 @@ int main(int argc, char** argv) {
       else if (a == "--first") o.first = std::stoul(next());
       else if (a == "--last") o.last = std::stoul(next());
       else if (a == "--quiet") o.quiet = true;
+      else if (a == "--windows") {
+        const std::string v = next();
+        if (v != "all" && v != "latest") {
+          std::fprintf(stderr, "tandem_run: --windows %s: expected all or latest\n", v.c_str());
+          return 2;
+        }
+        o.every_window = v == "all";
+      }
       else if (a == "--help" || a == "-h") {
         Usage();
         return 0;
@@ -213,6 +234,7 @@ int main(int argc, char** argv) {
   po.first = o.first;
   po.last = o.last;
   po.keep_rendered_depth = true;
+  po.wait_for_map = o.every_window;
   auto run = apps::RunPipelineSession(*dataset, po);
   if (!run.ok()) return Fail(run.status().ToString());
   auto totals = server.SessionStageTotals(run->session_id);
@@ -337,12 +359,17 @@ int main(int argc, char** argv) {
   std::printf("per-stage timings (wall clock, this machine; server stages run concurrently with the VO):\n");
   apps::PrintStageTable(t, run->vo);
   const net::ClientStats& c = run->client;
+  std::string windows_note = o.every_window ? "--windows all: the client waited " +
+                                                   std::to_string(std::lround(run->map_wait_s * 1e3)) +
+                                                   " ms for the server's answers"
+                                             : "--windows latest: latest wins";
+  if (run->map_wait_timeouts > 0) windows_note += ", " + std::to_string(run->map_wait_timeouts) + " waits timed out";
   std::printf("keyframe -> rendered depth latency: p50 %.0f ms  p95 %.0f ms (%zu depths); windows fused %llu, "
-              "skipped %llu (latest wins), errors %llu; Draco %.2f bytes/triangle; up %.2f MB, down %.2f MB\n",
+              "skipped %llu, errors %llu (%s); Draco %.2f bytes/triangle; up %.2f MB, down %.2f MB\n",
               apps::Percentile(run->latency_ms, 50), apps::Percentile(run->latency_ms, 95), run->latency_ms.size(),
               (unsigned long long)c.fused, (unsigned long long)c.skipped, (unsigned long long)c.errors,
-              t.draco_triangles ? double(t.draco_bytes) / double(t.draco_triangles) : 0.0, c.bytes_up / 1e6,
-              c.bytes_down / 1e6);
+              windows_note.c_str(), t.draco_triangles ? double(t.draco_bytes) / double(t.draco_triangles) : 0.0,
+              c.bytes_up / 1e6, c.bytes_down / 1e6);
   if (!c.last_error.empty()) std::printf("last error reported to the client: %s\n", c.last_error.c_str());
 
   // ---- run.json ----
@@ -364,6 +391,8 @@ int main(int argc, char** argv) {
   j.Key("fused"); j.Value(double(c.fused));
   j.Key("skipped"); j.Value(double(c.skipped));
   j.Key("depths_received"); j.Value(double(c.depths_received));
+  j.Key("windows"); j.Value(o.every_window ? "all" : "latest");
+  j.Key("map_wait_s"); j.Value(run->map_wait_s);
   j.EndObject();
   (void)WriteFile((fs::path(o.out) / "run.json").string(), j.str());
   std::printf("files: %s/{trajectory.txt, mesh.ply, mesh_aligned.ply, run.json, store/}\n", o.out.c_str());

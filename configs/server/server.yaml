@@ -37,7 +37,15 @@ map:                              # defaults for MapParameters fields the client
   budget_policy: evict_farthest   # or: refuse (when a session reaches max_blocks)
   map_threads: 1                  # CPU threads per map job
   mesh_steps_per_voxel: 256       # Draco lattice: step = voxel / this
-  min_confidence: 0.5             # predicted depth below this confidence is not fused (TANDEM's confidence mask)
+  min_confidence: 0.5             # predicted depth below this confidence is not fused (TANDEM's confidence mask; with the
+                                  # committed weights the stage-3 confidence is >= 0.95 almost everywhere, so it drops little)
+  consistency_views: 2            # cva_mvsnet depth: multi-view consistency before fusion (MVSNet-style depth-map fusion): a
+  consistency_min_views: 1        # pixel is fused only if, reprojected into >= consistency_min_views of the session's last
+  consistency_max_rel_diff: 0.02  # consistency_views predicted depth maps, its depth agrees within this share of theirs;
+                                  # the first reference (nothing to check against) is not fused. 0 views = off.
+                                  # Demo (CPU, 160x128): 45 % of the pixels kept, abs-rel 0.095 -> 0.060, floaters gone
+  raycast_downsample: 0           # depth sent to the tracker: ray-cast at the camera size / this, upsampled to the camera
+                                  # size (bilinear on smooth surfaces, nearest at edges); 0 = auto: 1 on CUDA, 2 on the CPU
   device: auto                    # TSDF map: auto = CUDA (CudaTsdfMap) when built with CUDA and a GPU is present,
                                   # else the CPU (TsdfMap); cpu; cuda (start fails without a GPU). Logged at start.
 

@@ -20,6 +20,10 @@ Status ReadMapConfig(ConfigReader& cfg, service::MapDefaults* m) {
   TANDEM_RETURN_IF_ERROR(map.Get("map_threads", &m->map_threads, 1, 256));
   TANDEM_RETURN_IF_ERROR(map.Get("mesh_steps_per_voxel", &m->mesh_steps_per_voxel, 1, 4096));
   TANDEM_RETURN_IF_ERROR(map.Get("min_confidence", &m->min_confidence, 0.0, 1.0));
+  TANDEM_RETURN_IF_ERROR(map.Get("consistency_views", &m->consistency.num_views, 0, 16));
+  TANDEM_RETURN_IF_ERROR(map.Get("consistency_min_views", &m->consistency.min_consistent_views, 1, 16));
+  TANDEM_RETURN_IF_ERROR(map.Get("consistency_max_rel_diff", &m->consistency.max_relative_difference, 1e-6, 0.999));
+  TANDEM_RETURN_IF_ERROR(map.Get("raycast_downsample", &m->raycast_downsample, 0, 16));
   std::string device = service::MapDeviceName(m->device);
   TANDEM_RETURN_IF_ERROR(map.GetChoice("device", &device, {"auto", "cpu", "cuda"}));
   TANDEM_ASSIGN_OR_RETURN(m->device, service::ParseMapDevice(device));

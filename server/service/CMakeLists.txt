@@ -14,6 +14,7 @@ endif()
 find_package(gRPC CONFIG REQUIRED)
 tandem_library(tandem_server
   SOURCES
+    src/depth_filter.cpp
     src/depth_source.cpp
     src/map_backend.cpp
     src/mapping_server.cpp

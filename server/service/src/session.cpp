@@ -70,6 +70,33 @@ Status ParseMapStates(const std::string& text, const std::string& path, std::map
 // largest integer scale that does.
 double RenderScale(float max_depth) { return std::min(5000.0, std::floor(65535.0 / std::max(1e-3f, max_depth))); }
 
+// Depth ray-cast at a reduced size (PinholeCamera::Resized of the camera)
+// brought back to width x height: bilinear where the four nearest samples
+// agree within 2 % (a smooth surface), else the nearest sample, so depth
+// is never blended across an edge or with a missing sample.
+DepthMap UpsampleDepth(const DepthMap& low, int width, int height) {
+  DepthMap out(width, height, 0.0f);
+  const double sx = double(low.width()) / width, sy = double(low.height()) / height;
+  for (int y = 0; y < height; ++y) {
+    const double v = (y + 0.5) * sy - 0.5;
+    const int v0 = std::clamp(int(std::floor(v)), 0, low.height() - 1), v1 = std::min(v0 + 1, low.height() - 1);
+    const float fv = float(std::clamp(v - v0, 0.0, 1.0));
+    for (int x = 0; x < width; ++x) {
+      const double u = (x + 0.5) * sx - 0.5;
+      const int u0 = std::clamp(int(std::floor(u)), 0, low.width() - 1), u1 = std::min(u0 + 1, low.width() - 1);
+      const float fu = float(std::clamp(u - u0, 0.0, 1.0));
+      const float a = low(u0, v0), b = low(u1, v0), c = low(u0, v1), d = low(u1, v1);
+      const float lo = std::min(std::min(a, b), std::min(c, d)), hi = std::max(std::max(a, b), std::max(c, d));
+      if (lo > 0 && hi <= 1.02f * lo) {
+        out(x, y) = (1 - fv) * ((1 - fu) * a + fu * b) + fv * ((1 - fu) * c + fu * d);
+      } else {
+        out(x, y) = low(fu < 0.5f ? u0 : u1, fv < 0.5f ? v0 : v1);
+      }
+    }
+  }
+  return out;
+}
+
 std::string Sanitize(const std::string& s) {
   std::string out = s.substr(0, 256);
   for (char& c : out) {
@@ -78,6 +105,11 @@ std::string Sanitize(const std::string& s) {
   return out;
 }
 }  // namespace
+
+int ResolveRaycastDownsample(int configured, const MapBackend& map) {
+  if (configured > 0) return configured;
+  return std::string(map.device_name()) == "cuda" ? 1 : kDefaultCpuRaycastDownsample;
+}
 
 double NowUnixSeconds() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
@@ -107,6 +139,10 @@ Status MapDefaults::Validate() const {
     return InvalidArgument("map.mesh_steps_per_voxel must be in [1, 4096]");
   }
   if (!(min_confidence >= 0 && min_confidence <= 1)) return InvalidArgument("map.min_confidence must be in [0, 1]");
+  if (Status c = consistency.Validate(); !c.ok()) return c;
+  if (raycast_downsample < 0 || raycast_downsample > 16) {
+    return InvalidArgument("map.raycast_downsample must be in [0, 16] (0 = auto)");
+  }
   if (depth_source == DepthSourceKind::kCvaMvsNet) {
     if (Status s = mvs.Validate(); !s.ok()) return s;
   }
@@ -130,6 +166,11 @@ StatusOr<std::string> PrepareMapDefaults(MapDefaults* d) {
                      " [map.device " + MapDeviceName(d->device) + "]; depth source " +
                      DepthSourceKindName(d->depth_source);
   if (d->depth_source == DepthSourceKind::kCvaMvsNet) {
+    const DepthConsistencyOptions& c = d->consistency;
+    line += c.num_views > 0 ? " (fused where " + std::to_string(c.min_consistent_views) + " of the last " +
+                                  std::to_string(c.num_views) + " predictions agree within " +
+                                  std::to_string(int(std::lround(100 * c.max_relative_difference))) + " %)"
+                            : std::string(" (no consistency filter)");
     if (!d->mvs_engine) {
       auto engine = MvsEngine::Create(d->mvs);
       if (!engine.ok()) return Status(engine.status().code(), "depth_source cva_mvsnet: " + engine.status().message());
@@ -161,6 +202,7 @@ Status Session::InitDepthSource() {
   TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<CvaMvsNetDepthSource> mvs,
                           CvaMvsNetDepthSource::Create(defaults_.mvs_engine, camera_));
   depth_source_ = std::move(mvs);
+  depth_filter_ = DepthConsistencyFilter(defaults_.consistency);
   return Status::Ok();
 }
 
@@ -199,6 +241,7 @@ StatusOr<std::unique_ptr<Session>> Session::Create(Identity identity, const Pinh
   s->map_ = std::move(*map);
   s->max_depth_ = o.max_depth_m;
   s->codec_ = mesh::CodecOptionsForVoxel(o.voxel_size_m, defaults.mesh_steps_per_voxel);
+  s->raycast_downsample_ = ResolveRaycastDownsample(defaults.raycast_downsample, *s->map_);
   return s;
 }
 
@@ -488,36 +531,68 @@ MapResult Session::RunMapJob(const KeyframeWindow& window) {
       result.status.set_message(std::string(depth_source_->name()) + " depth: " + depth.status().message());
     } else {
       DepthMap& d = depth->depth;
+      uint64_t predicted_pixels = 0;
+      for (float v : d.pixels()) predicted_pixels += IsValidDepth(v) ? 1 : 0;
       if (!depth->confidence.empty() && depth->confidence.size() == d.size()) {
         for (size_t p = 0; p < d.size(); ++p) {
           if (depth->confidence.data()[p] < defaults_.min_confidence) d.data()[p] = 0.0f;
         }
       }
       const PinholeCamera& depth_camera = depth->camera ? *depth->camera : window.camera;
-      const ImageRgb* color = depth->camera ? depth->color.get() : ref.image.get();
-      if (color != nullptr && (color->width() != d.width() || color->height() != d.height())) color = nullptr;
-      t0 = Clock::now();
-      auto stats = map_->Integrate(d, color, depth_camera, ref.T_world_cam);
-      result.fusion_ms = MsSince(t0);
+      DepthFilterStats filtered;
+      if (depth_filter_.enabled()) {
+        DepthMap predicted = d;  // unfiltered: it confirms (or not) later references
+        auto latest_pose = [this](uint64_t id) -> std::optional<SE3> {
+          auto k = keyframes_.find(id);
+          if (k == keyframes_.end()) return std::nullopt;
+          return k->second.T_world_cam;  // the newest window pose (or the final one, once marginalised)
+        };
+        filtered = depth_filter_.Apply(ref.id, &d, depth_camera, ref.T_world_cam, latest_pose);
+        depth_filter_.Remember(ref.id, predicted, depth_camera, ref.T_world_cam);
+      } else {
+        filtered = depth_filter_.Apply(ref.id, &d, depth_camera, ref.T_world_cam);  // counts only
+      }
       {
         std::lock_guard<std::mutex> lock(totals_mutex_);
-        ++totals_.fusions;
-        totals_.fusion_ms += result.fusion_ms;
+        totals_.depth_pixels_predicted += predicted_pixels;
       }
-      if (stats.ok() && defaults_.depth_observer) {
-        defaults_.depth_observer(identity_.id, ref.id, d, depth_camera, ref.T_world_cam);
-      }
-      if (!stats.ok()) {
-        result.status.set_code(v1::KeyframeStatus::CODE_ERROR);
-        result.status.set_error_code(int(ToGrpcCode(stats.status().code())));
-        result.status.set_message("fusion: " + stats.status().message());
+      const ImageRgb* color = depth->camera ? depth->color.get() : ref.image.get();
+      if (color != nullptr && (color->width() != d.width() || color->height() != d.height())) color = nullptr;
+      if (depth_filter_.enabled() && int(filtered.views_checked) < defaults_.consistency.min_consistent_views) {
+        // The first reference(s) of a session: nothing could confirm them.
+        {
+          std::lock_guard<std::mutex> lock(totals_mutex_);
+          ++totals_.unconfirmed_references;
+        }
+        result.status.set_code(v1::KeyframeStatus::CODE_SKIPPED);
+        result.status.set_message("no earlier MVS depth to check its depth against (map.consistency_min_views = " +
+                                  std::to_string(defaults_.consistency.min_consistent_views) +
+                                  "); it checks later references");
       } else {
-        it->second.fused = true;
-        num_fused_.fetch_add(1);
-        result.status.set_code(v1::KeyframeStatus::CODE_FUSED);
-        if (stats->blocks_refused > 0) {
-          result.status.set_message(std::to_string(stats->blocks_refused) +
-                                    " blocks refused: the session's block budget is full");
+        t0 = Clock::now();
+        auto stats = map_->Integrate(d, color, depth_camera, ref.T_world_cam);
+        result.fusion_ms = MsSince(t0);
+        {
+          std::lock_guard<std::mutex> lock(totals_mutex_);
+          ++totals_.fusions;
+          totals_.fusion_ms += result.fusion_ms;
+          if (stats.ok()) totals_.depth_pixels_fused += filtered.kept_pixels;
+        }
+        if (stats.ok() && defaults_.depth_observer) {
+          defaults_.depth_observer(identity_.id, ref.id, d, depth_camera, ref.T_world_cam);
+        }
+        if (!stats.ok()) {
+          result.status.set_code(v1::KeyframeStatus::CODE_ERROR);
+          result.status.set_error_code(int(ToGrpcCode(stats.status().code())));
+          result.status.set_message("fusion: " + stats.status().message());
+        } else {
+          it->second.fused = true;
+          num_fused_.fetch_add(1);
+          result.status.set_code(v1::KeyframeStatus::CODE_FUSED);
+          if (stats->blocks_refused > 0) {
+            result.status.set_message(std::to_string(stats->blocks_refused) +
+                                      " blocks refused: the session's block budget is full");
+          }
         }
       }
     }
@@ -532,9 +607,14 @@ MapResult Session::RunMapJob(const KeyframeWindow& window) {
   ro.max_depth_m = max_depth_;
   ro.compute_color = false;
   const auto cast_start = Clock::now();
-  auto cast = map_->Raycast(window.camera, newest.T_world_cam, ro);
+  const int down = raycast_downsample_;
+  const PinholeCamera cast_camera =
+      down > 1 ? window.camera.Resized(std::max(1, window.camera.width / down), std::max(1, window.camera.height / down))
+               : window.camera;
+  auto cast = map_->Raycast(cast_camera, newest.T_world_cam, ro);
   if (cast.ok()) {
     const double scale = RenderScale(max_depth_);
+    if (down > 1) cast->depth = UpsampleDepth(cast->depth, window.camera.width, window.camera.height);
     auto png = EncodePng16(DepthToU16(cast->depth, scale));
     if (png.ok()) {
       result.has_depth = true;
@@ -716,6 +796,7 @@ StatusOr<std::unique_ptr<Session>> Session::Load(const std::string& dir, const M
   s->map_ = std::move(map);
   s->max_depth_ = s->map_->options().max_depth_m;
   s->codec_ = mesh::CodecOptionsForVoxel(s->map_->options().voxel_size_m, defaults.mesh_steps_per_voxel);
+  s->raycast_downsample_ = ResolveRaycastDownsample(defaults.raycast_downsample, *s->map_);
 
   TANDEM_ASSIGN_OR_RETURN(std::string kfs, ReadFile(dir + "/keyframes.txt"));
   std::istringstream kin(kfs);

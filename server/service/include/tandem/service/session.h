@@ -18,6 +18,7 @@
 #include "tandem/common/camera.h"
 #include "tandem/common/geometry.h"
 #include "tandem/mesh/mesh_codec.h"
+#include "tandem/service/depth_filter.h"
 #include "tandem/service/depth_source.h"
 #include "tandem/service/map_backend.h"
 #include "tandem/service/mesh_cache.h"
@@ -52,12 +53,25 @@ StatusOr<DepthSourceKind> ParseDepthSourceKind(const std::string& name);
 using DepthObserver = std::function<void(const std::string& session_id, uint64_t keyframe_id, const DepthMap& depth,
                                          const PinholeCamera& camera, const SE3& T_world_cam)>;
 
+/// map.raycast_downsample 0 (auto) on the CPU map: 640x480 -> 320x240, a
+/// quarter of the rays (the fused MVS depth is 160x128 there anyway).
+inline constexpr int kDefaultCpuRaycastDownsample = 2;
+
 /// Server defaults for MapParameters fields left at 0, and the map work.
 struct MapDefaults {
   tsdf::TsdfOptions tsdf;              ///< voxel, truncation, max weight, depth range, policy
   int map_threads = 1;                 ///< CPU threads per map job (scheduler workers run in parallel)
   int mesh_steps_per_voxel = mesh::kDefaultStepsPerVoxel;
   float min_confidence = 0.5f;         ///< depth pixels below this confidence are not fused
+  /// Multi-view consistency of predicted (cva_mvsnet) depth before fusion
+  /// (depth_filter.h); sensor depth is fused as measured.
+  DepthConsistencyOptions consistency;
+  /// The depth sent back to the tracker is ray-cast at the camera size
+  /// divided by this (1 = full size; 2: 320x240 for 640x480) and upsampled
+  /// to the camera size (RenderedDepth is at the camera's size, in its
+  /// intrinsics; bilinear on smooth surfaces, nearest at edges). 0 = auto:
+  /// 1 on a CUDA map, kDefaultCpuRaycastDownsample on the CPU map.
+  int raycast_downsample = 0;
   MapDevice device = MapDevice::kAuto; ///< TSDF on CUDA when available (auto), or forced
   DepthSourceKind depth_source = DepthSourceKind::kSensor;
   MvsDepthOptions mvs;                 ///< for kCvaMvsNet
@@ -86,7 +100,11 @@ struct StageTotals {
   double meshing_ms = 0;        ///< incremental marching cubes of changed blocks
   double draco_ms = 0;          ///< Draco encoding of changed blocks
   uint64_t raycasts = 0;
-  double raycast_ms = 0;        ///< ray-cast at the newest keyframe + 16-bit PNG encoding
+  double raycast_ms = 0;        ///< ray-cast at the newest keyframe (+ upsampling) + 16-bit PNG encoding
+  /// Predicted depth pixels (after the confidence mask) and those the
+  /// consistency filter kept (what was fused), summed over fusions.
+  uint64_t depth_pixels_predicted = 0, depth_pixels_fused = 0;
+  uint64_t unconfirmed_references = 0;  ///< references not fused: no earlier prediction to check them against
   double map_job_ms = 0;        ///< whole map job
   uint64_t draco_blocks = 0, draco_bytes = 0, draco_triangles = 0;
 };
@@ -197,9 +215,11 @@ class Session {
   MapDefaults defaults_;
   SessionLimits limits_;
   float max_depth_ = 10.0f;
+  int raycast_downsample_ = 1;  ///< resolved MapDefaults::raycast_downsample
   mesh::MeshCodecOptions codec_;
   std::unique_ptr<MapBackend> map_;
   std::unique_ptr<DepthSource> depth_source_;
+  DepthConsistencyFilter depth_filter_;  ///< cva_mvsnet only (disabled for sensor depth)
   std::map<uint64_t, KeyframeRecord> keyframes_;
   std::map<uint64_t, v1::KeyframeStatus> map_states_;  ///< SKIPPED / ERROR of keyframes not fused (saved)
   uint64_t published_generation_ = 0;
@@ -212,6 +232,10 @@ class Session {
   mutable std::mutex totals_mutex_;
   StageTotals totals_;
 };
+
+/// MapDefaults::raycast_downsample for a map: the configured factor, or
+/// for 0 (auto) 1 on CUDA and kDefaultCpuRaycastDownsample on the CPU.
+int ResolveRaycastDownsample(int configured, const MapBackend& map);
 
 /// Wall-clock seconds since the epoch.
 double NowUnixSeconds();
