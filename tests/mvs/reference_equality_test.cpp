@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <fstream>
 #include <random>
+#include <vector>
 
 #include <gtest/gtest.h>
 
@@ -57,6 +58,26 @@ void ExpectEqualToReference(const std::string& model, const MvsWindow& window, c
   ASSERT_EQ(ours->depth.height(), theirs->depth.height());
   const Comparison c = Compare(*ours, *theirs);
   const double range = window.depth_max_m - window.depth_min_m;
+  {
+    // Where the two differ: the share over the bound, the 99.9th
+    // percentile, and the worst pixel's confidences (an ambiguous pixel has
+    // a flat distribution over the planes).
+    std::vector<double> diffs(ours->depth.size());
+    size_t worst = 0, over = 0;
+    for (size_t i = 0; i < diffs.size(); ++i) {
+      diffs[i] = std::abs(double(ours->depth.data()[i]) - theirs->depth.data()[i]);
+      if (diffs[i] > diffs[worst]) worst = i;
+      over += diffs[i] > 1e-3 * range;
+    }
+    std::vector<double> sorted = diffs;
+    const size_t k = std::min(sorted.size() - 1, size_t(0.999 * double(sorted.size())));
+    std::nth_element(sorted.begin(), sorted.begin() + long(k), sorted.end());
+    std::printf("[%s] pixels over 1e-3 of the range: %zu of %zu; 99.9th percentile %.3g of the range; worst pixel "
+                "(%zu, %zu): depth %.4f vs %.4f m, confidence %.3f vs %.3f\n",
+                what, over, diffs.size(), sorted[k] / range, worst % size_t(window.camera.width),
+                worst / size_t(window.camera.width), ours->depth.data()[worst], theirs->depth.data()[worst],
+                ours->confidence.data()[worst], theirs->confidence.data()[worst]);
+  }
   std::printf("[%s] %dx%d, %zu px: max |depth difference| %.3g m = %.3g of the depth range; "
               "max |confidence difference| %.3g\n",
               what, window.camera.width, window.camera.height, c.pixels, c.max_depth_diff, c.max_depth_diff / range,
@@ -166,6 +187,7 @@ TEST(MvsReferenceTest, MatchesTheAuthorsCudaModuleAt640x480) {
   }
   MvsOptions options;
   options.device = "cuda";
+  options.cudnn_benchmark = false;  // the same algorithm choice for both, run to run
   const bool tf32 = CudnnTf32Allowed();
   SetCudnnTf32Allowed(false);
   ExpectEqualToReference(cuda_model, RandomWindow(7, 640, 480), options, "random, CUDA");
