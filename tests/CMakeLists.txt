@@ -9,4 +9,4 @@ target_compile_definitions(tandem_test_utils PUBLIC
   TANDEM_SHARED_DATA_DIR="${TANDEM_SHARED_DATA_DIR}")
 tandem_set_warnings(tandem_test_utils)
 
-tandem_add_parts(common dataset render eval cuda tsdf client mvs service net dds fuzz)
+tandem_add_parts(common dataset render eval cuda tsdf client mvs service net dds fuzz system)
