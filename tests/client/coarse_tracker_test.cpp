@@ -2,6 +2,10 @@
 
 #include <gtest/gtest.h>
 
+#include <cstdio>
+
+#include "tandem/vo/dense_depth.h"
+#include "tandem/vo/points.h"
 #include "vo_test_scene.h"
 
 namespace tandem::vo {
@@ -59,13 +63,137 @@ TEST(voCoarseTracker, SparseBufferKeepsSparsePointsAndDilates) {
   EXPECT_FLOAT_EQ(sparse.depth(6, 6), 1.0f);  // dilated
   EXPECT_FLOAT_EQ(sparse.depth(8, 5), 0.0f);
   const DepthBuffer combined = MakeDepthBuffer(20, 10, {{5.0f, 5.0f, 1.0f}}, dense, DepthMode::kCombined);
-  EXPECT_FLOAT_EQ(combined.depth(5, 5), 1.0f);
+  EXPECT_FLOAT_EQ(combined.depth(5, 5), 1.0f);  // the point's own pixel: sparse value
+  EXPECT_EQ(combined.is_sparse(5, 5), 1);
+  EXPECT_FLOAT_EQ(combined.depth(6, 6), 2.0f);  // beside it the dense value beats the dilated guess
+  EXPECT_EQ(combined.is_sparse(6, 6), 0);
   EXPECT_FLOAT_EQ(combined.depth(8, 5), 2.0f);
   EXPECT_EQ(combined.is_sparse(8, 5), 0);
+  // Where the dense map has a hole, the dilation still fills.
+  DepthMap holed = dense;
+  holed(6, 6) = 0.0f;
+  EXPECT_FLOAT_EQ(MakeDepthBuffer(20, 10, {{5.0f, 5.0f, 1.0f}}, holed, DepthMode::kCombined).depth(6, 6), 1.0f);
   const DepthBuffer dn = MakeDepthBuffer(20, 10, {{5.0f, 5.0f, 1.0f}}, dense, DepthMode::kDense);
   EXPECT_FLOAT_EQ(dn.depth(5, 5), 2.0f);
   EXPECT_FALSE(ParseDepthMode("bogus").ok());
 }
 
+// Sparse VO-like depth of a keyframe: the point selector's pixels with their
+// ground-truth depth (what a converged window would give).
+std::vector<SparseDepthPoint> SparseFromGroundTruth(const FramePyramid& kf, const DepthMap& depth) {
+  std::vector<SparseDepthPoint> sparse;
+  for (const Eigen::Vector2f& p : SelectPoints(kf, PointSelectorOptions{})) {
+    const float d = depth(int(p.x()), int(p.y()));
+    if (IsValidDepth(d)) sparse.push_back({p.x(), p.y(), d});
+  }
+  return sparse;
+}
+
+// Pixel selection runs over the union of pixels with depth: a dense map adds
+// pixels at every level (it used to add none at level 0, where dilated sparse
+// pixels filled the cap first), and sparse pixels keep their values.
+TEST(voCoarseTracker, CombinedBufferTracksWithDensePixelsAtEveryLevel) {
+  const auto seq = RenderTestSequence(11, 1);
+  TrackerOptions opt;
+  const FramePyramid kf = FramePyramid::Build(SmoothBinomial3(seq.frames[0].gray), seq.camera, opt.pyramid_levels);
+  const std::vector<SparseDepthPoint> sparse = SparseFromGroundTruth(kf, seq.frames[0].depth);
+  ASSERT_GT(sparse.size(), 1000u);
+  const int w = seq.camera.width, h = seq.camera.height;
+  const TrackingReference sp = TrackingReference::Build(kf, MakeDepthBuffer(w, h, sparse, {}, DepthMode::kSparse), opt);
+  const TrackingReference cb =
+      TrackingReference::Build(kf, MakeDepthBuffer(w, h, sparse, seq.frames[0].depth, DepthMode::kCombined), opt);
+  std::printf("level-0 pixels: sparse %zu; combined %zu sparse + %zu dense\n", sp.points(0).size(),
+              cb.num_sparse_level0(), cb.num_dense_level0());
+  EXPECT_EQ(sp.num_dense_level0(), 0u);
+  EXPECT_LE(cb.points(0).size(), size_t(opt.max_points_per_level));
+  // Measured: about half of the level-0 pixels come from the dense map.
+  EXPECT_GT(cb.num_dense_level0(), cb.points(0).size() / 4);
+  EXPECT_GT(cb.num_sparse_level0(), 0u);
+  // Level 1 is at the cap with either buffer; the coarser ones gain pixels.
+  for (int l = 1; l < cb.levels(); ++l) EXPECT_GE(cb.points(l).size(), sp.points(l).size()) << "level " << l;
+  for (int l = 2; l < cb.levels(); ++l) EXPECT_GT(cb.points(l).size(), sp.points(l).size()) << "level " << l;
+}
+
+// Dense depth helps where the sparse points do not reach: the tracker
+// converges from a worse initial guess (no motion assumed, the frame several
+// frames away). Sparse VO-like depth alone vs the same plus ground-truth
+// dense depth, same keyframe, same frames.
+TEST(voCoarseTracker, DenseDepthWidensTheConvergenceBasin) {
+  const auto seq = RenderTestSequence(11, 25);
+  TrackerOptions opt;
+  const FramePyramid kf = FramePyramid::Build(SmoothBinomial3(seq.frames[0].gray), seq.camera, opt.pyramid_levels);
+  const std::vector<SparseDepthPoint> sparse = SparseFromGroundTruth(kf, seq.frames[0].depth);
+  const int w = seq.camera.width, h = seq.camera.height;
+  const TrackingReference sp = TrackingReference::Build(kf, MakeDepthBuffer(w, h, sparse, {}, DepthMode::kSparse), opt);
+  const TrackingReference cb =
+      TrackingReference::Build(kf, MakeDepthBuffer(w, h, sparse, seq.frames[0].depth, DepthMode::kCombined), opt);
+  CoarseTracker tracker(opt);
+  int good_sparse = 0, good_combined = 0;
+  double err_sparse = 0, err_combined = 0;
+  for (int k = 2; k < 25; ++k) {
+    const FramePyramid f = FramePyramid::Build(SmoothBinomial3(seq.frames[k].gray), seq.camera, opt.pyramid_levels);
+    const SE3 T_gt = seq.frames[k].T_world_cam.inverse() * seq.frames[0].T_world_cam;
+    const TrackResult rs = tracker.Track(sp, f, SE3(), {});
+    const TrackResult rc = tracker.Track(cb, f, SE3(), {});
+    const double es = testing::TranslationError(rs.T_frame_ref, T_gt), ec = testing::TranslationError(rc.T_frame_ref, T_gt);
+    good_sparse += rs.ok && es < 0.005;
+    good_combined += rc.ok && ec < 0.005;
+    err_sparse += std::min(es, 0.1);
+    err_combined += std::min(ec, 0.1);
+    std::printf("frame %2d: sparse %.4f m (%s), combined %.4f m (%s)\n", k, es, rs.ok ? "ok" : "failed", ec,
+                rc.ok ? "ok" : "failed");
+  }
+  std::printf("frames within 5 mm: sparse %d, combined %d of 23; mean error (capped 10 cm) %.4f / %.4f m\n",
+              good_sparse, good_combined, err_sparse / 23, err_combined / 23);
+  EXPECT_GE(good_combined, good_sparse);
+}
+
+// A depth map rendered at one keyframe's pose, warped into a later
+// keyframe's camera, matches that keyframe's own ground-truth depth where the
+// surface is visible from both, and leaves the rest invalid.
+TEST(voDenseDepth, WarpIntoNewerKeyframeMatchesItsDepth) {
+  const auto seq = RenderTestSequence(1, 13);
+  const PinholeCamera& cam = seq.camera;
+  const DepthMap& source = seq.frames[0].depth;
+  struct Counts {
+    int matched = 0, valid = 0, target_pixels = 0, unseen = 0, unseen_filled = 0;
+  };
+  auto check = [&](int k, const SE3& T_target_source) {
+    const DepthMap warped = WarpDepth(source, cam, T_target_source);
+    const DepthMap& gt = seq.frames[k].depth;
+    const SE3 T_source_target = (seq.frames[0].T_world_cam.inverse() * seq.frames[k].T_world_cam);
+    Counts c;
+    for (int y = 0; y < cam.height; ++y)
+      for (int x = 0; x < cam.width; ++x) {
+        if (!IsValidDepth(gt(x, y))) continue;
+        ++c.target_pixels;
+        // Seen from the source camera (2 px inside its image)?
+        const Vec3 p = T_source_target * cam.Unproject(x, y, gt(x, y));
+        const Eigen::Vector2d uv = cam.Project(p);
+        const bool outside = p.z() <= 0 || uv.x() < -2 || uv.y() < -2 || uv.x() > cam.width + 1 || uv.y() > cam.height + 1;
+        if (outside) ++c.unseen;
+        if (!IsValidDepth(warped(x, y))) continue;
+        ++c.valid;
+        if (outside) ++c.unseen_filled;
+        if (std::abs(warped(x, y) - gt(x, y)) < 0.01f * gt(x, y)) ++c.matched;
+      }
+    std::printf("frame %d: %d of %d warped pixels within 1 %% of the truth, %d of %d target pixels valid; %d unseen, "
+                "%d of them filled\n",
+                k, c.matched, c.valid, c.valid, c.target_pixels, c.unseen, c.unseen_filled);
+    return c;
+  };
+  for (int k : {6, 12}) {
+    const SE3 T_k_0 = seq.frames[k].T_world_cam.inverse() * seq.frames[0].T_world_cam;
+    const Counts c = check(k, T_k_0);
+    EXPECT_GT(c.matched, 0.97 * c.valid) << "frame " << k;
+    EXPECT_GT(c.valid, 0.8 * c.target_pixels) << "frame " << k;
+    EXPECT_LT(c.unseen_filled, 1 + c.unseen / 100) << "frame " << k;
+    // Not warping (the stale map used as if rendered at frame k) is worse.
+    const Counts stale = check(k, SE3());
+    EXPECT_LT(stale.matched, c.matched) << "frame " << k;
+  }
+}
+
 }  // namespace
 }  // namespace tandem::vo
+

@@ -23,8 +23,46 @@ StatusOr<DepthMode> ParseDepthMode(const std::string& name) {
   return InvalidArgument("depth mode '" + name + "' is not one of sparse, combined, dense");
 }
 
-DepthBuffer MakeDepthBuffer(int width, int height, const std::vector<SparseDepthPoint>& sparse, const DepthMap& dense,
+namespace {
+
+// `depth` without the pixels within `radius` of a depth discontinuity (a
+// neighbour more than `rel_step` nearer or farther, or without depth): the
+// image there mixes two surfaces and the depth belongs to one of them.
+DepthMap WithoutDepthEdges(const DepthMap& depth, int radius, float rel_step) {
+  const int w = depth.width(), h = depth.height();
+  DepthMap lo(w, h, 0.0f), hi(w, h, 0.0f), lo2(w, h, 0.0f), hi2(w, h, 0.0f);
+  auto value = [&](int x, int y) { const float d = depth(x, y); return IsValidDepth(d) ? d : 0.0f; };
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      float a = value(x, y), b = a;
+      for (int k = std::max(0, x - radius); k <= std::min(w - 1, x + radius); ++k) {
+        a = std::min(a, value(k, y));
+        b = std::max(b, value(k, y));
+      }
+      lo(x, y) = a;
+      hi(x, y) = b;
+    }
+  DepthMap out(w, h, 0.0f);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      const float d = value(x, y);
+      if (d <= 0 || x < radius || y < radius || x + radius >= w || y + radius >= h) continue;
+      float a = lo(x, y), b = hi(x, y);
+      for (int k = y - radius; k <= y + radius; ++k) {
+        a = std::min(a, lo(x, k));
+        b = std::max(b, hi(x, k));
+      }
+      if (a >= (1.0f - rel_step) * d && b <= (1.0f + rel_step) * d) out(x, y) = d;
+    }
+  return out;
+}
+
+}  // namespace
+
+DepthBuffer MakeDepthBuffer(int width, int height, const std::vector<SparseDepthPoint>& sparse, const DepthMap& dense_in,
                             DepthMode mode) {
+  const bool use_dense = mode != DepthMode::kSparse && dense_in.width() == width && dense_in.height() == height;
+  const DepthMap dense = use_dense ? WithoutDepthEdges(dense_in, kDenseEdgeRadiusPx, kDenseEdgeRelStep) : DepthMap();
   DepthBuffer buf;
   buf.depth = DepthMap(width, height, 0.0f);
   buf.is_sparse = ImageU8(width, height, 0);
@@ -43,11 +81,15 @@ DepthBuffer MakeDepthBuffer(int width, int height, const std::vector<SparseDepth
           buf.depth(x, y) = cnt(x, y) / sum(x, y);
           buf.is_sparse(x, y) = 1;
         }
-    // Dilation into empty 3x3 neighbours (mean inverse depth of the filled ones).
+    // Dilation into empty 3x3 neighbours (mean inverse depth of the filled
+    // ones). A dilated value is only a guess from a neighbour, so where a
+    // dense depth exists (combined mode) the dense value wins there; the
+    // point's own pixel always keeps the sparse value.
     DepthMap dilated = buf.depth;
     for (int y = 1; y + 1 < height; ++y) {
       for (int x = 1; x + 1 < width; ++x) {
         if (buf.is_sparse(x, y)) continue;
+        if (use_dense && IsValidDepth(dense(x, y))) continue;
         float s = 0, n = 0;
         for (int dy = -1; dy <= 1; ++dy)
           for (int dx = -1; dx <= 1; ++dx)
@@ -63,7 +105,7 @@ DepthBuffer MakeDepthBuffer(int width, int height, const std::vector<SparseDepth
         if (IsValidDepth(dilated(x, y))) buf.is_sparse(x, y) = 1;
     buf.depth = std::move(dilated);
   }
-  if (mode != DepthMode::kSparse && dense.width() == width && dense.height() == height) {
+  if (use_dense) {
     for (int y = 0; y < height; ++y)
       for (int x = 0; x < width; ++x)
         if (!buf.is_sparse(x, y) && IsValidDepth(dense(x, y))) buf.depth(x, y) = dense(x, y);
@@ -92,10 +134,59 @@ Status TrackerOptions::Validate() const {
   if (!(huber_threshold > 0)) return InvalidArgument("tracker.huber_threshold must be > 0");
   if (!(outlier_threshold > huber_threshold)) return InvalidArgument("tracker.outlier_threshold must exceed huber_threshold");
   if (max_iterations < 1) return InvalidArgument("tracker.max_iterations must be >= 1");
+  if (!(max_abs_log_alpha > 0)) return InvalidArgument("tracker.max_abs_log_alpha must be > 0");
+  if (!(max_abs_beta > 0)) return InvalidArgument("tracker.max_abs_beta must be > 0");
   if (!(retrack_factor >= 1.0)) return InvalidArgument("tracker.retrack_factor must be >= 1");
   if (!(affine_prior_weight >= 0)) return InvalidArgument("tracker.affine_prior_weight must be >= 0");
   return Status::Ok();
 }
+
+namespace {
+
+// At most `cap` of the candidate pixels `idx` (row-major indices into a w x
+// h image, squared gradients `g2`), spread over the image: cells of about
+// w * h / cap pixels give up their strongest pixel in turn (all cells'
+// first, the strongest of those first, then all cells' second, ...).
+// Returned in row-major order.
+std::vector<int> ThinByGradient(const std::vector<int>& idx, const std::vector<float>& g2, int w, int h, size_t cap) {
+  if (idx.size() <= cap) return idx;
+  const int cell = std::max(1, int(std::sqrt(double(w) * h / double(cap))));
+  const int gw = (w + cell - 1) / cell, gh = (h + cell - 1) / cell;
+  std::vector<int> start(size_t(gw) * gh + 1, 0);
+  auto cell_of = [&](int i) { return (i / w) / cell * gw + (i % w) / cell; };
+  for (int i : idx) ++start[size_t(cell_of(i)) + 1];
+  for (size_t c = 1; c < start.size(); ++c) start[c] += start[c - 1];
+  std::vector<int> order(idx.size());
+  {
+    std::vector<int> fill(start.begin(), start.end() - 1);
+    for (size_t k = 0; k < idx.size(); ++k) order[size_t(fill[size_t(cell_of(idx[k]))]++)] = int(k);
+  }
+  for (size_t c = 0; c + 1 < start.size(); ++c)
+    std::sort(order.begin() + start[c], order.begin() + start[c + 1], [&](int a, int b) {
+      return g2[size_t(a)] > g2[size_t(b)] || (g2[size_t(a)] == g2[size_t(b)] && a < b);
+    });
+  std::vector<int> out;
+  out.reserve(cap);
+  std::vector<int> round;
+  for (int r = 0; out.size() < cap; ++r) {
+    round.clear();
+    for (size_t c = 0; c + 1 < start.size(); ++c)
+      if (start[c] + r < start[c + 1]) round.push_back(order[size_t(start[c] + r)]);
+    if (round.empty()) break;
+    const size_t room = cap - out.size();
+    if (round.size() > room) {
+      std::nth_element(round.begin(), round.begin() + long(room), round.end(), [&](int a, int b) {
+        return g2[size_t(a)] > g2[size_t(b)] || (g2[size_t(a)] == g2[size_t(b)] && a < b);
+      });
+      round.resize(room);
+    }
+    for (int k : round) out.push_back(idx[size_t(k)]);
+  }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+}  // namespace
 
 TrackingReference TrackingReference::Build(const FramePyramid& kf, const DepthBuffer& depth,
                                            const TrackerOptions& options) {
@@ -117,18 +208,27 @@ TrackingReference TrackingReference::Build(const FramePyramid& kf, const DepthBu
       ImageU8 sp2(w, h, 0);
       for (int y = 0; y < h; ++y)
         for (int x = 0; x < w; ++x) {
-          float s = 0, n = 0;
-          uint8_t sp = 0;
+          // Sparse children (isolated points) are averaged; a pixel of
+          // dense depth only with all four children, so that the margin
+          // around depth edges and holes grows with the pixel size.
+          float s = 0, n = 0, s_sp = 0, n_sp = 0;
           for (int k = 0; k < 4; ++k) {
             const int xx = 2 * x + (k & 1), yy = 2 * y + (k >> 1);
             if (idepth(xx, yy) > 0) {
               s += idepth(xx, yy);
               n += 1;
-              sp |= sparse(xx, yy);
+              if (sparse(xx, yy)) {
+                s_sp += idepth(xx, yy);
+                n_sp += 1;
+              }
             }
           }
-          if (n > 0) id2(x, y) = s / n;
-          sp2(x, y) = sp;
+          if (n_sp > 0) {
+            id2(x, y) = s_sp / n_sp;
+            sp2(x, y) = 1;
+          } else if (n == 4) {
+            id2(x, y) = s / n;
+          }
         }
       idepth = std::move(id2);
       sparse = std::move(sp2);
@@ -136,38 +236,36 @@ TrackingReference TrackingReference::Build(const FramePyramid& kf, const DepthBu
     const ImageF& img = kf.image[l];
     const PinholeCamera& cam = kf.camera[l];
     const int w = img.width(), h = img.height();
+    // Candidates: every pixel with depth, whatever its source, whose
+    // gradient reaches min_dense_gradient; over the cap they are thinned
+    // spatially (cells of about w * h / cap pixels, the strongest gradient
+    // of each cell first, then the second strongest, ...).
     const float g2min = float(options.min_dense_gradient * options.min_dense_gradient);
-    std::vector<int> sp_idx, dn_idx;
+    std::vector<int> cand;
+    std::vector<float> cand_g2;
     for (int y = 2; y < h - 2; ++y)
       for (int x = 2; x < w - 2; ++x) {
         if (!(idepth(x, y) > 0)) continue;
-        if (sparse(x, y)) {
-          sp_idx.push_back(y * w + x);
-        } else {
-          const float gx = kf.gx[l](x, y), gy = kf.gy[l](x, y);
-          if (gx * gx + gy * gy >= g2min) dn_idx.push_back(y * w + x);
-        }
+        const float gx = kf.gx[l](x, y), gy = kf.gy[l](x, y);
+        const float g2 = gx * gx + gy * gy;
+        if (g2 < g2min) continue;
+        cand.push_back(y * w + x);
+        cand_g2.push_back(g2);
       }
-    const size_t cap = size_t(options.max_points_per_level);
-    auto thin = [](std::vector<int>& v, size_t keep) {
-      if (v.size() <= keep) return;
-      std::vector<int> out;
-      out.reserve(keep);
-      const double step = double(v.size()) / double(keep);
-      for (size_t i = 0; i < keep; ++i) out.push_back(v[size_t(i * step)]);
-      v.swap(out);
-    };
-    thin(sp_idx, cap);
-    thin(dn_idx, cap - sp_idx.size());
-    if (l == 0) ref.num_sparse_level0_ = sp_idx.size();
+    std::vector<int> chosen = ThinByGradient(cand, cand_g2, w, h, size_t(options.max_points_per_level));
+    size_t num_sparse = 0;
+    for (int idx : chosen) num_sparse += sparse.data()[idx] ? 1 : 0;
+    if (l == 0) {
+      ref.num_sparse_level0_ = num_sparse;
+      ref.num_dense_level0_ = chosen.size() - num_sparse;
+    }
     auto& pts = ref.points_[l];
-    pts.reserve(sp_idx.size() + dn_idx.size());
-    for (const auto* list : {&sp_idx, &dn_idx})
-      for (int idx : *list) {
-        const int x = idx % w, y = idx / w;
-        pts.push_back({float(x), float(y), float((x - cam.cx) / cam.fx), float((y - cam.cy) / cam.fy), idepth(x, y),
-                       img(x, y)});
-      }
+    pts.reserve(chosen.size());
+    for (int idx : chosen) {
+      const int x = idx % w, y = idx / w;
+      pts.push_back({float(x), float(y), float((x - cam.cx) / cam.fx), float((y - cam.cy) / cam.fy), idepth(x, y),
+                     img(x, y)});
+    }
   }
   return ref;
 }
@@ -311,6 +409,16 @@ TrackResult CoarseTracker::Track(const TrackingReference& ref, const FramePyrami
       if (lambda > 1e4) break;
     }
     res.level_rmse[level] = std::sqrt(st.energy / std::max(1, st.num));
+    // A brightness transfer far from any exposure change (DSO: |log a| >
+    // 1.2 or |b| > 200) is divergence: alpha -> 0 flattens the image and
+    // the pose loses its gradient, yet most residuals stay inliers.
+    if (opt.estimate_affine && (std::abs(la) > opt.max_abs_log_alpha || std::abs(beta) > opt.max_abs_beta)) {
+      res.ok = false;
+      res.rmse = std::max(res.level_rmse[level], opt.outlier_threshold);
+      res.T_frame_ref = T;
+      res.transfer = {std::exp(la), beta};
+      return res;
+    }
     if (level == 0) res.inlier_ratio = double(st.inliers) / std::max(1, st.num);
     if (level < int(abort_rmse.size()) && abort_rmse[level] > 0 && res.level_rmse[level] > abort_rmse[level]) {
       res.ok = false;

@@ -9,6 +9,7 @@
 #include <ctime>
 #include <map>
 #include <mutex>
+#include <optional>
 #include <thread>
 
 #include "tandem/vo/bounded_queue.h"
@@ -60,6 +61,16 @@ struct Reference {
   double exposure = 0;
   TrackingReference tracking;
   std::map<int, SE3> keyframe_poses;  // snapshot, to re-express the last frame's pose
+  std::vector<SparseDepthPoint> sparse_depth;  // what `tracking` was built from, kept for dense rebuilds
+  int dense_keyframe_id = -1;                  // keyframe whose rendered depth it uses (-1: none)
+};
+
+/// A dense depth map from outside and the pose it was rendered at.
+struct DenseInput {
+  int keyframe_id = -1;
+  bool has_pose = false;  // false: the keyframe's own pose (looked up when processed)
+  SE3 T_world_render;
+  DepthMap depth;
 };
 
 struct FrameRecord {
@@ -69,7 +80,7 @@ struct FrameRecord {
   SE3 T_ref_frame;
 };
 
-enum class JobType { kTrace, kKeyframe, kInit, kReset };
+enum class JobType { kTrace, kKeyframe, kInit, kReset, kDenseDepth };
 
 struct MapperJob {
   JobType type = JobType::kTrace;
@@ -111,12 +122,16 @@ struct VisualOdometry::Impl {
   std::map<int, SE3> keyframe_poses;
   std::map<int, double> keyframe_stamps;
   std::vector<FrameRecord> records;
-  std::map<int, DepthMap> dense_depth;
+  std::optional<DenseInput> pending_dense;  // the newest map handed in, not yet taken by the mapper
+  int min_dense_keyframe_id = 0;            // maps of older keyframes predate the last reset
   KeyframeCallback keyframe_cb;
   DenseDepthProvider dense_provider;
   VoStats stats;
   bool initialized = false;
   int next_keyframe_id = 0;
+
+  // Mapper-thread state: the newest dense map taken (bounded: one map).
+  std::optional<DenseInput> latest_dense;
 
   // Tracker-thread state.
   bool init_started = false;
@@ -228,7 +243,13 @@ struct VisualOdometry::Impl {
       // The mapper finished without a new reference (nothing to wait for).
       if (kf_unadopted && ref == tracked_ref && mapper_pending.load() == 0) kf_unadopted = false;
       // Offline, a pending keyframe's reference is taken only at its fixed frame.
-      if (ref && ref != tracked_ref && !kf_pending) {
+      if (ref && ref != tracked_ref && !kf_pending && ref->keyframe_id == tracked_ref->keyframe_id) {
+        // The same keyframe with a new depth buffer (dense depth arrived):
+        // same pose and brightness, only the points changed.
+        tracked_ref = ref;
+        first_rmse = -1;
+        last_rmse = -1;
+      } else if (ref && ref != tracked_ref && !kf_pending) {
         auto it = ref->keyframe_poses.find(tracked_ref->keyframe_id);
         const SE3 T_w_old = it != ref->keyframe_poses.end() ? it->second : tracked_ref->T_world_kf;
         // T_frame_new = T_frame_old * T_old_world * T_world_new.
@@ -383,14 +404,138 @@ struct VisualOdometry::Impl {
         case JobType::kTrace: TraceJob(*job); break;
         case JobType::kKeyframe: KeyframeJob(*job); break;
         case JobType::kInit: InitJob(*job); break;
-        case JobType::kReset: window = Window(opt.window); break;
+        case JobType::kReset: ResetJob(); break;
+        case JobType::kDenseDepth: break;  // a wake-up: the pending map is taken below
       }
+      // Dense depth that arrived meanwhile, before this job counts as done
+      // (offline runs that hand maps in from the keyframe callback stay
+      // repeatable: the tracker's wait includes the rebuild).
+      TakePendingDense();
       {
         std::lock_guard<std::mutex> lock(idle_mutex);
         --mapper_pending;
       }
       idle_cv.notify_all();
     }
+  }
+
+  void ResetJob() {
+    window = Window(opt.window);
+    latest_dense.reset();
+    std::lock_guard<std::mutex> lock(state_mutex);
+    pending_dense.reset();
+    min_dense_keyframe_id = next_keyframe_id;
+  }
+
+  /// Any thread: keeps `in` as the pending map (latest wins) and wakes the mapper.
+  void HandInDense(DenseInput in) {
+    {
+      std::lock_guard<std::mutex> lock(state_mutex);
+      ++stats.dense_maps_in;
+      if (in.keyframe_id < min_dense_keyframe_id || (pending_dense && pending_dense->keyframe_id > in.keyframe_id)) {
+        ++stats.dense_maps_dropped;
+        return;
+      }
+      if (pending_dense) ++stats.dense_maps_dropped;  // replaced before the mapper took it
+      pending_dense = std::move(in);
+    }
+    WakeMapperForDense();
+  }
+
+  /// Wakes the mapper for a pending dense map; never blocks (if the queue
+  /// is full the mapper takes the map after its current job anyway).
+  void WakeMapperForDense() {
+    ++mapper_pending;
+    MapperJob job;
+    job.type = JobType::kDenseDepth;
+    if (jobs.TryPush(std::move(job))) return;
+    {
+      std::lock_guard<std::mutex> lock(idle_mutex);
+      --mapper_pending;
+    }
+    idle_cv.notify_all();
+  }
+
+  Keyframe* WindowKeyframe(int id) {
+    for (auto& kf : window.keyframes())
+      if (kf->id == id) return kf.get();
+    return nullptr;
+  }
+
+  /// The latest dense map in the camera of `kf` (empty when there is none):
+  /// as rendered when it was rendered at that pose, else warped.
+  DepthMap DenseFor(const Keyframe& kf, bool* warped) {
+    *warped = false;
+    if (!latest_dense || opt.depth_mode == DepthMode::kSparse) return {};
+    const SE3 T_kf_render = kf.T_world_cam().inverse() * latest_dense->T_world_render;
+    if (T_kf_render.Log().norm() < 1e-9) return latest_dense->depth;
+    *warped = true;
+    return WarpDepth(latest_dense->depth, camera, T_kf_render);
+  }
+
+  std::shared_ptr<Reference> MakeReference(const Keyframe& kf, std::vector<SparseDepthPoint> sparse) {
+    auto ref = std::make_shared<Reference>();
+    ref->keyframe_id = kf.id;
+    ref->T_world_kf = kf.T_world_cam();
+    ref->light = kf.affine();
+    ref->exposure = kf.exposure;
+    ref->sparse_depth = std::move(sparse);
+    bool warped = false;
+    const DepthMap dense = DenseFor(kf, &warped);
+    if (!dense.empty()) ref->dense_keyframe_id = latest_dense->keyframe_id;
+    ref->tracking = TrackingReference::Build(
+        kf.pyramid, MakeDepthBuffer(camera.width, camera.height, ref->sparse_depth, dense, opt.depth_mode), opt.tracker);
+    std::lock_guard<std::mutex> lock(state_mutex);
+    ++stats.references_built;
+    stats.reference_sparse_px_total += ref->tracking.num_sparse_level0();
+    stats.reference_dense_px_total += ref->tracking.num_dense_level0();
+    if (!dense.empty()) ++(warped ? stats.dense_warped : stats.dense_same_keyframe);
+    return ref;
+  }
+
+  /// Takes the pending dense map (if any) and rebuilds the current
+  /// reference with it.
+  void TakePendingDense() {
+    std::optional<DenseInput> in;
+    std::shared_ptr<const Reference> cur;
+    {
+      std::lock_guard<std::mutex> lock(state_mutex);
+      if (!pending_dense) return;
+      in.swap(pending_dense);
+      cur = reference;
+      auto drop = [&] {
+        ++stats.dense_maps_dropped;
+        in.reset();
+      };
+      if (opt.depth_mode == DepthMode::kSparse || in->depth.width() != camera.width ||
+          in->depth.height() != camera.height || (latest_dense && latest_dense->keyframe_id > in->keyframe_id)) {
+        drop();
+      } else if (!in->has_pose) {
+        auto it = keyframe_poses.find(in->keyframe_id);
+        if (it == keyframe_poses.end()) {
+          drop();
+        } else {
+          in->T_world_render = it->second;
+          in->has_pose = true;
+        }
+      }
+    }
+    if (!in) return;
+    latest_dense = std::move(*in);
+    if (!cur) return;
+    const Keyframe* kf = WindowKeyframe(cur->keyframe_id);
+    if (!kf) return;
+    const auto t0 = Clock::now();
+    std::shared_ptr<Reference> ref = MakeReference(*kf, cur->sparse_depth);
+    // The pose snapshot and the pose itself stay those of `cur`: the
+    // tracker's frame poses are relative to it.
+    ref->T_world_kf = cur->T_world_kf;
+    ref->light = cur->light;
+    ref->keyframe_poses = cur->keyframe_poses;
+    std::lock_guard<std::mutex> lock(state_mutex);
+    if (reference == cur) reference = ref;
+    ++stats.reference_rebuilds;
+    stats.reference_rebuild_ms_total += MsSince(t0);
   }
 
   SE3 WorldPoseOf(const MapperJob& job) {
@@ -499,6 +644,7 @@ struct VisualOdometry::Impl {
   void FinishKeyframe(Clock::time_point t0, double cpu0, std::vector<int> marginalized) {
     window.ActivatePoints(opt.tracer);
     const OptimizationStats os = window.Optimize();
+    const int active_after_ba = window.num_active_points();
     for (int idx : [&] { auto v = window.SelectForMarginalization(); std::reverse(v.begin(), v.end()); return v; }()) {
       const int id = window.keyframes()[idx]->id;
       window.Marginalize(idx);
@@ -517,23 +663,20 @@ struct VisualOdometry::Impl {
     for (auto& kf : window.keyframes()) msg.window.push_back({kf->id, kf->T_world_cam(), kf->affine()});
     msg.marginalized_ids = marginalized;
     msg.sparse_depth = window.DepthsInNewest();
-    // The new tracking reference: sparse depth first, dense elsewhere.
-    DepthMap dense;
+    // The new tracking reference: sparse depth first, dense elsewhere (a
+    // provider's map for this keyframe, else the latest map handed in,
+    // warped into this keyframe).
     DenseDepthProvider provider;
     {
       std::lock_guard<std::mutex> lock(state_mutex);
       provider = dense_provider;
-      auto it = dense_depth.find(newest.id);
-      if (it != dense_depth.end()) dense = it->second;
     }
-    if (opt.depth_mode != DepthMode::kSparse && dense.empty() && provider) dense = provider(msg);
-    auto ref = std::make_shared<Reference>();
-    ref->keyframe_id = newest.id;
-    ref->T_world_kf = newest.T_world_cam();
-    ref->light = newest.affine();
-    ref->exposure = newest.exposure;
-    ref->tracking = TrackingReference::Build(
-        newest.pyramid, MakeDepthBuffer(camera.width, camera.height, msg.sparse_depth, dense, opt.depth_mode), opt.tracker);
+    if (opt.depth_mode != DepthMode::kSparse && provider) {
+      DepthMap d = provider(msg);
+      if (d.width() == camera.width && d.height() == camera.height)
+        latest_dense = DenseInput{newest.id, true, newest.T_world_cam(), std::move(d)};
+    }
+    std::shared_ptr<Reference> ref = MakeReference(newest, msg.sparse_depth);
     KeyframeCallback cb;
     {
       std::lock_guard<std::mutex> lock(state_mutex);
@@ -545,6 +688,7 @@ struct VisualOdometry::Impl {
       reference = ref;
       initialized = true;
       ++stats.keyframes;
+      stats.active_points_total += size_t(active_after_ba);
       stats.ba_ms_total += os.solve_ms;
       stats.ba_cpu_ms_total += os.solve_cpu_ms;
       stats.mapping_kf_ms_total += MsSince(t0);
@@ -602,9 +746,12 @@ void VisualOdometry::SetDenseDepthProvider(DenseDepthProvider provider) {
   std::lock_guard<std::mutex> lock(impl_->state_mutex);
   impl_->dense_provider = std::move(provider);
 }
+void VisualOdometry::SetDenseDepth(int keyframe_id, const SE3& T_world_render, DepthMap depth) {
+  impl_->HandInDense(DenseInput{keyframe_id, true, T_world_render, std::move(depth)});
+}
+
 void VisualOdometry::SetDenseDepth(int keyframe_id, DepthMap depth) {
-  std::lock_guard<std::mutex> lock(impl_->state_mutex);
-  impl_->dense_depth[keyframe_id] = std::move(depth);
+  impl_->HandInDense(DenseInput{keyframe_id, false, SE3(), std::move(depth)});
 }
 
 void VisualOdometry::AddFrame(const ImageF& gray, double timestamp, double exposure, size_t index) {

@@ -37,9 +37,18 @@ struct DepthBuffer {
   ImageU8 is_sparse;  ///< 1 where the depth came from sparse VO points
 };
 
+/// Dense pixels within this many pixels of a depth discontinuity (a
+/// relative depth step above kDenseEdgeRelStep, or a pixel without depth)
+/// are not used: the image there mixes two surfaces.
+constexpr int kDenseEdgeRadiusPx = 2;
+constexpr float kDenseEdgeRelStep = 0.03f;
+
 /// Sparse point depths (keyframe pixels and z-depth, VO scale), each
-/// dilated to its empty 3x3 neighbours, combined with `dense` (may be empty)
-/// following `mode`.
+/// dilated to its empty 3x3 neighbours, combined with `dense` (may be empty;
+/// ignored unless width x height) following `mode`. Combined: a point's own
+/// pixel keeps the sparse value, the dense value fills every other pixel it
+/// covers, and dilated sparse values fill what remains. Dense pixels near
+/// depth discontinuities and holes are left out (kDenseEdgeRadiusPx).
 struct SparseDepthPoint {
   float u, v, depth;
 };
@@ -54,13 +63,23 @@ DepthMap ScaleDepthToSparse(const DepthMap& depth, const std::vector<SparseDepth
 struct TrackerOptions {
   static constexpr int kDefaultLevels = 5;
   int pyramid_levels = kDefaultLevels;  ///< pyramid levels used (640x480 -> 40x30 at 5)
-  int max_points_per_level = 3000;      ///< cap of reference pixels per level (dense ones are thinned first)
-  double min_dense_gradient = 3.0;      ///< dense-depth pixels need |grad| >= this (intensity/px)
+  /// Cap of reference pixels per level. The pixels come from the union of
+  /// all pixels with depth (sparse, dilated sparse, dense: the source does
+  /// not matter), those with |grad| >= min_dense_gradient, thinned over the
+  /// cap by the strongest gradient per image cell.
+  int max_points_per_level = 3000;
+  /// |grad| every reference pixel needs (intensity/px), whatever its depth
+  /// source (the name is kept from when only dense pixels were checked).
+  double min_dense_gradient = 3.0;
   double huber_threshold = 9.0;         ///< Huber kernel width (intensity units)
   double outlier_threshold = 30.0;      ///< |r| above this is an outlier (no gradient, capped energy)
   int max_iterations = 12;              ///< LM iterations per level
   double convergence_eps = 1e-4;        ///< stop when the update norm falls below this
   bool estimate_affine = true;          ///< estimate the brightness transfer (else fixed to the guess)
+  /// A result with |log alpha| or |beta| above these (relative to the
+  /// reference) is a failure, as in DSO (1.2, 200): the transfer diverged.
+  double max_abs_log_alpha = 1.2;
+  double max_abs_beta = 200.0;
   double affine_prior_weight = 0.0;     ///< pulls (log alpha, beta) to the initial guess; 0 = free
   /// Hypothesis retrial: a hypothesis whose residual exceeds this factor
   /// times the best so far (at any level) is abandoned; tracking stops at
@@ -86,12 +105,15 @@ class TrackingReference {
   int levels() const { return int(points_.size()); }
   const std::vector<Point>& points(int level) const { return points_[level]; }
   const PinholeCamera& camera(int level) const { return cameras_[level]; }
+  /// Level-0 pixels whose depth came from sparse VO points (or their
+  /// dilation) and from the dense map.
   size_t num_sparse_level0() const { return num_sparse_level0_; }
+  size_t num_dense_level0() const { return num_dense_level0_; }
 
  private:
   std::vector<std::vector<Point>> points_;
   std::vector<PinholeCamera> cameras_;
-  size_t num_sparse_level0_ = 0;
+  size_t num_sparse_level0_ = 0, num_dense_level0_ = 0;
 };
 
 struct TrackResult {

@@ -14,7 +14,12 @@
 // Dense depth from outside (the server's TSDF ray-cast for a keyframe, in
 // its frame and VO scale) enters through SetDenseDepth() or a provider
 // callback; the DepthMode says how the tracker combines it with sparse VO
-// depth.
+// depth. It may come late (after newer keyframes), partial or not at all:
+// the mapper thread keeps the latest map with its render pose, rebuilds the
+// tracking reference from it when it arrives (warped into the reference
+// keyframe's camera when that is a newer keyframe than the one rendered) and
+// warps it into every new reference until a newer map arrives; the tracker
+// swaps the rebuilt reference in at its next frame, never waiting for it.
 #pragma once
 
 #include <functional>
@@ -28,6 +33,7 @@
 #include "tandem/common/io.h"
 #include "tandem/common/status.h"
 #include "tandem/vo/coarse_tracker.h"
+#include "tandem/vo/dense_depth.h"
 #include "tandem/vo/initializer.h"
 #include "tandem/vo/photometric.h"
 #include "tandem/vo/points.h"
@@ -102,13 +108,26 @@ struct VoStats {
   /// CPU time of the calling thread (what the wall-clock totals above
   /// become on a machine shared with other work).
   double tracking_cpu_ms_total = 0, frame_cpu_ms_total = 0, ba_cpu_ms_total = 0, mapping_kf_cpu_ms_total = 0;
+  /// Active points in the window after each keyframe's optimization (sum
+  /// over keyframes; divide by `keyframes`).
+  size_t active_points_total = 0;
+  /// Dense depth: maps handed in (SetDenseDepth), dropped (stale, replaced
+  /// before use, wrong size, unknown keyframe, sparse mode), used for the
+  /// reference of their own keyframe and warped into a newer one.
+  size_t dense_maps_in = 0, dense_maps_dropped = 0, dense_same_keyframe = 0, dense_warped = 0;
+  /// Tracking references built (new keyframes and dense rebuilds), the
+  /// level-0 pixels they track with by depth source (sums), and the time
+  /// the dense rebuilds took on the mapper thread.
+  size_t references_built = 0, reference_rebuilds = 0, reference_sparse_px_total = 0, reference_dense_px_total = 0;
+  double reference_rebuild_ms_total = 0;
 };
 
 class VisualOdometry {
  public:
   using KeyframeCallback = std::function<void(const KeyframeMessage&)>;
   /// Called on the mapping thread for a new keyframe; returns a dense depth
-  /// map in its frame and VO scale (or an empty map).
+  /// map in its frame and VO scale (or an empty map). Synchronous: the
+  /// map is there when the keyframe's reference is built (tests, sensors).
   using DenseDepthProvider = std::function<DepthMap(const KeyframeMessage&)>;
 
   static StatusOr<std::unique_ptr<VisualOdometry>> Create(const PinholeCamera& camera, const VoOptions& options,
@@ -117,8 +136,21 @@ class VisualOdometry {
 
   void SetKeyframeCallback(KeyframeCallback cb);
   void SetDenseDepthProvider(DenseDepthProvider provider);
-  /// Dense depth for a keyframe (e.g. from the server); used when that
-  /// keyframe is or becomes the tracking reference. Thread-safe.
+  /// Dense depth rendered at T_world_render (e.g. the server's ray-cast for
+  /// keyframe `keyframe_id` at the pose the server had for it): z-depth of
+  /// this VO's camera (same intrinsics and size; 0 = none), VO scale and
+  /// world frame. Thread-safe and cheap (stores the map and wakes the mapper
+  /// thread; call it from a network callback). Latest wins: a map for an
+  /// older keyframe than one already handed in is dropped, and only the
+  /// newest map is kept. The mapper rebuilds the tracking reference with it
+  /// (depth_mode combined or dense; ignored in sparse): directly when
+  /// `keyframe_id` is still the reference, else warped from T_world_render
+  /// into the reference keyframe's camera (WarpDepth), and it keeps warping
+  /// it into each new reference until a newer map arrives. Maps for
+  /// keyframes from before a tracking reset are dropped.
+  void SetDenseDepth(int keyframe_id, const SE3& T_world_render, DepthMap depth);
+  /// The same, rendered at the keyframe's own pose (its current estimate
+  /// when the map is processed; dropped if the keyframe is unknown).
   void SetDenseDepth(int keyframe_id, DepthMap depth);
 
   /// Feeds a frame (grey, [0, 255], undistorted, the camera's size).
