@@ -19,11 +19,13 @@
 # (build jobs, default nproc), TANDEM_GPU_SERVICE_SESSIONS (default 1,2,4,8),
 # TANDEM_GPU_SERVICE_DEVICE (bench map and MVS device, default cuda),
 # TANDEM_GPU_SERVICE_BUILD_ONLY=1 (configure and build, then stop),
-# TANDEM_GPU_SERVICE_DEVICE_ENV (default .device/env.sh; a missing file skips it).
+# TANDEM_GPU_SERVICE_DEVICE_ENV (default deploy/device-env.sh, which sources .device/env.sh
+# and mends two paths of the bundle; without .device the step is skipped).
 #
 # OUT_DIR gets summary.txt (under a page), build.log, tests.log, bench.log
-# (the benchmark's tables, stdout) and bench_progress.log (its stderr): five
-# files.
+# (the benchmark's tables, stdout), bench_progress.log (its stderr) and, when
+# every count kept real time and time is left, bench_more.log (twice the
+# largest count): at most six files.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 out=${1:?usage: deploy/gpu-service-check.sh OUT_DIR}
@@ -38,11 +40,16 @@ summary="$out/summary.txt"
 : > "$summary"
 note() { echo "[gpu-service-check ${SECONDS}s] $*" | tee -a "$summary"; }
 
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>&1 | head -2 | tee -a "$summary"
+if command -v nvidia-smi > /dev/null; then
+  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>&1 | head -2 | tee -a "$summary"
+else
+  note "no nvidia-smi on this machine"
+fi
 
 # ---- configure + build ---------------------------------------------------------
 TANDEM_DEVICE_CMAKE_ARGS=${TANDEM_DEVICE_CMAKE_ARGS:-}
-device_env=${TANDEM_GPU_SERVICE_DEVICE_ENV:-.device/env.sh}
+device_env=${TANDEM_GPU_SERVICE_DEVICE_ENV:-deploy/device-env.sh}
+[ -f .device/env.sh ] || [ -n "${TANDEM_GPU_SERVICE_DEVICE_ENV:-}" ] || device_env=.device/env.sh
 if [ -f "$device_env" ]; then
   # shellcheck disable=SC1090
   source "$device_env"
@@ -83,14 +90,25 @@ for t in scheduler_test mesh_codec_test mapping_server_test server_security_test
     note "$t: not built"
     continue
   fi
+  # Each test gets what is left after the benchmark's reserve (180 s), at most 150 s.
+  limit=$((budget - SECONDS - 180))
+  [ $limit -gt 150 ] && limit=150
+  if [ $limit -lt 20 ]; then
+    note "$t: skipped, the benchmark's time is reached"
+    continue
+  fi
   echo "==== $t" >> "$log"
-  TANDEM_TEST_MVS_DEVICE=$device timeout 240 "$exe" >> "$log" 2>&1
+  TANDEM_TEST_MVS_DEVICE=$device timeout "$limit" "$exe" >> "$log" 2>&1
   rc=$?
-  counts=$(sed -n "/^==== $t\$/,\$p" "$log" | grep -E '^\[  (PASSED|FAILED|SKIPPED) {1,2}\]' | tr '\n' ' ')
+  [ $rc = 124 ] && echo "$t: timed out after ${limit}s" >> "$log"
+  counts=$(sed -n "/^==== $t\$/,\$p" "$log" | grep -E '^\[  (PASSED|FAILED|SKIPPED) {1,2}\] [0-9]+ tests?' |
+           sed 's/, listed below://' | tr '\n' ' ')
   note "$t rc=$rc $counts"
 done
-grep -E "^\[  FAILED  \] [A-Za-z]|^\[  SKIPPED \] [A-Za-z]" "$log" | sort -u | head -12 | tee -a "$summary"
-grep -E "ray-cast depth: .* pixels|mvs_session_test.*device" "$log" | head -3 | tee -a "$summary"
+grep -E "^\[  (FAILED|SKIPPED) {1,2}\] [A-Za-z_0-9]+\.[A-Za-z_0-9]+\$" "$log" | sort -u | head -12 | tee -a "$summary"
+grep -E "ray-cast depth: .* pixels|mvs_session_test: MVS device" "$log" | head -3 | tee -a "$summary"
+grep -q "mvs_session_test: MVS device" "$log" ||
+  note "mvs_session_test did not say its device: a version without TANDEM_TEST_MVS_DEVICE runs on the CPU"
 
 # ---- the server benchmark ----------------------------------------------------------
 bench=$build/client/apps/tandem_bench_server
@@ -108,11 +126,22 @@ else
   {
     sed -n '1,2p' "$out/bench.log"
     # The per-stage table of one session and of the most sessions that finished.
-    awk '/^-- [0-9]+ session/{n++} n==1' "$out/bench.log" | sed -n '/^-- /,/final mesh/p'
+    awk '/^-- [0-9]+ session/{n++} n==1' "$out/bench.log" | sed -n '/^-- /,/  latency p50/p'
     last=$(grep -c "^-- [0-9]* session" "$out/bench.log")
-    [ "$last" -gt 1 ] && awk -v k="$last" '/^-- [0-9]+ session/{n++} n==k' "$out/bench.log" | sed -n '/^-- /,/final mesh/p'
+    [ "$last" -gt 1 ] && awk -v k="$last" '/^-- [0-9]+ session/{n++} n==k' "$out/bench.log" | sed -n '/^-- /,/  latency p50/p'
     sed -n '/^ *sessions  *fed fps/,$p' "$out/bench.log"
     grep -iE "error|fail" "$out/bench_progress.log" | head -5
   } | tee -a "$summary"
+  # All counts kept real time: try twice the largest while time is left.
+  largest=${sessions##*,}
+  kept=$(sed -n 's/^sessions kept in real time: \([0-9]*\)$/\1/p' "$out/bench.log")
+  left=$((budget - SECONDS - 20))
+  if [ "${kept:-0}" = "$largest" ] && [ $left -ge 150 ]; then
+    note "bench: all kept real time; --sessions $((2 * largest)) (timeout ${left}s)"
+    timeout "$left" "$bench" --seed 1 --frames 120 --fps 10 --keyframe-every 4 --sessions $((2 * largest)) \
+      --map-device "$device" --mvs-device "$device" > "$out/bench_more.log" 2>> "$out/bench_progress.log"
+    note "bench rc=$?"
+    sed -n '/^-- /,/  latency p50/p;/^ *sessions  *fused/,+1p' "$out/bench_more.log" | tee -a "$summary"
+  fi
 fi
 note "done"

@@ -42,13 +42,13 @@ if(TARGET tandem_vo_link)
     add_library(tandem_pipeline_session STATIC pipeline_session.cpp vo_app_common.cpp)
     target_include_directories(tandem_pipeline_session PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
     target_link_libraries(tandem_pipeline_session PUBLIC tandem_vo_link tandem_dataset tandem_eval
-                                                         tandem_config tandem_server tandem_server_config)
+                                                         tandem_config tandem_server tandem_server_config
+                                                         tandem_bench_report)
     tandem_set_warnings(tandem_pipeline_session)
     tandem_executable(tandem_run SOURCES run_pipeline.cpp
       DEPS tandem_pipeline_session tandem_proto gRPC::grpc++)
     if(TANDEM_BUILD_BENCHMARKS)
-      tandem_executable(tandem_bench_service SOURCES bench_service.cpp
-        DEPS tandem_pipeline_session tandem_bench_report)
+      tandem_executable(tandem_bench_service SOURCES bench_service.cpp DEPS tandem_pipeline_session)
     endif()
   endif()
 endif()
@@ -57,9 +57,10 @@ endif()
 # the server library and client/net do.
 if(TANDEM_BUILD_BENCHMARKS AND TARGET tandem_bench_report AND TARGET tandem_server_config
    AND TARGET tandem_render AND TARGET tandem_eval AND TARGET tandem_dataset)
+  find_package(gRPC CONFIG REQUIRED)
   tandem_executable(tandem_bench_server SOURCES bench_server.cpp
     DEPS tandem_bench_report tandem_client_net tandem_server tandem_server_config tandem_dataset tandem_eval
-         tandem_render tandem_config)
+         tandem_render tandem_config tandem_proto gRPC::grpc++)
 endif()
 if(TARGET tandem_bench_server AND TANDEM_BUILD_TESTS)
   # Smoke tests of the command: one session on a short rendered sequence with

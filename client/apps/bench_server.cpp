@@ -18,7 +18,7 @@
 // per-stage server table (summed over sessions), the accuracy of the depth
 // as fused (confidence mask applied) and of the ray-cast depth sent back,
 // against the renderer's depth (abs-rel, a1, d1), and of each session's
-// final mesh (as a viewer assembles it from SubscribeMesh) against the
+// final mesh (DownloadMesh, as a viewer downloads it) against the
 // ground-truth mesh (accuracy, completion over the observed surface,
 // completion ratio < 5 cm); then the load table shared with
 // tandem_bench_service (bench_report.h) and an accuracy row per N.
@@ -35,19 +35,21 @@
 #include <thread>
 #include <vector>
 
+#include <grpcpp/grpcpp.h>
 #include <unistd.h>
 
 #include "bench_report.h"
 #include "map_config.h"
 #include "tandem/common/config.h"
+#include "tandem/common/io.h"
 #include "tandem/common/mesh.h"
 #include "tandem/dataset/dataset.h"
 #include "tandem/eval/depth_metrics.h"
 #include "tandem/eval/mesh_metrics.h"
 #include "tandem/net/mapping_client.h"
-#include "tandem/net/mesh_follower.h"
 #include "tandem/render/sequence.h"
 #include "tandem/service/mapping_server.h"
+#include "tandem/v1/mapping.grpc.pb.h"
 
 using namespace tandem;
 namespace fs = std::filesystem;
@@ -208,21 +210,28 @@ void RunClient(const FeedOptions& o, const std::vector<KeyframeData>& keyframes,
   run->done = true;
 }
 
-// The session's mesh as a viewer assembles it (SubscribeMesh snapshot).
-StatusOr<TriangleMesh> FetchMesh(const std::string& address, const net::SessionCredentials& c) {
-  net::MeshAssembler assembler;
-  net::GrpcFollowerOptions fo;
-  fo.server_address = address;
-  fo.session_id = c.session_id;
-  fo.token = c.viewer_token;
-  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<net::GrpcMeshFollower> follower,
-                          net::GrpcMeshFollower::Create(fo, &assembler));
-  follower->Start();
-  const bool complete = follower->WaitForSnapshot(120);
-  const double step = follower->lattice_step();
-  follower->Stop();
-  if (!complete) return Internal("mesh snapshot of session " + c.session_id + " incomplete after 120 s");
-  return assembler.BuildMesh(step);
+// The session's whole mesh as a viewer downloads it (DownloadMesh, PLY),
+// through `scratch` (a file path).
+StatusOr<TriangleMesh> FetchMesh(const std::string& address, const net::SessionCredentials& c,
+                                 const std::string& scratch) {
+  grpc::ChannelArguments args;
+  args.SetMaxReceiveMessageSize(-1);
+  auto stub = v1::Mapping::NewStub(grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), args));
+  grpc::ClientContext ctx;
+  ctx.AddMetadata("tandem-session-token", c.viewer_token);
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(120));
+  v1::DownloadMeshRequest req;
+  req.set_session_id(c.session_id);
+  req.set_format(v1::DownloadMeshRequest::FORMAT_PLY);
+  v1::MeshFile file;
+  grpc::Status st = stub->DownloadMesh(&ctx, req, &file);
+  if (!st.ok()) return Internal("DownloadMesh of session " + c.session_id + ": " + st.error_message());
+  if (file.triangles() == 0) return TriangleMesh{};
+  TANDEM_RETURN_IF_ERROR(WriteFile(scratch, file.data()));
+  auto mesh = ReadPly(scratch);
+  std::error_code ec;
+  fs::remove(scratch, ec);
+  return mesh;
 }
 
 struct FusedDepth {
@@ -510,7 +519,7 @@ int main(int argc, char** argv) {
       m.wall_s = r->wall_s;
       measured.push_back(std::move(m));
       if (!gt_samples.empty()) {
-        auto mesh = FetchMesh(address, r->credentials);
+        auto mesh = FetchMesh(address, r->credentials, o.store + "/mesh.ply");
         if (mesh.ok()) meshes.push_back(std::move(*mesh));
         else std::fprintf(stderr, "[%s] mesh: %s\n", kName, mesh.status().ToString().c_str());
       }
@@ -569,8 +578,15 @@ int main(int argc, char** argv) {
     }
     accuracy.push_back(acc);
 
+    const bench::LoadRow row = bench::SummarizeSessions(n, measured, errors, o.criteria);
     std::printf("\n-- %d session%s at once (%.1f s) --\n", n, n > 1 ? "s" : "", wall);
     bench::PrintStageRows(bench::ServerStageRows(totals));
+    // The load row now, so a run cut short still says it.
+    std::printf("  latency p50 %.0f ms  p95 %.0f ms (%zu depths); windows skipped %llu of %llu; per session up "
+                "%.0f B/s, down %.0f B/s; Draco %.2f B/triangle; real time %s%s%s\n",
+                row.p50, row.p95, row.depths, (unsigned long long)row.skipped,
+                (unsigned long long)(row.fused + row.skipped), row.up, row.down, row.draco_bpt,
+                row.real_time ? "yes" : "no", row.error.empty() ? "" : "; error: ", row.error.c_str());
     std::printf("depth vs the renderer's ground truth (metres, no scaling):\n");
     PrintDepthLine(send_depth ? "sensor depth as fused" : "MVS depth as fused (conf. masked)", fused_acc);
     PrintDepthLine("ray-cast depth sent to the client", cast_acc);
@@ -582,7 +598,7 @@ int main(int argc, char** argv) {
     } else {
       std::printf("  final mesh: no evaluation\n");
     }
-    rows.push_back(bench::SummarizeSessions(n, measured, errors, o.criteria));
+    rows.push_back(row);
   }
 
   bench::PrintLoadTable(rows, o.criteria, /*with_tracking=*/false);
