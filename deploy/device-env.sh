@@ -5,7 +5,10 @@
 #    rewrite only catches "/usr/..."): point them at the prefix;
 #  - Cyclone DDS keeps dds/features.h in the multiarch include folder
 #    (/usr/include/x86_64-linux-gnu), which the compiler searches only under
-#    /usr: add the prefix's one to the compilers' include path.
+#    /usr: add the prefix's one to the compilers' include path;
+#  - some pkg-config files (RE2's, which gRPC links through) give
+#    libdir=/usr/... outright: point those at the prefix, and let the linker
+#    search the prefix's library folder for -l options.
 # Then configure with $TANDEM_DEVICE_CMAKE_ARGS (see deploy/gpu-service-check.sh).
 _tandem_dev=${TANDEM_DEVICE_DIR:-.device}
 if [ ! -f "$_tandem_dev/env.sh" ]; then
@@ -17,5 +20,7 @@ source "$_tandem_dev/env.sh"
 for _f in "$TANDEM_DEPS"/usr/lib/x86_64-linux-gnu/cmake/draco/draco-targets.cmake; do
   [ -f "$_f" ] && sed -i "s#set(_IMPORT_PREFIX \"/usr\")#set(_IMPORT_PREFIX \"$TANDEM_DEPS/usr\")#" "$_f"
 done
+find "$TANDEM_DEPS/usr" -name "*.pc" -exec sed -i "s#^\(libdir\|includedir\)=/usr/#\1=$TANDEM_DEPS/usr/#" {} +
+export LIBRARY_PATH=$TANDEM_DEPS/usr/lib/x86_64-linux-gnu${LIBRARY_PATH:+:$LIBRARY_PATH}
 export CPATH=$TANDEM_DEPS/usr/include/x86_64-linux-gnu${CPATH:+:$CPATH}
 unset _tandem_dev _f
