@@ -29,9 +29,16 @@ struct LiveCamera::Impl {
   size_t delivered = 0;
   std::chrono::steady_clock::time_point start = std::chrono::steady_clock::now();
 
+  double period_s = 0.0;  // grabber pacing (playback_fps), 0 = none
+
   void Run() {
     cv::Mat frame;
+    auto due = std::chrono::steady_clock::now();
     while (!stop) {
+      if (period_s > 0) {
+        std::this_thread::sleep_until(due);
+        due += std::chrono::duration_cast<std::chrono::steady_clock::duration>(std::chrono::duration<double>(period_s));
+      }
       if (!capture.read(frame) || frame.empty()) break;
       const double t = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
       std::unique_lock<std::mutex> lock(mutex);
@@ -83,6 +90,9 @@ StatusOr<std::unique_ptr<LiveCamera>> LiveCamera::Open(const LiveCameraOptions& 
   } else {
     impl->camera = {0.8 * w, 0.8 * w, (w - 1) / 2.0, (h - 1) / 2.0, w, h};
   }
+  double fps = options.playback_fps;
+  if (fps < 0) fps = impl->capture.get(cv::CAP_PROP_FPS);
+  impl->period_s = fps > 0 ? 1.0 / fps : 0.0;
   Impl* raw = impl.get();
   impl->grabber = std::thread([raw] { raw->Run(); });
   return std::unique_ptr<LiveCamera>(new LiveCamera(std::move(impl)));

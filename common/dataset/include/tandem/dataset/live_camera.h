@@ -23,6 +23,11 @@ struct LiveCameraOptions {
   /// For files: deliver every frame in order (true) instead of dropping
   /// frames the consumer was too slow for.
   bool keep_all_frames = false;
+  /// Pacing of the grabber, for playing a recording as a camera would
+  /// deliver it: > 0 at most this many frames per second; < 0 at the rate
+  /// the stream reports (OpenCV's CAP_PROP_FPS; 0 or unknown: unpaced);
+  /// 0 (default) as fast as the stream delivers (right for devices).
+  double playback_fps = 0;
 };
 
 class LiveCamera : public FrameSource {
