@@ -1,6 +1,7 @@
-// tandem_client: runs the client VO over a dataset and streams it to a
-// tandem_server session (keyframes, window poses, marginalisation notices;
-// rendered depth comes back into the VO). Writes the frame trajectory.
+// tandem_client: runs the client VO over a dataset or a live camera and
+// streams it to a tandem_server session (keyframes, window poses,
+// marginalisation notices; rendered depth comes back into the VO). Writes
+// the frame trajectory.
 #include <atomic>
 #include <chrono>
 #include <csignal>
@@ -15,6 +16,9 @@
 #include <vector>
 
 #include "tandem/common/io.h"
+#ifdef TANDEM_HAVE_LIVE_CAMERA
+#include "tandem/dataset/live_camera.h"
+#endif
 #include "tandem/net/mapping_client.h"
 #include "tandem/net/vo_link.h"
 #include "vo_app_common.h"
@@ -26,13 +30,25 @@ namespace {
 void Usage() {
   std::fprintf(
       stderr,
-      "usage: tandem_client --server HOST:PORT --dataset DIR [--config configs/client/vo.yaml] [--send-depth]\n"
+      "usage: tandem_client --server HOST:PORT (--dataset DIR | --camera INDEX|URL|FILE --camera-calib FILE)\n"
+      "                     [--config configs/client/vo.yaml] [--send-depth]\n"
       "                     [--out traj.txt] [--session-file FILE] [--keyframes-out FILE] [--depth-mode M]\n"
       "                     [--voxel-size V] [--real-time] [--first N] [--last N] [--rates-every S]\n"
-      "                     [--finish-timeout S] [--quiet]\n"
+      "                     [--finish-timeout S] [--quiet] [--camera-size WxH] [--camera-fps F]\n"
       "                     [--tls-ca FILE [--tls-cert FILE --tls-key FILE] [--tls-server-name NAME]]\n"
       "  --server         the tandem_server to stream to\n"
       "  --dataset        EuRoC / TUM RGB-D / synthetic folder\n"
+      "  --camera         a live source instead of a dataset (OpenCV VideoCapture): a device index (0, 1, ...),\n"
+      "                   a stream URL or a video file. The VO runs in real-time mode: when it is slower than\n"
+      "                   the camera, frames are dropped (only the newest is kept), never queued. Stops at the\n"
+      "                   end of the stream, at --last N frames, or on SIGINT/SIGTERM.\n"
+      "  --camera-calib   the camera's calibration, EuRoC/Kalibr sensor.yaml keys: resolution [w, h],\n"
+      "                   intrinsics [fu, fv, cu, cv], camera_model pinhole, distortion_model\n"
+      "                   (radial-tangential | equidistant | none), distortion_coefficients. Frames are\n"
+      "                   undistorted to a pinhole camera as the EuRoC reader does (largest valid crop)\n"
+      "  --camera-size    size of the undistorted frames the VO gets (default: the calibration's resolution)\n"
+      "  --camera-fps     video files: deliver frames at this rate, as a camera would (default: the rate the\n"
+      "                   file reports; 0 = as fast as they decode)\n"
       "  --send-depth     send the dataset's depth with every keyframe (rescaled to VO scale), for a server\n"
       "                   with depth_source: sensor; a cva_mvsnet server predicts depth from the images and\n"
       "                   the mean sparse VO depth every keyframe carries.\n"
@@ -50,6 +66,47 @@ void Usage() {
 
 std::atomic<bool> g_stop{false};
 void OnSignal(int) { g_stop = true; }
+
+struct CameraArgs {
+  std::string source, calib_file;
+  int width = 0, height = 0;
+  double fps = -1;  // < 0: files at their own rate
+};
+
+// The live source: calibration first (so that a missing one is reported
+// without touching the camera), then the stream.
+StatusOr<std::unique_ptr<FrameSource>> OpenCameraSource(const CameraArgs& a) {
+#ifdef TANDEM_HAVE_LIVE_CAMERA
+  if (a.calib_file.empty()) {
+    return InvalidArgument("--camera needs --camera-calib FILE (EuRoC sensor.yaml: resolution, intrinsics, "
+                           "distortion_model, distortion_coefficients)");
+  }
+  auto calib = ReadEurocSensorYaml(a.calib_file);
+  if (!calib.ok()) return InvalidArgument("--camera-calib: " + calib.status().message());
+  LiveCameraOptions o;
+  o.source = a.source;
+  o.calibration = calib->camera;
+  o.width = a.width;
+  o.height = a.height;
+  o.keep_all_frames = false;
+  std::error_code ec;
+  const bool is_file = std::filesystem::is_regular_file(a.source, ec);
+  o.playback_fps = is_file ? a.fps : (a.fps > 0 ? a.fps : 0);
+  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<LiveCamera> cam, LiveCamera::Open(o));
+  return std::unique_ptr<FrameSource>(std::move(cam));
+#else
+  (void)a;
+  return Status(StatusCode::kUnimplemented, "this build has no live camera (tandem_dataset_live needs OpenCV's videoio)");
+#endif
+}
+
+size_t CameraDroppedFrames(const FrameSource* source) {
+#ifdef TANDEM_HAVE_LIVE_CAMERA
+  if (auto* cam = dynamic_cast<const LiveCamera*>(source)) return cam->dropped_frames();
+#endif
+  (void)source;
+  return 0;
+}
 
 StatusOr<net::SessionCredentials> ReadSessionFile(const std::string& path) {
   TANDEM_ASSIGN_OR_RETURN(std::string text, ReadFile(path));
@@ -96,6 +153,7 @@ int main(int argc, char** argv) {
   bool send_depth = false, real_time = false, quiet = false;
   double voxel = 0, rates_every = 1.0, finish_timeout = 60;
   size_t first = 0, last = SIZE_MAX;
+  CameraArgs camera;
   net::ChannelSecurity security;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -109,6 +167,17 @@ int main(int argc, char** argv) {
     try {
       if (a == "--server") server = next();
       else if (a == "--dataset") dataset_dir = next();
+      else if (a == "--camera") camera.source = next();
+      else if (a == "--camera-calib") camera.calib_file = next();
+      else if (a == "--camera-fps") camera.fps = std::stod(next());
+      else if (a == "--camera-size") {
+        const std::string v = next();
+        char x = 0, rest = 0;
+        if (std::sscanf(v.c_str(), "%d%c%d%c", &camera.width, &x, &camera.height, &rest) != 3 || x != 'x' ||
+            camera.width <= 0 || camera.height <= 0) {
+          throw std::invalid_argument(v);
+        }
+      }
       else if (a == "--config") config = next();
       else if (a == "--out") out = next();
       else if (a == "--session-file") session_file = next();
@@ -139,8 +208,22 @@ int main(int argc, char** argv) {
       return 2;
     }
   }
-  if (server.empty() || dataset_dir.empty()) {
+  if (server.empty() || dataset_dir.empty() == camera.source.empty()) {
+    if (!dataset_dir.empty()) std::fprintf(stderr, "tandem_client: --dataset and --camera exclude each other\n");
     Usage();
+    return 2;
+  }
+  const bool live = !camera.source.empty();
+  if (!live && (!camera.calib_file.empty() || camera.width > 0 || camera.fps >= 0)) {
+    std::fprintf(stderr, "tandem_client: --camera-calib, --camera-size and --camera-fps need --camera\n");
+    return 2;
+  }
+  if (live && send_depth) {
+    std::fprintf(stderr, "tandem_client: --send-depth needs a dataset with depth; a camera has none\n");
+    return 2;
+  }
+  if (live && first > 0) {
+    std::fprintf(stderr, "tandem_client: --first applies to datasets (a camera starts now)\n");
     return 2;
   }
   auto cfg = vo::app::LoadRunConfig(config);
@@ -156,15 +239,29 @@ int main(int argc, char** argv) {
     }
     cfg->vo.depth_mode = *m;
   }
-  if (real_time) cfg->vo.real_time = true;
+  // A live source cannot wait for the VO: real time, frames dropped.
+  if (real_time || live) cfg->vo.real_time = true;
   if (quiet) cfg->vo.verbose = false;
-  auto ds = OpenDataset(dataset_dir);
-  if (!ds.ok()) {
-    std::fprintf(stderr, "tandem_client: %s\n", ds.status().ToString().c_str());
-    return 2;
+  std::unique_ptr<FrameSource> source;
+  if (live) {
+    auto cam = OpenCameraSource(camera);
+    if (!cam.ok()) {
+      std::fprintf(stderr, "tandem_client: %s\n", cam.status().ToString().c_str());
+      return 2;
+    }
+    source = std::move(*cam);
+    std::printf("camera %s: %dx%d undistorted, VO in real-time mode\n", camera.source.c_str(),
+                source->camera().width, source->camera().height);
+  } else {
+    auto ds = OpenDataset(dataset_dir);
+    if (!ds.ok()) {
+      std::fprintf(stderr, "tandem_client: %s\n", ds.status().ToString().c_str());
+      return 2;
+    }
+    std::shared_ptr<const Dataset> dataset(std::move(*ds));
+    source = MakeDatasetSource(dataset, first, last);
   }
-  std::shared_ptr<const Dataset> dataset(std::move(*ds));
-  const PinholeCamera& K = dataset->camera();
+  const PinholeCamera K = source->camera();
   auto calib = vo::app::MakeCalibration(*cfg, K);
   if (!calib.ok()) {
     std::fprintf(stderr, "tandem_client: %s\n", calib.status().ToString().c_str());
@@ -182,7 +279,8 @@ int main(int argc, char** argv) {
   co.voxel_size = voxel;
   co.security = security;
   std::printf("connecting to %s: %s\n", server.c_str(), security.Describe().c_str());
-  co.client_name = "tandem_client " + std::filesystem::path(dataset_dir).filename().string();
+  co.client_name = "tandem_client " + (live ? "camera " + camera.source
+                                            : std::filesystem::path(dataset_dir).filename().string());
   auto client_or = net::MappingClient::Create(co, K);
   if (!client_or.ok()) {
     std::fprintf(stderr, "tandem_client: %s\n", client_or.status().ToString().c_str());
@@ -238,14 +336,17 @@ int main(int argc, char** argv) {
   auto last_print = t0;
   net::ClientStats prev = client->stats();
   size_t fed = 0, prev_fed = 0;
-  const size_t end = std::min(last, dataset->size());
   bool missing_depth_warned = false;
-  for (size_t i = first; i < end && !g_stop; ++i) {
-    auto f = dataset->Load(i);
-    if (!f.ok()) {
-      std::fprintf(stderr, "tandem_client: %s\n", f.status().ToString().c_str());
+  Frame frame;
+  while (!g_stop && (!live || fed < last)) {
+    auto more = source->Next(&frame);
+    if (!more.ok()) {
+      std::fprintf(stderr, "tandem_client: %s\n", more.status().ToString().c_str());
       return 1;
     }
+    if (!*more) break;
+    Frame* f = &frame;
+    const size_t i = f->index;
     if (send_depth && f->depth.empty() && !missing_depth_warned) {
       std::fprintf(stderr, "tandem_client: --send-depth, but frame %zu has no depth\n", i);
       missing_depth_warned = true;
@@ -300,6 +401,12 @@ int main(int argc, char** argv) {
               s.depth_rtt_ms_mean, net::HumanBytes(double(s.bytes_up)).c_str(),
               net::HumanBytes(double(s.bytes_up) / total_s).c_str(), net::HumanBytes(double(s.bytes_down)).c_str(),
               net::HumanBytes(double(s.bytes_down) / total_s).c_str(), static_cast<unsigned long long>(s.reconnects));
+  if (live) {
+    const vo::VoStats vs = vo->stats();
+    std::printf("camera: %zu frames to the VO, %zu dropped by the camera source and %zu by the VO (slower than "
+                "the camera)\n",
+                fed, CameraDroppedFrames(source.get()), vs.frames_dropped);
+  }
   if (!finished.ok()) {
     std::fprintf(stderr, "tandem_client: %s\n", finished.ToString().c_str());
     return 1;
