@@ -1,10 +1,10 @@
-// MappingClient and the mesh followers against the real server on loopback:
-// a session streamed through the client, a server restart in the middle
-// (reconnect, resume, resend), and late viewers over gRPC and DDS compared
-// with DownloadMesh.
+// MappingClient and the gRPC mesh follower against the real server on
+// loopback: a session streamed through the client, a server restart in the
+// middle (reconnect, resume, resend), and the mesh lattice a follower takes
+// from the server. Late viewers over gRPC and DDS are tested as processes
+// (tests/system/viewer_processes_test.cpp).
 #include "tandem/net/mapping_client.h"
 
-#include <unistd.h>
 
 #include <chrono>
 #include <cmath>
@@ -21,9 +21,6 @@
 #include "tandem/net/mesh_follower.h"
 #include "tandem/service/mapping_server.h"
 #include "test_utils.h"
-#ifdef TANDEM_HAVE_DDS
-#include "tandem/dds/mesh_dds.h"
-#endif
 
 namespace tandem::net {
 namespace {
@@ -266,95 +263,6 @@ TEST_F(MappingClientTest, ViewersTakeTheMeshLatticeFromTheServer) {
   size_t moved = 0;
   for (const auto& v : vertices(*assumed)) moved += want.count(v) == 0;
   EXPECT_GT(moved, want.size() / 2) << "of " << want.size() << " vertices";
-}
-
-TEST_F(MappingClientTest, LateViewersOverGrpcAndDdsGetTheFullMesh) {
-#ifdef TANDEM_HAVE_DDS
-  dds::DdsOptions d;
-  d.domain_id = 100 + int(getpid() % 100);
-  d.topic = "tandem/test_net_" + std::to_string(getpid());
-  d.network_interface = "127.0.0.1";
-  auto pub_or = dds::MeshPublisher::Create(d);
-  ASSERT_TRUE(pub_or.ok()) << pub_or.status().ToString();
-  std::shared_ptr<dds::MeshPublisher> pub = std::move(*pub_or);
-  observer_.on_blocks = [pub](const std::string& id, double step, uint64_t generation,
-                              const std::vector<service::EncodedBlock>& blocks) {
-    std::vector<dds::MeshPublisher::Block> out;
-    for (const auto& b : blocks) out.push_back({b.index.x, b.index.y, b.index.z, b.version, b.draco});
-    EXPECT_TRUE(pub->Publish(id, step, generation, out).ok());
-  };
-#endif
-  StartServer();
-  auto client = MakeClient();
-  ASSERT_TRUE(client);
-  ASSERT_TRUE(client->Open().ok());
-  client->Start();
-  for (size_t i = 0; i < seq_->frames.size(); ++i) {
-    Feed(client.get(), i);
-    std::this_thread::sleep_for(std::chrono::milliseconds(100));
-  }
-  ASSERT_TRUE(client->Finish(60).ok());
-  const SessionCredentials c = client->credentials();
-
-  // What the server says the mesh is.
-  auto stub = service::testing::Connect(port_);
-  grpc::ClientContext ctx;
-  service::testing::SetToken(&ctx, c.viewer_token);
-  v1::DownloadMeshRequest req;
-  req.set_session_id(c.session_id);
-  req.set_format(v1::DownloadMeshRequest::FORMAT_DRACO);
-  v1::MeshFile file;
-  ASSERT_TRUE(stub->DownloadMesh(&ctx, req, &file).ok());
-  mesh::MeshCodecOptions codec = mesh::CodecOptionsForVoxel(0.01f);  // the server's float voxel
-  auto downloaded = mesh::DecodeMesh(file.data(), codec);
-  ASSERT_TRUE(downloaded.ok());
-  ASSERT_GT(downloaded->triangles.size(), 1000u);
-
-  // A viewer joining late over gRPC.
-  MeshAssembler grpc_mesh;
-  GrpcFollowerOptions fo;
-  fo.server_address = "127.0.0.1:" + std::to_string(port_);
-  fo.session_id = c.session_id;
-  fo.token = c.viewer_token;
-  auto t0 = std::chrono::steady_clock::now();
-  auto follower = GrpcMeshFollower::Create(fo, &grpc_mesh);
-  ASSERT_TRUE(follower.ok()) << follower.status().ToString();
-  (*follower)->Start();
-  ASSERT_TRUE((*follower)->WaitForSnapshot(20));
-  std::printf("late join over gRPC: %zu blocks, %s in %.3f s\n", grpc_mesh.num_blocks(),
-              HumanBytes(double(grpc_mesh.total_bytes())).c_str(), Seconds(t0));
-  EXPECT_EQ((*follower)->generation(), file.generation());
-  EXPECT_DOUBLE_EQ((*follower)->lattice_step(), codec.step);
-  auto joined = grpc_mesh.BuildMesh((*follower)->lattice_step());
-  ASSERT_TRUE(joined.ok());
-  // The blocks' meshes together are the downloaded mesh (the same lattice;
-  // Draco drops the same degenerate triangles).
-  EXPECT_NEAR(double(joined->triangles.size()), double(downloaded->triangles.size()),
-              0.002 * double(downloaded->triangles.size()));
-  EXPECT_NEAR(joined->SurfaceArea(), downloaded->SurfaceArea(), 0.002 * downloaded->SurfaceArea());
-  EXPECT_EQ(file.triangles() > 0, true);
-
-#ifdef TANDEM_HAVE_DDS
-  // A viewer joining late over DDS gets the same blocks, byte for byte.
-  MeshAssembler dds_mesh;
-  t0 = std::chrono::steady_clock::now();
-  auto sub = dds::MeshSubscriber::Create(d, c.session_id, [&](const dds::MeshBlockSample& b) {
-    dds_mesh.Apply(b.x, b.y, b.z, b.version, b.draco);
-  });
-  ASSERT_TRUE(sub.ok()) << sub.status().ToString();
-  const size_t want = grpc_mesh.num_blocks();
-  ASSERT_TRUE((*sub)->WaitFor([&](size_t n) { return n >= want; }, 20)) << (*sub)->num_blocks() << " of " << want;
-  std::printf("late join over DDS: %zu blocks in %.3f s\n", (*sub)->num_blocks(), Seconds(t0));
-  std::this_thread::sleep_for(std::chrono::milliseconds(200));
-  EXPECT_EQ(dds_mesh.num_blocks(), grpc_mesh.num_blocks());
-  EXPECT_EQ(dds_mesh.total_bytes(), grpc_mesh.total_bytes());
-  auto dds_joined = dds_mesh.BuildMesh(codec.step);
-  ASSERT_TRUE(dds_joined.ok());
-  EXPECT_EQ(dds_joined->triangles.size(), joined->triangles.size());
-  (*follower)->Stop();
-  sub->reset();
-  server_.reset();
-#endif
 }
 
 }  // namespace
