@@ -2,7 +2,11 @@
 # Every key is optional; absent keys keep the library defaults shown here.
 # Unknown keys are errors. Pixel values refer to 640x480 images.
 
-depth_mode: sparse         # tracker depth: sparse (DSO) | combined (sparse first, dense elsewhere; TANDEM) | dense
+depth_mode: combined       # tracker depth: sparse (DSO) | combined (sparse first, dense elsewhere; TANDEM) | dense
+                           # combined is the default: with no dense map it tracks exactly as sparse; with ground-truth
+                           # depth handed in (stand-in for the server) ATE is that of sparse at normal speed (seed 1: 1.9-2.2 mm) and
+                           # tracking survives 3x faster motion where sparse-only resets (seed 3: 7 mm vs 0.61 m). Not yet
+                           # measured with the server's real ray-cast depth. Costs ~1.5x coarse tracking time with a map.
 real_time: false           # true: never block the tracker, drop frames when behind (live camera)
 input_queue_capacity: 2    # frames waiting for the tracker
 offline_keyframe_lag: 2    # offline: frames tracked against the old reference while a keyframe is optimized (0 = wait at once;

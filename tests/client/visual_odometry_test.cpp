@@ -21,22 +21,46 @@ struct RunOutput {
   std::vector<KeyframeMessage> messages;
 };
 
-RunOutput RunVo(const testing::TestSequence& seq, VoOptions opt, bool dense_gt, PhotometricCalibration calib = {}) {
+// How ground-truth dense depth (the stand-in for the server's ray-cast) is
+// handed to the VO.
+enum class DenseFeed {
+  kNone,
+  kProvider,  // synchronous provider: the keyframe's own depth when its reference is built
+  kLate,      // SetDenseDepth with the render pose, `latency` keyframes after the keyframe was emitted
+};
+
+RunOutput RunVo(const testing::TestSequence& seq, VoOptions opt, DenseFeed feed, PhotometricCalibration calib = {},
+                int latency = 1, int stride = 1) {
   opt.verbose = false;
   auto vo = VisualOdometry::Create(seq.camera, opt, std::move(calib));
   EXPECT_TRUE(vo.ok()) << vo.status().ToString();
   RunOutput out;
   if (!vo.ok()) return out;
-  (*vo)->SetKeyframeCallback([&out](const KeyframeMessage& m) { out.messages.push_back(m); });
-  if (dense_gt)
+  VisualOdometry* v = vo->get();
+  // Called on the mapper thread; the late maps are handed in from here, so
+  // offline runs stay repeatable (the mapper takes them before its next job).
+  (*vo)->SetKeyframeCallback([&out, &seq, feed, latency, v](const KeyframeMessage& m) {
+    out.messages.push_back(m);
+    if (feed != DenseFeed::kLate || int(out.messages.size()) <= latency) return;
+    const KeyframeMessage& old = out.messages[out.messages.size() - 1 - size_t(latency)];
+    DepthMap d = ScaleDepthToSparse(seq.frames[old.frame_index].depth, old.sparse_depth);
+    // The server renders at the pose it was sent (the message's).
+    if (!d.empty()) v->SetDenseDepth(old.keyframe_id, old.T_world_cam, std::move(d));
+  });
+  if (feed == DenseFeed::kProvider)
     (*vo)->SetDenseDepthProvider([&seq](const KeyframeMessage& m) {
       return ScaleDepthToSparse(seq.frames[m.frame_index].depth, m.sparse_depth);
     });
-  for (size_t i = 0; i < seq.frames.size(); ++i) (*vo)->AddFrame(seq.frames[i].gray, seq.frames[i].timestamp, 0.0, i);
+  for (size_t i = 0; i < seq.frames.size(); i += size_t(stride))
+    (*vo)->AddFrame(seq.frames[i].gray, seq.frames[i].timestamp, 0.0, i);
   (*vo)->Finish();
   out.est = (*vo)->FrameTrajectory();
   out.stats = (*vo)->stats();
   return out;
+}
+
+RunOutput RunVo(const testing::TestSequence& seq, VoOptions opt, bool dense_gt, PhotometricCalibration calib = {}) {
+  return RunVo(seq, opt, dense_gt ? DenseFeed::kProvider : DenseFeed::kNone, std::move(calib));
 }
 
 // Seed 1, 120 frames, in-memory rendering: measured 1.9 mm (Ceres) and
@@ -49,6 +73,7 @@ constexpr double kSeed3PhotometricBound = 0.03;
 double Ate(const testing::TestSequence& seq, const Trajectory& est) {
   Trajectory gt;
   for (const auto& f : seq.frames) gt.push_back({f.timestamp, f.T_world_cam});
+  if (est.size() < 3) return 1e9;
   auto ev = eval::EvaluateTrajectory(gt, est);
   EXPECT_TRUE(ev.ok()) << ev.status().ToString();
   return ev.ok() ? ev->ate.translation_m.rmse : 1e9;
@@ -145,19 +170,73 @@ TEST(voVisualOdometry, RejectsUnknownSolverName) {
   EXPECT_NE(bad.status().message().find("gauss"), std::string::npos) << bad.status().message();
 }
 
-TEST(voVisualOdometry, DenseGroundTruthDepthIsAtLeastAsAccurate) {
+void PrintDense(const char* label, const RunOutput& r, double ate) {
+  const VoStats& s = r.stats;
+  const double refs = double(std::max<size_t>(1, s.references_built));
+  std::printf("%-28s ATE %.5f m, %zu poses, %zu keyframes, %zu resets | ref px sparse %.0f dense %.0f | dense in %zu "
+              "dropped %zu own %zu warped %zu rebuilds %zu (%.1f ms) | active %.0f/kf | tracking %.2f ms/frame (CPU %.2f)\n",
+              label, ate, r.est.size(), s.keyframes, s.resets, double(s.reference_sparse_px_total) / refs,
+              double(s.reference_dense_px_total) / refs, s.dense_maps_in, s.dense_maps_dropped, s.dense_same_keyframe,
+              s.dense_warped, s.reference_rebuilds,
+              s.reference_rebuild_ms_total / double(std::max<size_t>(1, s.reference_rebuilds)),
+              double(s.active_points_total) / double(std::max<size_t>(1, s.keyframes)),
+              s.tracking_ms_total / double(std::max<size_t>(1, s.frames_tracked)),
+              s.tracking_cpu_ms_total / double(std::max<size_t>(1, s.frames_tracked)));
+}
+
+// The dense path is alive at normal speed: references track with dense
+// pixels, late maps are warped, and the accuracy stays that of sparse-only
+// (seed 1, 100 frames: measured sparse 1.81 mm, combined 1.96 mm with the
+// provider, 1.94 mm one keyframe late; the BA, not the tracker, sets it).
+TEST(voVisualOdometry, DenseGroundTruthDepthReachesTheTracker) {
   const auto seq = testing::RenderTestSequence(1, 100);
   VoOptions opt;
-  const double ate_sparse = Ate(seq, RunVo(seq, opt, false).est);
+  const RunOutput sparse = RunVo(seq, opt, DenseFeed::kNone);
   opt.depth_mode = DepthMode::kCombined;
-  const double ate_dense = Ate(seq, RunVo(seq, opt, true).est);
-  RecordProperty("ate_sparse_um", int(ate_sparse * 1e6));
-  RecordProperty("ate_combined_um", int(ate_dense * 1e6));
-  std::printf("ATE sparse %.5f m, combined with ground-truth depth %.5f m\n", ate_sparse, ate_dense);
-  // "At least as accurate". Measured (offline runs are repeatable): sparse
-  // 1.92 mm, combined 1.90 mm; 15 % slack for the sensitivity of a run to
-  // any change of its inputs (was 1 mm, half the error itself).
-  EXPECT_LE(ate_dense, 1.15 * ate_sparse) << "sparse " << ate_sparse << " combined " << ate_dense;
+  const RunOutput provider = RunVo(seq, opt, DenseFeed::kProvider);
+  const RunOutput late = RunVo(seq, opt, DenseFeed::kLate, {}, 1);
+  PrintDense("sparse", sparse, Ate(seq, sparse.est));
+  PrintDense("combined, provider", provider, Ate(seq, provider.est));
+  PrintDense("combined, 1 keyframe late", late, Ate(seq, late.est));
+  EXPECT_EQ(sparse.stats.reference_dense_px_total, 0u);
+  EXPECT_GT(provider.stats.reference_dense_px_total, 0u);
+  EXPECT_GT(late.stats.dense_warped, 0u);
+  EXPECT_EQ(late.stats.dense_same_keyframe, 0u);
+  EXPECT_GT(late.stats.reference_rebuilds, 0u);
+  EXPECT_LT(Ate(seq, provider.est), kSeed1Bound);
+  EXPECT_LT(Ate(seq, late.est), kSeed1Bound);
+}
+
+// What the dense buffer is for: fast motion. Every third frame of seed 3
+// (80 frames, 3x the motion per frame). Measured (offline runs are
+// repeatable): sparse-only loses tracking (1 reset, ATE 0.61 m); combined
+// with ground-truth dense depth keeps it, ATE 7.4 mm when each keyframe has
+// its own depth (provider) and 8.7 mm when the depth arrives one keyframe
+// late and is warped (stride 4: 0.63 m with a reset vs 11.2 / 45 mm).
+// Bounds about 2x the measured combined ATE; a dead dense path tracks like
+// sparse-only and fails them.
+TEST(voVisualOdometry, DenseDepthKeepsTrackingUnderFastMotion) {
+  const auto seq = testing::RenderTestSequence(3, 240);
+  VoOptions opt;
+  const RunOutput sparse = RunVo(seq, opt, DenseFeed::kNone, {}, 1, 3);
+  opt.depth_mode = DepthMode::kCombined;
+  const RunOutput provider = RunVo(seq, opt, DenseFeed::kProvider, {}, 1, 3);
+  const RunOutput late = RunVo(seq, opt, DenseFeed::kLate, {}, 1, 3);
+  const double ate_sparse = Ate(seq, sparse.est), ate_provider = Ate(seq, provider.est), ate_late = Ate(seq, late.est);
+  PrintDense("sparse", sparse, ate_sparse);
+  PrintDense("combined, provider", provider, ate_provider);
+  PrintDense("combined, 1 keyframe late", late, ate_late);
+  RecordProperty("ate_sparse_um", int(std::min(ate_sparse, 1e3) * 1e6));
+  RecordProperty("ate_provider_um", int(ate_provider * 1e6));
+  RecordProperty("ate_late_um", int(ate_late * 1e6));
+  EXPECT_EQ(provider.stats.resets, 0u);
+  EXPECT_EQ(late.stats.resets, 0u);
+  EXPECT_GT(late.stats.dense_warped, 0u);
+  EXPECT_LT(ate_provider, 0.015);
+  EXPECT_LT(ate_late, 0.02);
+  // Measurably better than sparse-only (measured 0.012x).
+  EXPECT_LT(ate_provider, 0.5 * ate_sparse);
+  EXPECT_LT(ate_late, 0.5 * ate_sparse);
 }
 
 TEST(voVisualOdometry, StaticEurocFramesGiveNoMotion) {

@@ -359,16 +359,11 @@ int Window::ActivatePoints(const TracerOptions& tracer) {
   if (want <= 0) return 0;
   const Keyframe& newest = *keyframes_.back();
   const PinholeCamera& c = newest.pyramid.camera[0];
-  // Occupancy of the newest keyframe in cells, so that new points fill gaps.
-  const int cell = std::max(4, int(std::sqrt(double(c.width) * c.height / options_.target_active_points)));
-  const int cw = c.width / cell + 1, ch = c.height / cell + 1;
-  std::vector<uint8_t> occupied(size_t(cw) * ch, 0);
-  for (const SparseDepthPoint& p : DepthsInNewest()) occupied[size_t(int(p.v) / cell) * cw + int(p.u) / cell] = 1;
   struct Candidate {
     Keyframe* kf;
     size_t index;
     float score;
-    int cell;
+    Eigen::Vector2d uv;  // in the newest keyframe
   };
   std::vector<Candidate> cands;
   for (auto& kf : keyframes_) {
@@ -384,26 +379,46 @@ int Window::ActivatePoints(const TracerOptions& tracer) {
       double d;
       if (kf.get() != &newest && !ProjectsInto(tmp, *kf, newest, T_nh, &uv, &d)) continue;
       if (kf.get() == &newest) uv = {ip.u, ip.v};
-      cands.push_back({kf.get(), i, ip.interval_px, int(uv.y()) / cell * cw + int(uv.x()) / cell});
+      cands.push_back({kf.get(), i, ip.interval_px, uv});
     }
   }
   std::sort(cands.begin(), cands.end(), [](const Candidate& a, const Candidate& b) { return a.score < b.score; });
+  // At most one point per cell of the newest keyframe, so that new points
+  // fill gaps. The cell starts at the size that spreads the target evenly
+  // over the image; texture is not even, so while the target is not met
+  // the cells shrink (as DSO lowers its minimum point distance), down to
+  // 4 px.
+  std::vector<Eigen::Vector2d> occupants;
+  for (const SparseDepthPoint& p : DepthsInNewest()) occupants.emplace_back(p.u, p.v);
   int added = 0;
-  std::vector<std::vector<size_t>> taken(keyframes_.size());
-  for (const Candidate& cd : cands) {
-    if (added >= want) break;
-    if (cd.cell < 0 || cd.cell >= int(occupied.size()) || occupied[cd.cell]) continue;
-    occupied[cd.cell] = 1;
-    const ImmaturePoint& ip = cd.kf->immature[cd.index];
-    ActivePoint ap;
-    ap.u = ip.u;
-    ap.v = ip.v;
-    ap.color = ip.color;
-    ap.weight = ip.weight;
-    ap.idepth = std::max(1e-3f, ip.idepth());
-    cd.kf->points.push_back(ap);
-    cd.kf->immature[cd.index].status = TraceStatus::kOutlier;  // consumed
-    ++added;
+  for (int cell = std::max(4, int(std::sqrt(double(c.width) * c.height / options_.target_active_points)));
+       added < want; cell = std::max(4, cell * 3 / 4)) {
+    const int cw = c.width / cell + 1, ch = c.height / cell + 1;
+    auto cell_of = [&](const Eigen::Vector2d& uv) {
+      const int x = int(uv.x()) / cell, y = int(uv.y()) / cell;
+      return (x < 0 || y < 0 || x >= cw || y >= ch) ? -1 : y * cw + x;
+    };
+    std::vector<uint8_t> occupied(size_t(cw) * ch, 0);
+    for (const Eigen::Vector2d& uv : occupants)
+      if (cell_of(uv) >= 0) occupied[size_t(cell_of(uv))] = 1;
+    for (const Candidate& cd : cands) {
+      if (added >= want) break;
+      ImmaturePoint& ip = cd.kf->immature[cd.index];
+      const int k = cell_of(cd.uv);
+      if (ip.status == TraceStatus::kOutlier || k < 0 || occupied[size_t(k)]) continue;
+      occupied[size_t(k)] = 1;
+      occupants.push_back(cd.uv);
+      ActivePoint ap;
+      ap.u = ip.u;
+      ap.v = ip.v;
+      ap.color = ip.color;
+      ap.weight = ip.weight;
+      ap.idepth = std::max(1e-3f, ip.idepth());
+      cd.kf->points.push_back(ap);
+      ip.status = TraceStatus::kOutlier;  // consumed
+      ++added;
+    }
+    if (cell == 4) break;
   }
   for (auto& kf : keyframes_) {
     auto& im = kf->immature;
