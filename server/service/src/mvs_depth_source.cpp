@@ -1,10 +1,13 @@
 #include "tandem/service/mvs_depth_source.h"
 
 #include <algorithm>
+#include <chrono>
+#include <cstdio>
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
 #include <map>
+#include <mutex>
 #include <sstream>
 
 #ifdef TANDEM_SERVICE_HAVE_MVS
@@ -156,7 +159,45 @@ StatusOr<std::shared_ptr<MvsEngine>> MvsEngine::Create(const MvsDepthOptions& op
   e->impl_->file.options.num_views = options.num_views;
   auto net = e->impl_->Net(options.num_views);
   if (!net.ok()) return Status(net.status().code(), "mvs: " + net.status().message());
+  if (e->on_cuda()) TANDEM_RETURN_IF_ERROR(e->WarmUp());
   return e;
+}
+
+// The first call of each network for an image size runs eagerly while cuDNN
+// times its algorithms, then captures a CUDA graph: about a second each on
+// an H100, and a session's first windows have 2, 3, ... 7 views, one network
+// each. Measured in a 1-session server benchmark before this warm-up: the
+// mean window cost 648 ms against 9 ms in steady state. So on CUDA the
+// engine runs the feature network and every view count once at start, at
+// mvs.cuda_width x cuda_height, or 640x480 when the camera size is used (a
+// session of another size warms up on its first windows).
+Status MvsEngine::WarmUp() {
+  const auto t0 = std::chrono::steady_clock::now();
+  const int w = options_.cuda_width > 0 ? options_.cuda_width : 640;
+  const int h = options_.cuda_height > 0 ? options_.cuda_height : 480;
+  std::lock_guard<std::mutex> lock(impl_->mutex);
+  TANDEM_ASSIGN_OR_RETURN(mvs::CvaMvsNet * full, impl_->Net(options_.num_views));
+  ImageRgb image(w, h);
+  for (int y = 0; y < h; ++y) {
+    for (int x = 0; x < w; ++x) image(x, y) = Rgb8{uint8_t(x * 7 + y * 3), uint8_t(x ^ y), uint8_t(x * y)};
+  }
+  auto features = full->ComputeFeatures(image);
+  if (!features.ok()) return Status(features.status().code(), "mvs warm-up: " + features.status().message());
+  for (int views = 2; views <= options_.num_views; ++views) {
+    TANDEM_ASSIGN_OR_RETURN(mvs::CvaMvsNet * net, impl_->Net(views));
+    mvs::MvsWindow window;
+    window.camera = PinholeCamera{0.8 * w, 0.8 * w, 0.5 * w - 0.5, 0.5 * h - 0.5, w, h};
+    window.depth_min_m = 0.1;
+    window.depth_max_m = 5.0;
+    for (int v = 0; v < views; ++v) window.T_world_cam.push_back(SE3(Eigen::Quaterniond::Identity(), Vec3(0.05 * v, 0, 0)));
+    auto out = net->PredictFromFeatures(window, std::vector<mvs::MvsFeatures>(size_t(views), *features));
+    if (!out.ok()) return Status(out.status().code(), "mvs warm-up (" + std::to_string(views) + " views): " +
+                                                          out.status().message());
+  }
+  std::fprintf(stderr, "tandem_server: CVA-MVSNet warmed up on %s at %dx%d for 2-%d views in %.1f s\n",
+               device_.c_str(), w, h, options_.num_views,
+               std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  return Status::Ok();
 }
 
 std::string MvsEngine::Describe() const {
@@ -313,6 +354,7 @@ StatusOr<std::shared_ptr<MvsEngine>> MvsEngine::Create(const MvsDepthOptions& op
       "available; install LibTorch (Debian: libtorch-dev) and rebuild, or use depth_source: sensor");
 }
 std::string MvsEngine::Describe() const { return "CVA-MVSNet unavailable"; }
+Status MvsEngine::WarmUp() { return FailedPrecondition("CVA-MVSNet unavailable"); }
 StatusOr<MvsResampling> MvsEngine::ResamplingFor(const PinholeCamera&) const {
   return FailedPrecondition("CVA-MVSNet unavailable");
 }

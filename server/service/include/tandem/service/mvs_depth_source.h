@@ -109,6 +109,10 @@ class MvsEngine {
 
  private:
   MvsEngine() = default;
+  /// On CUDA: one pass of the feature network and of every view count at
+  /// the configured size, so cuDNN's algorithm search and the CUDA-graph
+  /// captures happen at start, not in a session's first windows.
+  Status WarmUp();
   MvsDepthOptions options_;
   std::string device_;
   std::unique_ptr<Impl> impl_;
