@@ -104,8 +104,10 @@ void LinkVisualOdometry(vo::VisualOdometry* vo, MappingClient* client, std::shar
     }
     client->UpdateWindow(std::move(members));
   });
-  client->SetDepthCallback([vo](uint64_t keyframe_id, const SE3&, DepthMap depth) {
-    vo->SetDenseDepth(int(keyframe_id), std::move(depth));
+  client->SetDepthCallback([vo](uint64_t keyframe_id, const SE3& T_world_render, DepthMap depth) {
+    // The server renders at the keyframe's pose as it last knew it; the VO
+    // warps it into its current reference when that has moved on.
+    vo->SetDenseDepth(int(keyframe_id), T_world_render, std::move(depth));
   });
 }
 
