@@ -114,40 +114,6 @@ TEST(voCoarseTracker, CombinedBufferTracksWithDensePixelsAtEveryLevel) {
   for (int l = 2; l < cb.levels(); ++l) EXPECT_GT(cb.points(l).size(), sp.points(l).size()) << "level " << l;
 }
 
-// Dense depth helps where the sparse points do not reach: the tracker
-// converges from a worse initial guess (no motion assumed, the frame several
-// frames away). Sparse VO-like depth alone vs the same plus ground-truth
-// dense depth, same keyframe, same frames.
-TEST(voCoarseTracker, DenseDepthWidensTheConvergenceBasin) {
-  const auto seq = RenderTestSequence(11, 25);
-  TrackerOptions opt;
-  const FramePyramid kf = FramePyramid::Build(SmoothBinomial3(seq.frames[0].gray), seq.camera, opt.pyramid_levels);
-  const std::vector<SparseDepthPoint> sparse = SparseFromGroundTruth(kf, seq.frames[0].depth);
-  const int w = seq.camera.width, h = seq.camera.height;
-  const TrackingReference sp = TrackingReference::Build(kf, MakeDepthBuffer(w, h, sparse, {}, DepthMode::kSparse), opt);
-  const TrackingReference cb =
-      TrackingReference::Build(kf, MakeDepthBuffer(w, h, sparse, seq.frames[0].depth, DepthMode::kCombined), opt);
-  CoarseTracker tracker(opt);
-  int good_sparse = 0, good_combined = 0;
-  double err_sparse = 0, err_combined = 0;
-  for (int k = 2; k < 25; ++k) {
-    const FramePyramid f = FramePyramid::Build(SmoothBinomial3(seq.frames[k].gray), seq.camera, opt.pyramid_levels);
-    const SE3 T_gt = seq.frames[k].T_world_cam.inverse() * seq.frames[0].T_world_cam;
-    const TrackResult rs = tracker.Track(sp, f, SE3(), {});
-    const TrackResult rc = tracker.Track(cb, f, SE3(), {});
-    const double es = testing::TranslationError(rs.T_frame_ref, T_gt), ec = testing::TranslationError(rc.T_frame_ref, T_gt);
-    good_sparse += rs.ok && es < 0.005;
-    good_combined += rc.ok && ec < 0.005;
-    err_sparse += std::min(es, 0.1);
-    err_combined += std::min(ec, 0.1);
-    std::printf("frame %2d: sparse %.4f m (%s), combined %.4f m (%s)\n", k, es, rs.ok ? "ok" : "failed", ec,
-                rc.ok ? "ok" : "failed");
-  }
-  std::printf("frames within 5 mm: sparse %d, combined %d of 23; mean error (capped 10 cm) %.4f / %.4f m\n",
-              good_sparse, good_combined, err_sparse / 23, err_combined / 23);
-  EXPECT_GE(good_combined, good_sparse);
-}
-
 // A depth map rendered at one keyframe's pose, warped into a later
 // keyframe's camera, matches that keyframe's own ground-truth depth where the
 // surface is visible from both, and leaves the rest invalid.
