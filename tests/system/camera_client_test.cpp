@@ -208,9 +208,9 @@ TEST_F(CameraClientTest, VideoFileAsTheLiveCameraStreamsASessionToTheServerProce
   ChildProcess client = Run("client",
                             {"--camera", clip, "--camera-calib", calib, "--quiet", "--rates-every", "0",
                              "--session-file", dir_ + "/client.session", "--keyframes-out", dir_ + "/client.kf",
-                             "--out", dir_ + "/client.traj", "--finish-timeout", "90"},
+                             "--out", dir_ + "/client.traj", "--finish-timeout", "60"},
                             "127.0.0.1:" + std::to_string(server.port));
-  const int rc = client.Wait(150);
+  const int rc = client.Wait(100);
   std::printf("camera session: %.1f s\n%s", Seconds(t0), client.Out().c_str());
   ASSERT_EQ(rc, 0) << client.Logs();
   const std::string out = client.Out();

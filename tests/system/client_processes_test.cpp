@@ -66,7 +66,7 @@ TEST_F(ClientProcessesTest, ThreeClientProcessesAtOnce) {
   const auto t0 = std::chrono::steady_clock::now();
   std::vector<ChildProcess> clients;
   for (const char* name : {"c0", "c1", "c2"}) clients.push_back(Client(name));
-  for (size_t i = 0; i < clients.size(); ++i) EXPECT_EQ(clients[i].Wait(150), 0) << clients[i].Logs();
+  for (size_t i = 0; i < clients.size(); ++i) EXPECT_EQ(clients[i].Wait(100), 0) << clients[i].Logs();
   std::printf("three client processes finished in %.1f s\n", Seconds(t0));
   std::set<std::string> ids;
   for (size_t i = 0; i < clients.size(); ++i) {
@@ -126,7 +126,7 @@ TEST_F(ClientProcessesTest, KilledClientProcessResumesItsSessionWithoutLosingKey
   // The restarted client replays the sequence (offline VO: the same
   // keyframes) and sends only what the server lacks.
   ChildProcess second = Client("a");
-  ASSERT_EQ(second.Wait(120), 0) << second.Logs();
+  ASSERT_EQ(second.Wait(90), 0) << second.Logs();
   const std::string out = second.Out();
   EXPECT_NE(out.find("session " + session_id + " resumed"), std::string::npos) << out;
   std::smatch m;
@@ -165,7 +165,7 @@ TEST_F(ClientProcessesTest, KilledClientProcessResumesItsSessionWithoutLosingKey
 }
 
 TEST_F(ClientProcessesTest, ClientPrintsLiveRates) {
-  ChildProcess c = Client("r", {"--rates-every", "0.2", "--last", "40"});
+  ChildProcess c = Client("r", {"--rates-every", "0.1"});
   ASSERT_EQ(c.Wait(90), 0) << c.Logs();
   const std::string err = c.Err();
   // [   0.4s]  21.3 frames/s   2.5 keyframes/s  depth rtt   120 ms (mean   110 ms)  up 1.2 MB/s  down 300 kB/s

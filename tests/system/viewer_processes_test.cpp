@@ -93,7 +93,7 @@ std::unordered_set<std::string> LatticeKeys(const TriangleMesh& m, double step) 
 
 TEST_F(ViewerProcessesTest, LateViewersOverGrpcAndDdsWriteTheServersMesh) {
   ChildProcess client = Client("c");
-  ASSERT_EQ(client.Wait(120), 0) << client.Logs();
+  ASSERT_EQ(client.Wait(90), 0) << client.Logs();
   const SessionFile s = ReadSessionFile(dir_ + "/c.session");
   ASSERT_FALSE(s.viewer_token.empty());
 
@@ -177,7 +177,7 @@ TEST_F(ViewerProcessesTest, ViewerFollowingALiveSessionWritesObjEveryNSeconds) {
   ChildProcess viewer = ChildProcess::Spawn({TANDEM_VIEWER_EXE, "--server", Address(), "--session", s.session_id,
                                              "--token", s.viewer_token, "--out", obj, "--obj", "--every", "0.5"},
                                             dir_ + "/viewer");
-  ASSERT_EQ(client.Wait(120), 0) << client.Logs();
+  ASSERT_EQ(client.Wait(90), 0) << client.Logs();
   std::string error;
   const v1::MeshFile final_mesh = DownloadMesh(stub_.get(), s, v1::DownloadMeshRequest::FORMAT_OBJ, &error);
   ASSERT_GT(final_mesh.triangles(), 1000u) << error;
