@@ -35,6 +35,10 @@ if(TARGET tandem_vo_link)
   tandem_executable(tandem_client
     SOURCES client_run.cpp vo_app_common.cpp
     DEPS tandem_vo_link tandem_dataset tandem_eval tandem_config)
+  if(TARGET tandem_dataset_live)  # --camera (OpenCV videoio)
+    target_link_libraries(tandem_client PRIVATE tandem_dataset_live)
+    target_compile_definitions(tandem_client PRIVATE TANDEM_HAVE_LIVE_CAMERA=1)
+  endif()
   # The whole pipeline in one process (tandem_run) and the service under
   # load (tandem_bench_service): client VO + the server library in-process.
   if(TARGET tandem_server_config)
