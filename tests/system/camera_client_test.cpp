@@ -98,7 +98,8 @@ class CameraClientTest : public ::testing::Test {
     args.insert(args.begin(), {TANDEM_CLIENT_EXE, "--server", server});
     return ChildProcess::Spawn(args, dir_ + "/" + name);
   }
-  // A tandem_client built without tandem_dataset_live says so for --camera.
+  // A tandem_client built without tandem_dataset_live says so for --camera
+  // (this test is built only where that library is).
   bool ClientHasCamera() {
     ChildProcess p = Run("probe", {"--camera", "0"});
     p.Wait(30);
@@ -114,7 +115,8 @@ class CameraClientTest : public ::testing::Test {
 };
 
 TEST_F(CameraClientTest, ErrorsNameWhatIsWrong) {
-  if (!ClientHasCamera()) GTEST_SKIP() << "this tandem_client has no live camera (not linked with tandem_dataset_live)";
+  // Built where tandem_dataset_live is, so the client must have --camera.
+  ASSERT_TRUE(ClientHasCamera()) << "tandem_client was built without the live camera (tandem_dataset_live)";
   const DistortedCamera raw = RawCamera(render::DefaultCamera().Resized(320, 240));
   const std::string calib = WriteCalib(raw);
   struct Case {
@@ -142,7 +144,8 @@ TEST_F(CameraClientTest, ErrorsNameWhatIsWrong) {
 }
 
 TEST_F(CameraClientTest, CalibrationOfAnotherSizeIsRefused) {
-  if (!ClientHasCamera()) GTEST_SKIP() << "this tandem_client has no live camera (not linked with tandem_dataset_live)";
+  // Built where tandem_dataset_live is, so the client must have --camera.
+  ASSERT_TRUE(ClientHasCamera()) << "tandem_client was built without the live camera (tandem_dataset_live)";
   cv::VideoWriter writer(dir_ + "/small.avi", cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 20, cv::Size(64, 48));
   if (!writer.isOpened()) GTEST_SKIP() << "this OpenCV build cannot write MJPG video";
   for (int i = 0; i < 5; ++i) writer.write(cv::Mat(48, 64, CV_8UC3, cv::Scalar(40, 80, 120)));
@@ -187,7 +190,8 @@ TEST_F(CameraClientTest, VideoFileAsTheLiveCameraStreamsASessionToTheServerProce
   if (!service::CvaMvsNetAvailable()) GTEST_SKIP() << "this build has no LibTorch, so no CVA-MVSNet";
   const std::string weights = service::DefaultMvsWeightsPath("cpu");
   if (!std::ifstream(weights).good()) GTEST_SKIP() << "no MVS weight file at " << weights;
-  if (!ClientHasCamera()) GTEST_SKIP() << "this tandem_client has no live camera (not linked with tandem_dataset_live)";
+  // Built where tandem_dataset_live is, so the client must have --camera.
+  ASSERT_TRUE(ClientHasCamera()) << "tandem_client was built without the live camera (tandem_dataset_live)";
   WriteSequence(dir_ + "/seq", 90, 1);
   auto ds = OpenDataset(dir_ + "/seq");
   ASSERT_TRUE(ds.ok()) << ds.status().ToString();
