@@ -35,6 +35,7 @@ void PrintStageTable(const service::StageTotals& t, const vo::VoStats& v) {
   row("MVS depth (cached feat.)", "window", per(t.depth_ms, t.depth_estimates), t.depth_estimates);
   row("fusion", "window", per(t.fusion_ms, t.fusions), t.fusions);
   row("ray-cast (+PNG)", "window", per(t.raycast_ms, t.raycasts), t.raycasts);
+  row("  of which depth PNG", "window", per(t.depth_png_ms, t.raycasts), t.raycasts);
   row("meshing", "window", per(t.meshing_ms, t.map_jobs), t.map_jobs);
   row("Draco", "window", per(t.draco_ms, t.map_jobs), t.map_jobs);
   row("whole map job", "window", per(t.map_job_ms, t.map_jobs), t.map_jobs);
@@ -95,7 +96,7 @@ StatusOr<PipelineSessionResult> RunPipelineSession(const Dataset& dataset, const
       newest_answered = std::max(newest_answered, int64_t(id));
     }
     answered_cv.notify_all();
-    vo_ptr->SetDenseDepth(int(id), std::move(depth));
+    vo_ptr->SetDenseDepth(int(id), T, std::move(depth));
   });
   client->Start();
 

@@ -45,7 +45,9 @@ map:                              # defaults for MapParameters fields the client
                                   # the first reference (nothing to check against) is not fused. 0 views = off.
                                   # Demo (CPU, 160x128): 45 % of the pixels kept, abs-rel 0.095 -> 0.060, floaters gone
   raycast_downsample: 0           # depth sent to the tracker: ray-cast at the camera size / this, upsampled to the camera
-                                  # size (bilinear on smooth surfaces, nearest at edges); 0 = auto: 1 on CUDA, 2 on the CPU
+                                  # size (bilinear on smooth surfaces, nearest at edges); 0 = auto: about the resolution of the
+                                  # depth the map is fused from (camera / fused size): 4 with CVA-MVSNet on the CPU at 160x128
+                                  # (640x480 -> 160x120; as accurate as full size there), 1 on CUDA (640x480) and for sensor depth
   device: auto                    # TSDF map: auto = CUDA (CudaTsdfMap) when built with CUDA and a GPU is present,
                                   # else the CPU (TsdfMap); cpu; cuda (start fails without a GPU). Logged at start.
 

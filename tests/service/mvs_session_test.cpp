@@ -78,8 +78,13 @@ TEST(MvsSessionTest, FullSessionWithCvaMvsNetDepthOverTheServerProcess) {
   ASSERT_TRUE(r.status.ok()) << r.status.error_message();
 
   // Every keyframe that was a window's second-newest member is fused (the
-  // first window has one member: MVS waits for a second keyframe).
-  for (uint64_t id = 1; id + 1 <= seq.frames.size(); ++id) {
+  // first window has one member: MVS waits for a second keyframe), except
+  // the first reference: the consistency filter (map.consistency_*, on by
+  // default) has no earlier prediction to check its depth against.
+  const v1::KeyframeStatus* first = r.Last(1, v1::KeyframeStatus::CODE_SKIPPED);
+  ASSERT_NE(first, nullptr) << "keyframe 1 should be skipped as unconfirmed";
+  EXPECT_NE(first->message().find("no earlier MVS depth"), std::string::npos) << first->message();
+  for (uint64_t id = 2; id + 1 <= seq.frames.size(); ++id) {
     EXPECT_NE(r.Last(id, v1::KeyframeStatus::CODE_FUSED), nullptr) << "keyframe " << id << " not fused";
   }
   // Ray-cast depth comes back for the newest keyframes and agrees with the
@@ -104,10 +109,13 @@ TEST(MvsSessionTest, FullSessionWithCvaMvsNetDepthOverTheServerProcess) {
   const double median_rel = rel[rel.size() / 2];
   std::printf("ray-cast depth: %.1f %% of pixels, median relative error %.3f\n", 100 * covered, median_rel);
   // Measured on the 2-core CI-class machine with the CPU-trained weights at
-  // 160x128, 3 views: 93.3 % of pixels, median relative error 0.156 (a
-  // network with random weights or a wrong depth range gives > 0.4).
-  EXPECT_GT(covered, 0.6);
-  EXPECT_LT(median_rel, 0.25);
+  // 160x128, 3 views: without the consistency filter 93.3 % of pixels,
+  // median relative error 0.156 (a network with random weights or a wrong
+  // depth range gives > 0.4); with it (map.consistency_* defaults: the first
+  // reference and the pixels no earlier prediction confirms are not fused)
+  // 23.2 % of pixels, 0.126.
+  EXPECT_GT(covered, 0.15);
+  EXPECT_LT(median_rel, 0.2);
 
   const Snapshot mesh = TakeSnapshot(stub.get(), s.session_id(), s.viewer_token());
   ASSERT_TRUE(mesh.status.ok());

@@ -106,9 +106,19 @@ std::string Sanitize(const std::string& s) {
 }
 }  // namespace
 
-int ResolveRaycastDownsample(int configured, const MapBackend& map) {
+int ResolveRaycastDownsample(int configured, const PinholeCamera& camera, int fused_width, int fused_height) {
   if (configured > 0) return configured;
-  return std::string(map.device_name()) == "cuda" ? 1 : kDefaultCpuRaycastDownsample;
+  if (fused_width <= 0 || fused_height <= 0) return 1;
+  return std::max(1, std::min(camera.width / fused_width, camera.height / fused_height));
+}
+
+int Session::FusedDepthWidth(int* height) const {
+  if (auto* mvs = dynamic_cast<const CvaMvsNetDepthSource*>(depth_source_.get())) {
+    *height = mvs->resampling().camera.height;
+    return mvs->resampling().camera.width;
+  }
+  *height = camera_.height;  // sensor depth: the camera's size
+  return camera_.width;
 }
 
 double NowUnixSeconds() {
@@ -194,6 +204,7 @@ Session::Session(Identity identity, const PinholeCamera& camera, const MapDefaul
 Status Session::InitDepthSource() {
   if (defaults_.depth_source == DepthSourceKind::kSensor) {
     depth_source_ = std::make_unique<SensorDepthSource>();
+    depth_filter_ = DepthConsistencyFilter(DepthConsistencyOptions{0, 1, 0.02});  // measured depth: fused as is
     return Status::Ok();
   }
   if (!defaults_.mvs_engine) {
@@ -241,7 +252,9 @@ StatusOr<std::unique_ptr<Session>> Session::Create(Identity identity, const Pinh
   s->map_ = std::move(*map);
   s->max_depth_ = o.max_depth_m;
   s->codec_ = mesh::CodecOptionsForVoxel(o.voxel_size_m, defaults.mesh_steps_per_voxel);
-  s->raycast_downsample_ = ResolveRaycastDownsample(defaults.raycast_downsample, *s->map_);
+  int fused_height = 0;
+  const int fused_width = s->FusedDepthWidth(&fused_height);
+  s->raycast_downsample_ = ResolveRaycastDownsample(defaults.raycast_downsample, s->camera_, fused_width, fused_height);
   return s;
 }
 
@@ -615,7 +628,9 @@ MapResult Session::RunMapJob(const KeyframeWindow& window) {
   if (cast.ok()) {
     const double scale = RenderScale(max_depth_);
     if (down > 1) cast->depth = UpsampleDepth(cast->depth, window.camera.width, window.camera.height);
+    const auto png_start = Clock::now();
     auto png = EncodePng16(DepthToU16(cast->depth, scale));
+    result.depth_png_ms = MsSince(png_start);
     if (png.ok()) {
       result.has_depth = true;
       result.rendered.set_keyframe_id(newest.id);
@@ -632,6 +647,7 @@ MapResult Session::RunMapJob(const KeyframeWindow& window) {
     std::lock_guard<std::mutex> lock(totals_mutex_);
     ++totals_.raycasts;
     totals_.raycast_ms += result.raycast_ms;
+    totals_.depth_png_ms += result.depth_png_ms;
     ++totals_.map_jobs;
     totals_.map_job_ms += MsSince(job_start);
   }
@@ -796,7 +812,9 @@ StatusOr<std::unique_ptr<Session>> Session::Load(const std::string& dir, const M
   s->map_ = std::move(map);
   s->max_depth_ = s->map_->options().max_depth_m;
   s->codec_ = mesh::CodecOptionsForVoxel(s->map_->options().voxel_size_m, defaults.mesh_steps_per_voxel);
-  s->raycast_downsample_ = ResolveRaycastDownsample(defaults.raycast_downsample, *s->map_);
+  int fused_height = 0;
+  const int fused_width = s->FusedDepthWidth(&fused_height);
+  s->raycast_downsample_ = ResolveRaycastDownsample(defaults.raycast_downsample, s->camera_, fused_width, fused_height);
 
   TANDEM_ASSIGN_OR_RETURN(std::string kfs, ReadFile(dir + "/keyframes.txt"));
   std::istringstream kin(kfs);

@@ -53,10 +53,6 @@ StatusOr<DepthSourceKind> ParseDepthSourceKind(const std::string& name);
 using DepthObserver = std::function<void(const std::string& session_id, uint64_t keyframe_id, const DepthMap& depth,
                                          const PinholeCamera& camera, const SE3& T_world_cam)>;
 
-/// map.raycast_downsample 0 (auto) on the CPU map: 640x480 -> 320x240, a
-/// quarter of the rays (the fused MVS depth is 160x128 there anyway).
-inline constexpr int kDefaultCpuRaycastDownsample = 2;
-
 /// Server defaults for MapParameters fields left at 0, and the map work.
 struct MapDefaults {
   tsdf::TsdfOptions tsdf;              ///< voxel, truncation, max weight, depth range, policy
@@ -70,7 +66,11 @@ struct MapDefaults {
   /// divided by this (1 = full size; 2: 320x240 for 640x480) and upsampled
   /// to the camera size (RenderedDepth is at the camera's size, in its
   /// intrinsics; bilinear on smooth surfaces, nearest at edges). 0 = auto:
-  /// 1 on a CUDA map, kDefaultCpuRaycastDownsample on the CPU map.
+  /// the ray-cast has about the resolution of the depth the map is fused
+  /// from (camera size / fused depth size, rounded down): 4 for 640x480
+  /// with CVA-MVSNet on the CPU at 160x128 (the ray-cast depth is then as
+  /// accurate as at full size, demo abs-rel 0.063 both, at a sixteenth of
+  /// the rays), 1 for MVS at the camera size (CUDA) and for sensor depth.
   int raycast_downsample = 0;
   MapDevice device = MapDevice::kAuto; ///< TSDF on CUDA when available (auto), or forced
   DepthSourceKind depth_source = DepthSourceKind::kSensor;
@@ -101,6 +101,7 @@ struct StageTotals {
   double draco_ms = 0;          ///< Draco encoding of changed blocks
   uint64_t raycasts = 0;
   double raycast_ms = 0;        ///< ray-cast at the newest keyframe (+ upsampling) + 16-bit PNG encoding
+  double depth_png_ms = 0;      ///< of raycast_ms: the 16-bit PNG encoding alone
   /// Predicted depth pixels (after the confidence mask) and those the
   /// consistency filter kept (what was fused), summed over fusions.
   uint64_t depth_pixels_predicted = 0, depth_pixels_fused = 0;
@@ -133,7 +134,7 @@ struct MapResult {
   bool has_depth = false;
   v1::RenderedDepth rendered;         ///< at the newest member's pose
   size_t blocks_changed = 0;
-  double depth_ms = 0, fusion_ms = 0, meshing_ms = 0, draco_ms = 0, raycast_ms = 0;
+  double depth_ms = 0, fusion_ms = 0, meshing_ms = 0, draco_ms = 0, raycast_ms = 0, depth_png_ms = 0;
 };
 
 class Session {
@@ -206,6 +207,8 @@ class Session {
  private:
   Session(Identity identity, const PinholeCamera& camera, const MapDefaults& defaults, const SessionLimits& limits);
   Status InitDepthSource();
+  /// Size of the depth the depth source fuses (the MVS network's, or the camera's).
+  int FusedDepthWidth(int* height) const;
   grpc::Status DecodeRecord(KeyframeRecord* r) const;
   void PublishMesh(MapResult* timing = nullptr);
 
@@ -233,9 +236,9 @@ class Session {
   StageTotals totals_;
 };
 
-/// MapDefaults::raycast_downsample for a map: the configured factor, or
-/// for 0 (auto) 1 on CUDA and kDefaultCpuRaycastDownsample on the CPU.
-int ResolveRaycastDownsample(int configured, const MapBackend& map);
+/// MapDefaults::raycast_downsample in effect: `configured` when > 0, else
+/// (auto) camera size / fused depth size, rounded down, at least 1.
+int ResolveRaycastDownsample(int configured, const PinholeCamera& camera, int fused_width, int fused_height);
 
 /// Wall-clock seconds since the epoch.
 double NowUnixSeconds();
