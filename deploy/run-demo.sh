@@ -8,9 +8,13 @@
 # Stages: synthetic rendering -> (A) the main job: tandem_run, the whole
 # system in ONE process (client VO + server through an in-process gRPC
 # channel) with CVA-MVSNet depth, printing ATE, MVS and ray-cast depth
-# accuracy, mesh accuracy/completion and per-stage timings; (B) the same
-# system as separate processes over loopback: tandem_server (CVA-MVSNet
-# depth), tandem_client (VO streaming keyframes) and a late-joining
+# accuracy, mesh accuracy/completion and per-stage timings; every keyframe
+# window is mapped (--windows all: the client feeds the VO its next frame
+# once the server has answered the newest window, so the map does not
+# depend on how fast this machine is); (B) the same system as separate
+# processes over loopback: tandem_server (CVA-MVSNet depth), tandem_client
+# (VO streaming keyframes in real time: the server's latest-wins scheduling
+# skips the windows it cannot keep up with) and a late-joining
 # tandem_viewer; (C) TSDF fusion of the renderer's depth at the
 # ground-truth poses, as the reference map; then evaluation.
 #
@@ -45,7 +49,7 @@ log "[1/7] rendering the default sequence ($frames frames, seed $seed)"
 
 log "[2/7] the main job: tandem_run (VO + server in one process, CVA-MVSNet depth)"
 "$build/client/apps/tandem_run" --dataset "$out/sequence" --out "$out/run" --quiet \
-  --server-config configs/server/server.yaml 2>&1 | tee "$out/run.log"
+  --server-config configs/server/server.yaml --windows all 2>&1 | tee "$out/run.log"
 cp "$out/run/trajectory.txt" "$out/trajectory.txt"
 
 if [ "$multi" = 1 ]; then
@@ -90,8 +94,9 @@ log "[7/7] evaluation (of the one-process run's trajectory and of the reference 
   echo
   echo "Client VO and the mapping server in one process through an in-process gRPC channel; the"
   echo "server predicts depth with CVA-MVSNet (committed CPU-trained weights, 160x128 on this CPU),"
-  echo "fuses it, ray-casts depth back to the VO and meshes. Metrics against the renderer's ground"
-  echo "truth; VO-scale quantities scaled by the Sim(3) alignment of the trajectory."
+  echo "fuses the pixels that earlier predictions confirm (map.consistency_*), ray-casts depth back to"
+  echo "the VO and meshes; every keyframe window is mapped (--windows all). Metrics against the"
+  echo "renderer's ground truth; VO-scale quantities scaled by the Sim(3) alignment of the trajectory."
   echo '```'; grep -v "^\[vo\]" "$out/run.log"; echo '```'
   if [ "$multi" = 1 ]; then
     echo "## Separate processes over loopback (tandem_server + tandem_client + late tandem_viewer)"

@@ -24,7 +24,9 @@
 //     both scaled to metres with the Sim(3) scale of the ATE alignment;
 //   - mesh accuracy / completion / completion ratio of the served mesh
 //     (Sim(3)-aligned into the ground-truth frame) against the ground-truth
-//     mesh, completion over the surface the keyframes observed;
+//     mesh, completion over the surface the keyframes observed; and again
+//     with the rotation the position-only alignment leaves between the
+//     aligned and true orientations removed (see ResidualRotation);
 //   - per-stage timings: coarse tracking and the tracker per frame, BA per
 //     keyframe (client); MVS features per keyframe, MVS per window, fusion,
 //     meshing, Draco and ray-cast per map job (server); and the
@@ -104,6 +106,45 @@ DepthMap ResampleToCamera(const DepthMap& gt, const PinholeCamera& K, const Pinh
     }
   }
   return out;
+}
+
+// The ATE's Sim(3) aligns positions only; along a short, nearly straight
+// path the rotation about the path is barely determined by them, and a
+// mesh evaluated through that alignment carries its error (demo, 90
+// frames: 0.9 degrees, 6 cm at 4 m; mesh accuracy 15.8 cm with it, 15.3
+// without). This is the mean rotation left between the aligned
+// estimate's orientations and the ground truth's, and an alignment with
+// that rotation removed (about the ground-truth centroid of the frames).
+struct OrientationResidual {
+  double angle_deg = 0;
+  Sim3 refined;  // T_gt_vo with the residual rotation applied
+  size_t frames = 0;
+};
+OrientationResidual ResidualRotation(const Trajectory& gt, const Trajectory& est, const Sim3& T_gt_vo) {
+  OrientationResidual r;
+  r.refined = T_gt_vo;
+  std::map<long long, const SE3*> by_time;
+  for (const StampedPose& p : gt) by_time[std::llround(p.timestamp * 1e6)] = &p.T_world_cam;
+  Eigen::Vector4d sum = Eigen::Vector4d::Zero();
+  Vec3 centroid = Vec3::Zero();
+  for (const StampedPose& p : est) {
+    auto it = by_time.find(std::llround(p.timestamp * 1e6));
+    if (it == by_time.end()) continue;
+    const Eigen::Quaterniond q = it->second->quaternion() * (T_gt_vo.quaternion() * p.T_world_cam.quaternion()).inverse();
+    Eigen::Vector4d v = q.coeffs();
+    if (sum.dot(v) < 0) v = -v;  // one hemisphere
+    sum += v;
+    centroid += it->second->translation();
+    ++r.frames;
+  }
+  if (r.frames == 0 || sum.norm() == 0) return r;
+  centroid /= double(r.frames);
+  sum.normalize();
+  const Eigen::Quaterniond mean(sum(3), sum(0), sum(1), sum(2));  // coeffs() is x y z w
+  r.angle_deg = Eigen::AngleAxisd(mean).angle() * 180.0 / M_PI;
+  const SE3 about_centroid(mean, centroid - mean * centroid);
+  r.refined = Sim3(1.0, about_centroid) * T_gt_vo;
+  return r;
 }
 
 void PrintDepth(const char* what, const eval::DepthMetricsAccumulator& acc) {
@@ -279,12 +320,17 @@ int main(int argc, char** argv) {
   auto traj = eval::EvaluateTrajectory(gt, run->trajectory);
   double scale = 0;
   Sim3 T_gt_vo;
+  OrientationResidual residual;
   if (traj.ok()) {
     T_gt_vo = traj->ate.T_ref_est;
     scale = T_gt_vo.scale();
     std::printf("trajectory: ATE (Sim(3)) rmse %.4f m  mean %.4f m  max %.4f m over %zu frames (scale %.4f)\n",
                 traj->ate.translation_m.rmse, traj->ate.translation_m.mean, traj->ate.translation_m.max,
                 traj->ate.translation_m.count, scale);
+    residual = ResidualRotation(gt, run->trajectory, T_gt_vo);
+    std::printf("trajectory: orientations after that alignment differ from the ground truth's by %.2f deg on average "
+                "(the position-only Sim(3) leaves the rotation about a short path loose)\n",
+                residual.angle_deg);
   } else {
     std::printf("trajectory: no ATE: %s\n", traj.status().message().c_str());
   }
@@ -327,21 +373,28 @@ int main(int argc, char** argv) {
   PrintDepth("ray-cast depth sent to the client", cast_acc);
 
   std::printf("mesh: evaluating %zu triangles against %s ...\n", mesh.triangles.size(), "the ground-truth mesh");
-  std::optional<eval::MeshMetrics> mesh_metrics;
+  std::optional<eval::MeshMetrics> mesh_metrics, refined_metrics;
   const std::string gt_mesh_path = (fs::path(o.dataset) / "mesh.ply").string();
   if (scale > 0 && !mesh.triangles.empty() && fs::exists(gt_mesh_path)) {
-    TriangleMesh aligned = mesh;
-    for (auto& v : aligned.vertices) v = (T_gt_vo * v.cast<double>()).cast<float>();
-    (void)WritePly((fs::path(o.out) / "mesh_aligned.ply").string(), aligned);
     auto gt_mesh = ReadPly(gt_mesh_path);
-    if (gt_mesh.ok()) {
+    auto evaluate = [&](const Sim3& T, const char* file) -> std::optional<eval::MeshMetrics> {
+      TriangleMesh aligned = mesh;
+      for (auto& v : aligned.vertices) v = (T * v.cast<double>()).cast<float>();
+      if (file != nullptr) (void)WritePly((fs::path(o.out) / file).string(), aligned);
       // A fixed sample budget keeps the evaluation to seconds on 2 cores
       // (about 1 sample per 2 cm^2 of a 6 x 6 m room).
       eval::MeshEvalOptions me;
       me.sampling.target_count = 300000;
       auto m = eval::EvaluateMesh(*gt_mesh, aligned, me, views.empty() ? nullptr : &views);
-      if (m.ok()) mesh_metrics = *m;
-      else std::printf("mesh: %s\n", m.status().message().c_str());
+      if (!m.ok()) {
+        std::printf("mesh: %s\n", m.status().message().c_str());
+        return std::nullopt;
+      }
+      return *m;
+    };
+    if (gt_mesh.ok()) {
+      mesh_metrics = evaluate(T_gt_vo, "mesh_aligned.ply");
+      if (residual.frames > 0) refined_metrics = evaluate(residual.refined, nullptr);
     }
   }
   if (mesh_metrics) {
@@ -349,6 +402,12 @@ int main(int argc, char** argv) {
                 "completion ratio (< %.0f cm) %.1f %%\n",
                 mesh.triangles.size(), 100 * mesh_metrics->accuracy_m, 100 * mesh_metrics->completion_m,
                 100 * mesh_metrics->threshold_m, 100 * mesh_metrics->completion_ratio);
+    if (refined_metrics) {
+      std::printf("  with the alignment's %.2f deg rotation residual removed: accuracy %.2f cm  completion %.2f cm  "
+                  "completion ratio %.1f %%\n",
+                  residual.angle_deg, 100 * refined_metrics->accuracy_m, 100 * refined_metrics->completion_m,
+                  100 * refined_metrics->completion_ratio);
+    }
   } else {
     std::printf("mesh: %zu triangles; no evaluation (needs the ATE scale and %s)\n", mesh.triangles.size(),
                 gt_mesh_path.c_str());
@@ -386,6 +445,9 @@ int main(int argc, char** argv) {
   j.Key("mesh_accuracy_m"); j.Value(mesh_metrics ? mesh_metrics->accuracy_m : -1.0);
   j.Key("mesh_completion_m"); j.Value(mesh_metrics ? mesh_metrics->completion_m : -1.0);
   j.Key("mesh_completion_ratio"); j.Value(mesh_metrics ? mesh_metrics->completion_ratio : -1.0);
+  j.Key("alignment_rotation_residual_deg"); j.Value(residual.angle_deg);
+  j.Key("mesh_accuracy_refined_alignment_m"); j.Value(refined_metrics ? refined_metrics->accuracy_m : -1.0);
+  j.Key("mesh_completion_ratio_refined_alignment"); j.Value(refined_metrics ? refined_metrics->completion_ratio : -1.0);
   j.Key("latency_p50_ms"); j.Value(apps::Percentile(run->latency_ms, 50));
   j.Key("latency_p95_ms"); j.Value(apps::Percentile(run->latency_ms, 95));
   j.Key("fused"); j.Value(double(c.fused));
