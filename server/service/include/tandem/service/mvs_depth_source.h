@@ -13,7 +13,12 @@
 //     client, until a depth was predicted, then 1.5x the last predicted
 //     maximum); PredictFromFeatures gives depth and confidence at the
 //     network size with the resampled intrinsics. The session then fuses
-//     only pixels with confidence >= map.min_confidence (TANDEM's mask).
+//     only pixels with confidence >= map.min_confidence (TANDEM's mask)
+//     that earlier predictions of the session confirm (multi-view
+//     consistency, map.consistency_*: depth_filter.h). With the committed
+//     weights the stage-3 confidence (probability of the 4 planes around
+//     the expectation, of 4 planes at stage 3) is >= 0.95 almost
+//     everywhere, so the consistency check is what removes the outliers.
 //
 // Network size: on CUDA the camera's size cropped to multiples of 32
 // (640x480 stays 640x480); on the CPU (the fallback) the camera is scaled
