@@ -17,7 +17,9 @@ void TriangleMesh::Append(const TriangleMesh& other) {
   } else {
     colors.clear();
   }
-  triangles.reserve(triangles.size() + other.triangles.size());
+  // No reserve(size + n) here: an exact reserve per call defeats the
+  // vector's geometric growth, and appending block after block (the mesh
+  // assembler, a viewer's whole mesh) then copies quadratically.
   for (const Eigen::Vector3i& t : other.triangles) triangles.push_back(t + Eigen::Vector3i::Constant(offset));
 }
 

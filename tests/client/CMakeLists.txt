@@ -1,4 +1,7 @@
 # Tests of client/vo. Suites are named vo* and labelled "client".
+if(NOT TARGET tandem_vo)  # TANDEM_BUILD_CLIENT=OFF (a GPU host without OpenCV / Ceres)
+  return()
+endif()
 tandem_test(tandem_vo_test
   SOURCES
     vo_test_scene.cpp
