@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <cstdint>
 #include <cstring>
 #include <fstream>
 #include <limits>
@@ -402,6 +403,31 @@ StatusOr<IntegrateStats> TsdfMap::Integrate(const DepthMap& depth, const ImageRg
 
 namespace {
 
+// Packets of ray-cast lanes: GCC/Clang vector types (SSE on x86-64; plain
+// scalar code where a target has no vector unit). Element-wise IEEE
+// arithmetic, the same as scalar code; no FMA contraction, as elsewhere.
+constexpr int kLanes = 4;
+typedef float F4 __attribute__((vector_size(16)));
+typedef int32_t I4 __attribute__((vector_size(16)));  // lane masks: 0 or -1
+inline F4 Splat(float v) { return F4{v, v, v, v}; }
+// mask ? a : b, lane by lane.
+inline F4 Select(I4 mask, F4 a, F4 b) { return F4((I4(a) & mask) | (I4(b) & ~mask)); }
+// std::min / std::max, lane by lane (the same operand returned on ties).
+inline F4 Min(F4 a, F4 b) { return Select(b < a, b, a); }
+inline F4 Max(F4 a, F4 b) { return Select(a < b, b, a); }
+inline F4 Abs(F4 v) { return F4(I4(v) & I4{0x7fffffff, 0x7fffffff, 0x7fffffff, 0x7fffffff}); }
+// FloorToInt, lane by lane.
+inline I4 Floor4(F4 v) {
+  const I4 i = __builtin_convertvector(v, I4);
+  return i + I4(__builtin_convertvector(i, F4) > v);
+}
+// The ray-cast's per-ray state, one ray per lane.
+struct Packet {
+  F4 dx, dy, dz;  // world direction per unit of z-depth
+  F4 len, skip_past;
+  F4 t, prev_t, prev_sdf;  // t: z-depth of the next sample
+  I4 has_prev, guard;
+};
 // Voxel lookups for ray-casting and sampling, with small caches of blocks
 // and superblocks looked up (neighbouring rays cross the same blocks). The
 // caches are direct-mapped by the low two bits of the index on each axis, so
@@ -413,66 +439,96 @@ class VoxelReader {
 
   const Voxel* Block(const BlockIndex& b) {
     Entry& e = block_cache_[CacheSlot(b)];
-    if (!(e.valid && e.index == b)) {
+    if (!(e.index == b)) {
       const int32_t slot = blocks_.Find(b);
       e.voxels = slot < 0 ? nullptr : pool_ + size_t(slot) * kVoxelsPerBlock;
       e.index = b;
-      e.valid = true;
     }
     return e.voxels;
   }
-  bool BlockAllocated(const BlockIndex& b) { return Block(b) != nullptr; }
   bool SuperblockEmpty(const BlockIndex& s) {
     Entry& e = super_cache_[CacheSlot(s)];
-    if (!(e.valid && e.index == s)) {
-      e.empty = superblocks_.Find(s) < 0;
+    if (!(e.index == s)) {
+      e.voxels = superblocks_.Find(s) < 0 ? nullptr : pool_;  // non-null: not empty
       e.index = s;
-      e.valid = true;
     }
-    return e.empty;
+    return e.voxels == nullptr;
   }
   // Global voxel coordinates.
   const Voxel* At(int gx, int gy, int gz) {
     const Voxel* blk = Block({gx >> 3, gy >> 3, gz >> 3});
     return blk ? &blk[VoxelLinearIndex(gx & 7, gy & 7, gz & 7)] : nullptr;
   }
-  // Trilinear sdf (and colour) at grid coordinates g = p / voxel - 0.5.
+  // The 8 voxels of the trilinear cell with lowest corner (x0, y0, z0)
+  // (global voxel coordinates), given a block the caller holds (its index
+  // and voxels, null when unallocated): in the usual case, all 8 voxels in
+  // that block, no cache lookup is needed. False where one is unallocated
+  // or unobserved.
+  bool Corners(int x0, int y0, int z0, const BlockIndex& held, const Voxel* held_voxels, const Voxel* corner[8]) {
+    const int lx = x0 & 7, ly = y0 & 7, lz = z0 & 7;
+    const BlockIndex b0{x0 >> 3, y0 >> 3, z0 >> 3};
+    const Voxel* blk0 = (held_voxels && b0 == held) ? held_voxels : Block(b0);
+    if (!blk0) return false;
+    if (lx < 7 && ly < 7 && lz < 7) {  // all 8 voxels in one block
+      const Voxel* base = blk0 + VoxelLinearIndex(lx, ly, lz);
+      for (int k = 0; k < 8; ++k) corner[k] = base + VoxelLinearIndex(k & 1, (k >> 1) & 1, (k >> 2) & 1);
+    } else {
+      // The cell reaches into the next block along each axis at index 7:
+      // blk[k] is the block of corner k; corners whose offsets stay inside
+      // share a block already looked up (k & reach < k).
+      const int reach = (lx == 7) | ((ly == 7) << 1) | ((lz == 7) << 2);
+      const Voxel* blk[8];
+      blk[0] = blk0;
+      for (int k = 1; k < 8; ++k) {
+        const int inside = k & reach;
+        if (inside != k) {
+          blk[k] = blk[inside];
+        } else {
+          blk[k] = Block({b0.x + (k & 1), b0.y + ((k >> 1) & 1), b0.z + ((k >> 2) & 1)});
+          if (!blk[k]) return false;
+        }
+      }
+      for (int k = 0; k < 8; ++k) {
+        corner[k] = blk[k] + VoxelLinearIndex((lx + (k & 1)) & 7, (ly + ((k >> 1) & 1)) & 7, (lz + ((k >> 2) & 1)) & 7);
+      }
+    }
+    bool observed = true;
+    for (int k = 0; k < 8; ++k) observed &= !(corner[k]->weight <= 0);
+    return observed;
+  }
+  // Trilinear sdf (and colour, where rgb is given) at grid coordinates
+  // g = p / voxel - 0.5; false where one of the 8 voxels is unallocated or
+  // unobserved.
   bool Sample(const Vec3f& g, float* sdf, Vec3f* rgb) {
     const int x0 = FloorToInt(g.x()), y0 = FloorToInt(g.y()), z0 = FloorToInt(g.z());
     const float ax = g.x() - x0, ay = g.y() - y0, az = g.z() - z0;
     const Voxel* corner[8];
-    const int lx = x0 & 7, ly = y0 & 7, lz = z0 & 7;
-    if (lx < 7 && ly < 7 && lz < 7) {  // all 8 voxels in one block
-      const Voxel* blk = Block({x0 >> 3, y0 >> 3, z0 >> 3});
-      if (!blk) return false;
-      const Voxel* base = blk + VoxelLinearIndex(lx, ly, lz);
-      for (int k = 0; k < 8; ++k) corner[k] = base + VoxelLinearIndex(k & 1, (k >> 1) & 1, (k >> 2) & 1);
-    } else {
-      for (int k = 0; k < 8; ++k) {
-        corner[k] = At(x0 + (k & 1), y0 + ((k >> 1) & 1), z0 + ((k >> 2) & 1));
-        if (!corner[k]) return false;
+    if (!Corners(x0, y0, z0, {}, nullptr, corner)) return false;
+    // Weights and sums in the same order as ever: (wx * wy) * wz, k = 0..7.
+    const float wx[2] = {1 - ax, ax}, wy[2] = {1 - ay, ay}, wz[2] = {1 - az, az};
+    float s = 0, cr = 0, cg = 0, cb = 0;
+    for (int k = 0; k < 8; ++k) {
+      const Voxel* v = corner[k];
+      const float w = wx[k & 1] * wy[(k >> 1) & 1] * wz[(k >> 2) & 1];
+      s += w * v->sdf;
+      if (rgb) {
+        cr += w * float(v->r);
+        cg += w * float(v->g);
+        cb += w * float(v->b);
       }
     }
-    float s = 0;
-    Vec3f c = Vec3f::Zero();
-    for (int k = 0; k < 8; ++k) {
-      const int dx = k & 1, dy = (k >> 1) & 1, dz = (k >> 2) & 1;
-      const Voxel* v = corner[k];
-      if (v->weight <= 0) return false;
-      const float w = (dx ? ax : 1 - ax) * (dy ? ay : 1 - ay) * (dz ? az : 1 - az);
-      s += w * v->sdf;
-      if (rgb) c += w * Vec3f(v->r, v->g, v->b);
-    }
     *sdf = s;
-    if (rgb) *rgb = c;
+    if (rgb) *rgb = Vec3f(cr, cg, cb);
     return true;
   }
 
  private:
+  // An index no block has (indices stay within +-2^20), so empty entries
+  // never match.
+  static constexpr int32_t kNoIndex = INT32_MIN;
   struct Entry {
-    BlockIndex index;
+    BlockIndex index{kNoIndex, kNoIndex, kNoIndex};
     const Voxel* voxels = nullptr;
-    bool valid = false, empty = false;
   };
   static int CacheSlot(const BlockIndex& b) { return (b.x & 3) | ((b.y & 3) << 2) | ((b.z & 3) << 4); }
 
@@ -569,21 +625,17 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
   // float rounding at any depth the march reaches).
   for (float& t : tile_start) t = t == kNone ? kNone : std::max(ro.min_depth_m, t - kRayStartMargin * bs);
 
-  // Tile by tile: neighbouring rays read the same voxels, which then stay
-  // in the nearest cache. A ray's march is one long chain of dependent
-  // steps (position -> block -> voxels -> sdf -> next position), so a worker
-  // marches kLanes rays of a tile in turn, one step each: their independent
-  // chains overlap in the core. Each ray takes exactly the steps it would
-  // take alone, so the result is the same.
-  struct Ray {
-    int x = 0, y = 0;
-    Vec3f dir;  // world direction per unit of z-depth
-    float len = 1, skip_past = 0;
-    float t = 0, prev_t = 0, prev_sdf = 0;
-    bool has_prev = false;
-    int guard = 0;
-  };
-  constexpr int kLanes = 4;
+  // Rays go in packets of kLanes, one SIMD lane each (GCC/Clang vector
+  // types: SSE on x86-64): a ray's march is one long chain of dependent
+  // steps (position -> block -> voxels -> sdf -> next position), and
+  // separate rays' chains interleaved in scalar code hardly overlap (every
+  // mispredicted branch of one ray stalls the others). A packet's arithmetic
+  // is one instruction stream for all its rays; block lookups and voxel loads
+  // are per lane. Every lane performs exactly the IEEE operations the scalar
+  // march does, in the same order, so each ray's steps and result are the
+  // ones it would get alone. Rays come tile by tile (neighbouring rays read
+  // the same voxels, which then stay in the nearest cache); a lane whose ray
+  // ends takes the next ray of the stream.
   ParallelChunks(size_t(tiles_y), threads, 1, [&](size_t, size_t ty0, size_t ty1) {
     VoxelReader reader(blocks_, superblocks_, pool_.data());
     const float l_vs = vs, l_inv_vs = inv_vs, l_bs = bs, l_trunc = trunc, l_fy = fy, l_cy = cy;
@@ -592,77 +644,18 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
     const Vec3f l_o = o;
     const bool want_color = ro.compute_color, want_normals = ro.compute_normals;
 
-    auto start_ray = [&](Ray* r, int x, int y, float t_start) {
-      const Vec3f ray_c(ray_x[size_t(x)], (float(y) - l_cy) / l_fy, 1.0f);
-      r->x = x;
-      r->y = y;
-      r->len = ray_c.norm();
-      r->dir = l_R * ray_c;
-      r->skip_past = 1e-4f / r->len;
-      r->t = t_start;
-      r->prev_t = 0;
-      r->prev_sdf = 0;
-      r->has_prev = false;
-      r->guard = 0;
-    };
-    // One iteration of the march; true when the ray is done (*hit > 0: a
-    // surface at that z-depth).
-    auto step_ray = [&](Ray* r, float* hit) -> bool {
-      if (!(r->t < max_depth && ++r->guard < 100000)) {
-        *hit = 0;
-        return true;
-      }
-      const Vec3f p = l_o + r->dir * r->t;
-      const BlockIndex blk = BlockAt(p, l_bs);
-      const BlockIndex super = SuperblockOf(blk);
-      const bool super_empty = reader.SuperblockEmpty(super);
-      if (super_empty || !reader.BlockAllocated(blk)) {
-        // Jump to where the ray leaves this empty block (or superblock).
-        const int scale = super_empty ? kSuperblockSize : 1;
-        const BlockIndex lo = super_empty ? BlockIndex{super.x * scale, super.y * scale, super.z * scale} : blk;
-        float t_exit = max_depth;
-        for (int a = 0; a < 3; ++a) {
-          if (std::abs(r->dir[a]) < 1e-12f) continue;
-          const float face = (r->dir[a] > 0 ? ((&lo.x)[a] + scale) : (&lo.x)[a]) * l_bs;
-          t_exit = std::min(t_exit, (face - l_o[a]) / r->dir[a]);
-        }
-        r->t = std::max(t_exit, r->t) + r->skip_past;
-        r->has_prev = false;
-        return false;
-      }
-      float sdf;
-      if (!reader.Sample(p * l_inv_vs - Vec3f::Constant(0.5f), &sdf, nullptr)) {
-        // Typically just inside a block entered from an empty one (the
-        // sample reaches back into it): the voxel holding p says how far.
-        r->has_prev = false;
-        r->t += FailedSampleStep(reader.At(FloorToInt(p.x() * l_inv_vs), FloorToInt(p.y() * l_inv_vs),
-                                           FloorToInt(p.z() * l_inv_vs)),
-                                 l_vs, l_trunc) /
-                r->len;
-        return false;
-      }
-      if (r->has_prev && r->prev_sdf > 0 && sdf <= 0) {
-        *hit = r->prev_t + (r->t - r->prev_t) * r->prev_sdf / (r->prev_sdf - sdf);
-        return true;
-      }
-      r->prev_t = r->t;
-      r->prev_sdf = sdf;
-      r->has_prev = true;
-      r->t += SampleStep(sdf, l_vs, l_trunc) / r->len;
-      return false;
-    };
-    auto finish_ray = [&](const Ray& r, float hit) {
+    auto finish_ray = [&](int x, int y, const Vec3f& dir, float hit) {
       if (hit <= 0) return;
-      out.depth(r.x, r.y) = hit;
-      const Vec3f p = l_o + r.dir * hit;
+      out.depth(x, y) = hit;
+      const Vec3f p = l_o + dir * hit;
       const Vec3f g = p * l_inv_vs - Vec3f::Constant(0.5f);
       if (want_color) {
         float s;
         Vec3f rgb;
         if (reader.Sample(g, &s, &rgb)) {
-          out.color(r.x, r.y) = Rgb8{uint8_t(std::lround(std::clamp(rgb.x(), 0.f, 255.f))),
-                                     uint8_t(std::lround(std::clamp(rgb.y(), 0.f, 255.f))),
-                                     uint8_t(std::lround(std::clamp(rgb.z(), 0.f, 255.f)))};
+          out.color(x, y) = Rgb8{uint8_t(std::lround(std::clamp(rgb.x(), 0.f, 255.f))),
+                                 uint8_t(std::lround(std::clamp(rgb.y(), 0.f, 255.f))),
+                                 uint8_t(std::lround(std::clamp(rgb.z(), 0.f, 255.f)))};
         }
       }
       if (want_normals) {
@@ -675,41 +668,158 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
           ok = reader.Sample(g + e, &sp, nullptr) && reader.Sample(g - e, &sm, nullptr);
           n[a] = sp - sm;
         }
-        if (ok && n.norm() > 0) out.normals_world(r.x, r.y) = n.normalized();
+        if (ok && n.norm() > 0) out.normals_world(x, y) = n.normalized();
       }
     };
 
-    for (size_t ty = ty0; ty < ty1; ++ty) {
-      const float* start_row = tile_start.data() + ty * size_t(tiles_x);
-      const int y0 = int(ty) * kTile, y_end = std::min(H, int(ty + 1) * kTile);
-      for (int tx = 0; tx < tiles_x; ++tx) {
-        const float t_start = start_row[tx];
-        if (t_start == kNone) continue;
-        const int x0 = tx * kTile, x_end = std::min(W, (tx + 1) * kTile);
-        const int tile_w = x_end - x0, count = tile_w * (y_end - y0);
-        Ray lanes[kLanes];
-        int lane_live[kLanes];
-        int next = 0, live = 0;
-        for (; live < kLanes && next < count; ++live, ++next) {
-          start_ray(&lanes[live], x0 + next % tile_w, y0 + next / tile_w, t_start);
-          lane_live[live] = 1;
-        }
-        for (int l = live; l < kLanes; ++l) lane_live[l] = 0;
-        while (live > 0) {
-          for (int l = 0; l < kLanes; ++l) {
-            if (!lane_live[l]) continue;
-            float hit;
-            if (!step_ray(&lanes[l], &hit)) continue;
-            finish_ray(lanes[l], hit);
-            if (next < count) {
-              start_ray(&lanes[l], x0 + next % tile_w, y0 + next / tile_w, t_start);
-              ++next;
-            } else {
-              lane_live[l] = 0;
-              --live;
-            }
+    // The stream of rays: tiles of [ty0, ty1) row by row, each tile's
+    // pixels row by row, skipping tiles that no block covers.
+    size_t stream_ty = ty0;
+    int stream_tx = 0, stream_i = 0;
+    auto next_ray = [&](int* x, int* y, float* t_start) -> bool {
+      for (; stream_ty < ty1; ++stream_ty, stream_tx = 0) {
+        const float* start_row = tile_start.data() + stream_ty * size_t(tiles_x);
+        const int y0 = int(stream_ty) * kTile, tile_h = std::min(H, y0 + kTile) - y0;
+        for (; stream_tx < tiles_x; ++stream_tx, stream_i = 0) {
+          if (start_row[stream_tx] == kNone) continue;
+          const int x0 = stream_tx * kTile, tile_w = std::min(W, x0 + kTile) - x0;
+          if (stream_i < tile_w * tile_h) {
+            *x = x0 + stream_i % tile_w;
+            *y = y0 + stream_i / tile_w;
+            *t_start = start_row[stream_tx];
+            ++stream_i;
+            return true;
           }
         }
+      }
+      return false;
+    };
+
+    Packet k;  // lanes' ray state
+    bool live[kLanes];
+    int px[kLanes], py[kLanes];
+    Vec3f dir[kLanes];
+    BlockIndex held[kLanes];            // the block holding the lane's last position
+    const Voxel* held_voxels[kLanes];  // its voxels (null: unallocated)
+    auto start_lane = [&](int l) {
+      float t_start;
+      live[l] = next_ray(&px[l], &py[l], &t_start);
+      if (!live[l]) return;
+      const Vec3f ray_c(ray_x[size_t(px[l])], (float(py[l]) - l_cy) / l_fy, 1.0f);
+      const float len = ray_c.norm();
+      dir[l] = l_R * ray_c;
+      k.dx[l] = dir[l].x();
+      k.dy[l] = dir[l].y();
+      k.dz[l] = dir[l].z();
+      k.len[l] = len;
+      k.skip_past[l] = 1e-4f / len;
+      k.t[l] = t_start;
+      k.prev_t[l] = 0;
+      k.prev_sdf[l] = 0;
+      k.has_prev[l] = 0;
+      k.guard[l] = 0;
+      held[l] = BlockIndex{INT32_MIN, INT32_MIN, INT32_MIN};  // no block has it
+      held_voxels[l] = nullptr;
+    };
+    int num_live = 0;
+    for (int l = 0; l < kLanes; ++l) {
+      start_lane(l);
+      num_live += live[l];
+    }
+
+    const F4 o_x = Splat(l_o.x()), o_y = Splat(l_o.y()), o_z = Splat(l_o.z());
+    const F4 v_bs = Splat(l_bs), v_inv_vs = Splat(l_inv_vs), v_half = Splat(0.5f), v_one = Splat(1.0f);
+    const F4 v_trunc = Splat(l_trunc), v_half_vs = Splat(0.5f * l_vs), v_max = Splat(max_depth);
+    while (num_live > 0) {
+      // The march ends past max_depth (or after a guard's worth of steps).
+      for (int l = 0; l < kLanes; ++l) {
+        while (live[l] && !(k.t[l] < max_depth && ++k.guard[l] < 100000)) {
+          start_lane(l);  // a ray that ends here hit nothing
+          num_live -= !live[l];
+        }
+      }
+      if (num_live == 0) break;
+      // Position, its block, the trilinear cell, the voxel holding it.
+      const F4 p_x = o_x + k.dx * k.t, p_y = o_y + k.dy * k.t, p_z = o_z + k.dz * k.t;
+      const I4 b_x = Floor4(p_x / v_bs), b_y = Floor4(p_y / v_bs), b_z = Floor4(p_z / v_bs);
+      const F4 q_x = p_x * v_inv_vs, q_y = p_y * v_inv_vs, q_z = p_z * v_inv_vs;
+      const F4 g_x = q_x - v_half, g_y = q_y - v_half, g_z = q_z - v_half;
+      const I4 c_x = Floor4(g_x), c_y = Floor4(g_y), c_z = Floor4(g_z);
+
+      // Per lane: what this step is (jump over an empty block, a trilinear
+      // sample, or a failed one) and the voxels it reads.
+      I4 jump = {}, failed = {}, jump_scale = {}, lo_x = {}, lo_y = {}, lo_z = {};
+      F4 failed_step = v_half_vs;
+      F4 sdf[8] = {};
+      for (int l = 0; l < kLanes; ++l) {
+        if (!live[l]) continue;
+        const BlockIndex blk{b_x[l], b_y[l], b_z[l]};
+        if (!(blk == held[l])) {  // a new block on this ray: look it up once
+          held[l] = blk;
+          held_voxels[l] = reader.Block(blk);
+        }
+        if (!held_voxels[l]) {
+          // Jump to where the ray leaves this empty block (or its
+          // superblock, when that is empty too: an allocated block's never is).
+          const BlockIndex super = SuperblockOf(blk);
+          const bool super_empty = reader.SuperblockEmpty(super);
+          const int scale = super_empty ? kSuperblockSize : 1;
+          const BlockIndex lo = super_empty ? BlockIndex{super.x * scale, super.y * scale, super.z * scale} : blk;
+          jump[l] = -1;
+          jump_scale[l] = scale;
+          lo_x[l] = lo.x;
+          lo_y[l] = lo.y;
+          lo_z[l] = lo.z;
+          continue;
+        }
+        const Voxel* corner[8];
+        if (!reader.Corners(c_x[l], c_y[l], c_z[l], held[l], held_voxels[l], corner)) {
+          // Typically just inside a block entered from an empty one (the
+          // sample reaches back into it): the voxel holding p says how far.
+          failed[l] = -1;
+          failed_step[l] = FailedSampleStep(reader.At(FloorToInt(q_x[l]), FloorToInt(q_y[l]), FloorToInt(q_z[l])),
+                                            l_vs, l_trunc);
+          continue;
+        }
+        for (int c = 0; c < 8; ++c) sdf[c][l] = corner[c]->sdf;
+      }
+
+      // Jumps: the nearest exit face of the empty block or superblock.
+      F4 t_exit = v_max;
+      {
+        const F4* d[3] = {&k.dx, &k.dy, &k.dz};
+        const F4* oo[3] = {&o_x, &o_y, &o_z};
+        const I4* lo[3] = {&lo_x, &lo_y, &lo_z};
+        for (int a = 0; a < 3; ++a) {
+          const I4 usable = ~(Abs(*d[a]) < Splat(1e-12f));
+          const I4 face_i = *lo[a] + (jump_scale & (*d[a] > Splat(0.0f)));
+          const F4 face = __builtin_convertvector(face_i, F4) * v_bs;
+          t_exit = Select(usable, Min(t_exit, (face - *oo[a]) / *d[a]), t_exit);
+        }
+      }
+      const F4 t_jump = Max(t_exit, k.t) + k.skip_past;
+      const F4 t_failed = k.t + failed_step / k.len;
+      // Samples: trilinear weights and sums in the scalar order,
+      // (wx * wy) * wz and k = 0..7.
+      const F4 a_x = g_x - __builtin_convertvector(c_x, F4), a_y = g_y - __builtin_convertvector(c_y, F4),
+               a_z = g_z - __builtin_convertvector(c_z, F4);
+      const F4 wx[2] = {v_one - a_x, a_x}, wy[2] = {v_one - a_y, a_y}, wz[2] = {v_one - a_z, a_z};
+      F4 s = Splat(0.0f);
+      for (int c = 0; c < 8; ++c) s += wx[c & 1] * wy[(c >> 1) & 1] * wz[(c >> 2) & 1] * sdf[c];
+      const I4 sampled = ~(jump | failed);
+      const I4 hit = sampled & k.has_prev & (k.prev_sdf > Splat(0.0f)) & (s <= Splat(0.0f));
+      const F4 t_hit = k.prev_t + (k.t - k.prev_t) * k.prev_sdf / (k.prev_sdf - s);
+      const F4 step = Select(s > Splat(0.0f), Max(Min(s, v_trunc), v_half_vs), v_half_vs);
+      const F4 t_sampled = k.t + step / k.len;
+      k.prev_t = Select(sampled, k.t, k.prev_t);
+      k.prev_sdf = Select(sampled, s, k.prev_sdf);
+      k.has_prev = sampled;
+      k.t = Select(jump, t_jump, Select(failed, t_failed, t_sampled));
+      for (int l = 0; l < kLanes; ++l) {
+        if (!(live[l] && hit[l])) continue;
+        finish_ray(px[l], py[l], dir[l], t_hit[l]);
+        start_lane(l);
+        num_live -= !live[l];
       }
     }
   });
