@@ -41,7 +41,8 @@ void PrintStageTable(const service::StageTotals& t, const vo::VoStats& v) {
   row("whole map job", "window", per(t.map_job_ms, t.map_jobs), t.map_jobs);
   if (t.depth_pixels_predicted > 0) {
     std::printf("  depth pixels fused: %llu of %llu predicted (%.1f %%; confidence mask and consistency filter, "
-                "map.min_confidence / map.consistency_*); %llu references unconfirmed (not fused)\n",
+                "map.min_confidence / map.consistency_*); %llu references had no earlier prediction (fused a window "
+                "later where the next one confirmed them)\n",
                 (unsigned long long)t.depth_pixels_fused, (unsigned long long)t.depth_pixels_predicted,
                 100.0 * double(t.depth_pixels_fused) / double(t.depth_pixels_predicted),
                 (unsigned long long)t.unconfirmed_references);

@@ -261,6 +261,14 @@ int main(int argc, char** argv) {
   so.map.depth_observer = [&](const std::string&, uint64_t id, const DepthMap& d, const PinholeCamera& camera,
                               const SE3&) {
     std::lock_guard<std::mutex> lock(fused_mutex);
+    for (FusedDepth& f : fused) {
+      // A reference's pixels confirmed one window later join its depth.
+      if (f.keyframe_id != id || f.depth.size() != d.size()) continue;
+      for (size_t p = 0; p < d.size(); ++p) {
+        if (IsValidDepth(d.data()[p])) f.depth.data()[p] = d.data()[p];
+      }
+      return;
+    }
     fused.push_back({id, d, camera});
   };
 

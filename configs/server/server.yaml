@@ -42,8 +42,9 @@ map:                              # defaults for MapParameters fields the client
   consistency_views: 2            # cva_mvsnet depth: multi-view consistency before fusion (MVSNet-style depth-map fusion): a
   consistency_min_views: 1        # pixel is fused only if, reprojected into >= consistency_min_views of the session's last
   consistency_max_rel_diff: 0.02  # consistency_views predicted depth maps, its depth agrees within this share of theirs;
-                                  # the first reference (nothing to check against) is not fused. 0 views = off.
-                                  # Demo (CPU, 160x128): 45 % of the pixels kept, abs-rel 0.095 -> 0.060, floaters gone
+                                  # pixels it leaves are checked once more against the next prediction (the first reference
+                                  # has nothing before it). 0 views = off. Demo (CPU, 160x128, 90 frames): 60 % of the pixels
+                                  # fused, abs-rel 0.095 -> 0.067, mesh accuracy 42 -> 16 cm (floaters gone), ratio 31 -> 18 %
   raycast_downsample: 0           # depth sent to the tracker: ray-cast at the camera size / this, upsampled to the camera
                                   # size (bilinear on smooth surfaces, nearest at edges); 0 = auto: about the resolution of the
                                   # depth the map is fused from (camera / fused size): 4 with CVA-MVSNet on the CPU at 160x128

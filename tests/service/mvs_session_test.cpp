@@ -78,13 +78,14 @@ TEST(MvsSessionTest, FullSessionWithCvaMvsNetDepthOverTheServerProcess) {
   ASSERT_TRUE(r.status.ok()) << r.status.error_message();
 
   // Every keyframe that was a window's second-newest member is fused (the
-  // first window has one member: MVS waits for a second keyframe), except
-  // the first reference: the consistency filter (map.consistency_*, on by
-  // default) has no earlier prediction to check its depth against.
+  // first window has one member: MVS waits for a second keyframe). The
+  // first reference has no earlier prediction to check its depth against
+  // (map.consistency_*, on by default): it is reported skipped first, then
+  // fused with the next window, where the next prediction confirms it.
   const v1::KeyframeStatus* first = r.Last(1, v1::KeyframeStatus::CODE_SKIPPED);
-  ASSERT_NE(first, nullptr) << "keyframe 1 should be skipped as unconfirmed";
+  ASSERT_NE(first, nullptr) << "keyframe 1 should first be skipped as unconfirmed";
   EXPECT_NE(first->message().find("no earlier MVS depth"), std::string::npos) << first->message();
-  for (uint64_t id = 2; id + 1 <= seq.frames.size(); ++id) {
+  for (uint64_t id = 1; id + 1 <= seq.frames.size(); ++id) {
     EXPECT_NE(r.Last(id, v1::KeyframeStatus::CODE_FUSED), nullptr) << "keyframe " << id << " not fused";
   }
   // Ray-cast depth comes back for the newest keyframes and agrees with the
@@ -113,7 +114,7 @@ TEST(MvsSessionTest, FullSessionWithCvaMvsNetDepthOverTheServerProcess) {
   // median relative error 0.156 (a network with random weights or a wrong
   // depth range gives > 0.4); with it (map.consistency_* defaults: the first
   // reference and the pixels no earlier prediction confirms are not fused)
-  // 23.2 % of pixels, 0.126.
+  // 24.0 % of pixels, 0.121.
   EXPECT_GT(covered, 0.15);
   EXPECT_LT(median_rel, 0.2);
 

@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
+#include <map>
 #include <mutex>
 #include <thread>
 
@@ -133,7 +134,8 @@ TrackResult RunTrack(v1::Mapping::Stub* stub, const std::string& session_id, con
   TrackResult result;
   std::mutex mutex;
   std::condition_variable cv;
-  size_t map_answers = 0;
+  std::map<uint64_t, size_t> map_answers;  // non-RECEIVED statuses per keyframe id
+  bool ended = false;
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
   if (!token.empty()) SetToken(&ctx, token);
@@ -144,16 +146,15 @@ TrackResult RunTrack(v1::Mapping::Stub* stub, const std::string& session_id, con
       std::lock_guard<std::mutex> lock(mutex);
       if (m.has_status()) {
         result.statuses.push_back(m.status());
-        if (m.status().code() != v1::KeyframeStatus::CODE_RECEIVED) ++map_answers;
+        if (m.status().code() != v1::KeyframeStatus::CODE_RECEIVED) ++map_answers[m.status().keyframe_id()];
       }
       if (m.has_rendered_depth()) result.depths.push_back(m.rendered_depth());
       cv.notify_all();
     }
     std::lock_guard<std::mutex> lock(mutex);
-    map_answers = SIZE_MAX;
+    ended = true;
     cv.notify_all();
   });
-  size_t windows = 0;
   bool ok = true;
   if (!session_id.empty()) {
     v1::ClientMessage first;
@@ -162,11 +163,20 @@ TrackResult RunTrack(v1::Mapping::Stub* stub, const std::string& session_id, con
   }
   for (const auto& m : messages) {
     if (!ok) break;
+    // A window is answered by a status of its reference (the second-newest
+    // member); statuses of other keyframes (an earlier reference fused
+    // later) do not count.
+    const int n = m.has_window() ? m.window().members_size() : 0;
+    const uint64_t ref = n >= 2 ? m.window().members(n - 2).keyframe_id() : n == 1 ? m.window().members(0).keyframe_id() : 0;
+    size_t answered_before = 0;
+    if (paced && n > 0) {
+      std::lock_guard<std::mutex> lock(mutex);
+      answered_before = map_answers[ref];
+    }
     ok = stream->Write(m);
-    if (paced && m.has_window()) {
-      ++windows;
+    if (paced && n > 0) {
       std::unique_lock<std::mutex> lock(mutex);
-      cv.wait(lock, [&] { return map_answers >= windows; });
+      cv.wait(lock, [&] { return ended || map_answers[ref] > answered_before; });
     }
   }
   stream->WritesDone();

@@ -356,6 +356,12 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
                              Send(link, std::move(m));
                            }
                            MapResult r = s->RunMapJob(*w);
+                           for (v1::KeyframeStatus& earlier : r.earlier_statuses) {
+                             s->RecordMapStatus(earlier);
+                             v1::ServerMessage m;
+                             *m.mutable_status() = std::move(earlier);
+                             Send(link, std::move(m));
+                           }
                            s->RecordMapStatus(r.status);
                            v1::ServerMessage status;
                            *status.mutable_status() = std::move(r.status);

@@ -508,6 +508,43 @@ void Session::PublishMesh(MapResult* timing) {
   mesh_cache_.Publish(delta.generation, std::move(blocks));
 }
 
+void Session::FuseRecheck(MapResult* result) {
+  Recheck r = std::move(*recheck_);
+  recheck_.reset();
+  auto rec = keyframes_.find(r.keyframe_id);
+  if (rec == keyframes_.end()) return;
+  const SE3 T_world_cam = rec->second.T_world_cam;  // its latest pose
+  auto latest_pose = [this](uint64_t id) -> std::optional<SE3> {
+    auto k = keyframes_.find(id);
+    if (k == keyframes_.end()) return std::nullopt;
+    return k->second.T_world_cam;
+  };
+  const DepthFilterStats kept = depth_filter_.Apply(r.keyframe_id, &r.depth, r.camera, T_world_cam, latest_pose);
+  if (kept.kept_pixels == 0) return;
+  const ImageRgb* color = r.color.get();
+  if (color != nullptr && (color->width() != r.depth.width() || color->height() != r.depth.height())) color = nullptr;
+  const auto t0 = Clock::now();
+  auto stats = map_->Integrate(r.depth, color, r.camera, T_world_cam);
+  const double ms = MsSince(t0);
+  result->fusion_ms += ms;
+  {
+    std::lock_guard<std::mutex> lock(totals_mutex_);
+    totals_.fusion_ms += ms;
+    if (stats.ok()) totals_.depth_pixels_fused += kept.kept_pixels;
+  }
+  if (!stats.ok()) return;  // the reference keeps the status it has
+  if (defaults_.depth_observer) defaults_.depth_observer(identity_.id, r.keyframe_id, r.depth, r.camera, T_world_cam);
+  if (!rec->second.fused) {  // an unconfirmed first reference: now fused
+    rec->second.fused = true;
+    num_fused_.fetch_add(1);
+    v1::KeyframeStatus st;
+    st.set_keyframe_id(r.keyframe_id);
+    st.set_code(v1::KeyframeStatus::CODE_FUSED);
+    st.set_message("fused where the next reference's MVS depth confirmed it");
+    result->earlier_statuses.push_back(std::move(st));
+  }
+}
+
 MapResult Session::RunMapJob(const KeyframeWindow& window) {
   const auto job_start = Clock::now();
   MapResult result;
@@ -562,6 +599,15 @@ MapResult Session::RunMapJob(const KeyframeWindow& window) {
         };
         filtered = depth_filter_.Apply(ref.id, &d, depth_camera, ref.T_world_cam, latest_pose);
         depth_filter_.Remember(ref.id, predicted, depth_camera, ref.T_world_cam);
+        // The previous reference's pixels no earlier prediction confirmed get
+        // their second check, against this prediction; this reference's
+        // unconfirmed pixels wait for the next one.
+        if (recheck_ && recheck_->keyframe_id != ref.id) FuseRecheck(&result);
+        DepthMap unconfirmed = std::move(predicted);
+        for (size_t p = 0; p < d.size(); ++p) {
+          if (IsValidDepth(d.data()[p])) unconfirmed.data()[p] = 0.0f;
+        }
+        recheck_ = Recheck{ref.id, std::move(unconfirmed), depth_camera, depth->camera ? depth->color : nullptr};
       } else {
         filtered = depth_filter_.Apply(ref.id, &d, depth_camera, ref.T_world_cam);  // counts only
       }
@@ -580,7 +626,7 @@ MapResult Session::RunMapJob(const KeyframeWindow& window) {
         result.status.set_code(v1::KeyframeStatus::CODE_SKIPPED);
         result.status.set_message("no earlier MVS depth to check its depth against (map.consistency_min_views = " +
                                   std::to_string(defaults_.consistency.min_consistent_views) +
-                                  "); it checks later references");
+                                  "); its depth is checked again against the next reference's");
       } else {
         t0 = Clock::now();
         auto stats = map_->Integrate(d, color, depth_camera, ref.T_world_cam);

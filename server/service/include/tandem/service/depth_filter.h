@@ -14,11 +14,16 @@
 // `max_relative_difference` (relative to the stored depth). A prediction
 // with fewer earlier ones than `min_consistent_views` keeps no pixel (the
 // first reference is never fused unchecked); every prediction is
-// remembered unfiltered, so it can confirm later ones.
+// remembered unfiltered, so it can confirm later ones. The session
+// (session.h, Recheck) checks a reference's unconfirmed pixels once more
+// against the next prediction and fuses those it confirms then, so
+// surfaces entering the view, and the first reference, are not lost.
 //
-// Measured on the demo sequence (CPU weights at 160x128, seed 1, 90 frames):
-// with 2 views, 1 needed, 2 %: 45 % of the pixels kept, their abs-rel 0.060
-// against 0.095 for all pixels, d1 outliers 4.0 % against 9.8 %.
+// Measured on the demo sequence (CPU weights at 160x128, seed 1, 90 frames,
+// 2 views, 1 needed, 2 %): 60 % of the predicted pixels fused (45 % without
+// the second check), their abs-rel 0.067 against 0.095 for all pixels, d1
+// 95.5 % against 90.2 %; mesh accuracy 42.3 -> 15.9 cm (floaters and
+// layered walls gone), completion ratio (5 cm) 31.5 -> 18.1 %.
 // The stage-3 confidence of the network does not separate these pixels (99 %
 // of them have confidence >= 0.95 with 4 planes at stage 3), so the
 // confidence mask alone keeps them.

@@ -10,6 +10,7 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -105,7 +106,9 @@ struct StageTotals {
   /// Predicted depth pixels (after the confidence mask) and those the
   /// consistency filter kept (what was fused), summed over fusions.
   uint64_t depth_pixels_predicted = 0, depth_pixels_fused = 0;
-  uint64_t unconfirmed_references = 0;  ///< references not fused: no earlier prediction to check them against
+  /// References with no earlier prediction to check them against (fused
+  /// one window later, where the next prediction confirms them).
+  uint64_t unconfirmed_references = 0;
   double map_job_ms = 0;        ///< whole map job
   uint64_t draco_blocks = 0, draco_bytes = 0, draco_triangles = 0;
 };
@@ -131,6 +134,10 @@ struct KeyframeRecord {
 /// What the map job sends back to the tracking client.
 struct MapResult {
   v1::KeyframeStatus status;          ///< of the window's reference keyframe
+  /// Statuses of earlier references this job changed (an unconfirmed
+  /// reference fused once the next prediction confirmed its depth); sent
+  /// before `status`.
+  std::vector<v1::KeyframeStatus> earlier_statuses;
   bool has_depth = false;
   v1::RenderedDepth rendered;         ///< at the newest member's pose
   size_t blocks_changed = 0;
@@ -223,6 +230,17 @@ class Session {
   std::unique_ptr<MapBackend> map_;
   std::unique_ptr<DepthSource> depth_source_;
   DepthConsistencyFilter depth_filter_;  ///< cva_mvsnet only (disabled for sensor depth)
+  /// The last reference's predicted pixels that no earlier prediction
+  /// confirmed: checked again against the next prediction, and fused where
+  /// it confirms them (so the filter looks both ways, one window late).
+  struct Recheck {
+    uint64_t keyframe_id = 0;
+    DepthMap depth;
+    PinholeCamera camera;
+    std::shared_ptr<const ImageRgb> color;
+  };
+  std::optional<Recheck> recheck_;
+  void FuseRecheck(MapResult* result);
   std::map<uint64_t, KeyframeRecord> keyframes_;
   std::map<uint64_t, v1::KeyframeStatus> map_states_;  ///< SKIPPED / ERROR of keyframes not fused (saved)
   uint64_t published_generation_ = 0;
