@@ -8,6 +8,8 @@ tandem_test(tandem_vo_test
     coarse_tracker_test.cpp
     points_test.cpp
     visual_odometry_test.cpp
+    window_test.cpp
+    vo_events_test.cpp
   DEPS tandem_vo tandem_render tandem_dataset tandem_eval
   LABELS client
   TIMEOUT 300)

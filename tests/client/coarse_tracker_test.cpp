@@ -163,3 +163,51 @@ TEST(voDenseDepth, WarpIntoNewerKeyframeMatchesItsDepth) {
 }  // namespace
 }  // namespace tandem::vo
 
+
+namespace tandem::vo {
+namespace {
+
+// Several motion hypotheses (DSO): the first guess (a stale constant-motion
+// prediction) is far off, so Track from it alone fails or lands wrong; the
+// hypothesis list with a reasonable second guess still converges, and
+// reports which one won.
+TEST(voCoarseTracker, AnotherHypothesisRecoversWhenTheFirstGuessIsFarOff) {
+  const auto seq = RenderTestSequence(11, 5);
+  TrackerOptions opt;
+  const FramePyramid kf = FramePyramid::Build(SmoothBinomial3(seq.frames[0].gray), seq.camera, opt.pyramid_levels);
+  const DepthBuffer buf = MakeDepthBuffer(seq.camera.width, seq.camera.height, {}, seq.frames[0].depth, DepthMode::kDense);
+  const TrackingReference ref = TrackingReference::Build(kf, buf, opt);
+  const FramePyramid f = FramePyramid::Build(SmoothBinomial3(seq.frames[4].gray), seq.camera, opt.pyramid_levels);
+  const SE3 T_gt = seq.frames[4].T_world_cam.inverse() * seq.frames[0].T_world_cam;
+  // Far off: 25 degrees of yaw and 40 cm sideways from the truth.
+  const SE3 bad = SE3::Exp((Vec6() << 0.4, 0.0, 0.0, 0.0, 25.0 * M_PI / 180.0, 0.0).finished()) * T_gt;
+  CoarseTracker tracker(opt);
+  const TrackResult single = tracker.Track(ref, f, bad, {});
+  const double single_t = testing::TranslationError(single.T_frame_ref, T_gt);
+  const double single_r = testing::RotationErrorDeg(single.T_frame_ref, T_gt);
+  std::printf("single hypothesis from the bad guess: ok %d, rmse %.1f, error %.1f mm %.2f deg\n", int(single.ok),
+              single.rmse, 1e3 * single_t, single_r);
+  EXPECT_TRUE(!single.ok || single_t > 0.05 || single_r > 2.0) << "the bad guess should not converge on its own";
+
+  const TrackResult multi = tracker.TrackWithHypotheses(ref, f, {bad, SE3()}, {}, /*previous_rmse=*/-1.0);
+  const double multi_t = testing::TranslationError(multi.T_frame_ref, T_gt);
+  const double multi_r = testing::RotationErrorDeg(multi.T_frame_ref, T_gt);
+  std::printf("hypotheses {bad, identity}: ok %d, won %d, rmse %.1f, error %.2f mm %.3f deg\n", int(multi.ok),
+              multi.hypothesis, multi.rmse, 1e3 * multi_t, multi_r);
+  ASSERT_TRUE(multi.ok);
+  EXPECT_EQ(multi.hypothesis, 1);
+  EXPECT_LT(multi_t, 0.005);
+  EXPECT_LT(multi_r, 0.15);
+  // The real hypothesis list (constant velocity first, then the others)
+  // from a bad last motion: the same.
+  const TrackResult dso = tracker.TrackWithHypotheses(
+      ref, f, MotionHypotheses(SE3(), SE3::Exp((Vec6() << 0.4, 0, 0, 0, 25.0 * M_PI / 180.0, 0).finished())), {}, -1.0);
+  std::printf("MotionHypotheses from a bad last motion: ok %d, won %d, error %.2f mm\n", int(dso.ok), dso.hypothesis,
+              1e3 * testing::TranslationError(dso.T_frame_ref, T_gt));
+  ASSERT_TRUE(dso.ok);
+  EXPECT_GT(dso.hypothesis, 0);
+  EXPECT_LT(testing::TranslationError(dso.T_frame_ref, T_gt), 0.005);
+}
+
+}  // namespace
+}  // namespace tandem::vo
