@@ -36,6 +36,7 @@ map:                              # defaults for MapParameters fields the client
   max_depth_m: 10.0
   budget_policy: evict_farthest   # or: refuse (when a session reaches max_blocks)
   map_threads: 1                  # CPU threads per map job
+  encode_threads: 0               # threads Draco-coding a window's changed blocks (0 = all hardware threads)
   mesh_steps_per_voxel: 256       # Draco lattice: step = voxel / this
   min_confidence: 0.5             # predicted depth below this confidence is not fused (TANDEM's confidence mask; with the
                                   # committed weights the stage-3 confidence is >= 0.95 almost everywhere, so it drops little)

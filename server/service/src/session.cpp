@@ -11,6 +11,7 @@
 #include <sstream>
 
 #include "tandem/common/io.h"
+#include "tandem/common/parallel.h"
 #include "tandem/service/image_codec.h"
 #include "tandem/service/wire.h"
 
@@ -145,6 +146,7 @@ Status MapDefaults::Validate() const {
   Status s = tsdf.Validate();
   if (!s.ok()) return InvalidArgument("map: " + s.message());
   if (map_threads < 1) return InvalidArgument("map.map_threads must be >= 1");
+  if (encode_threads < 0) return InvalidArgument("map.encode_threads must be >= 0 (0: all hardware threads)");
   if (mesh_steps_per_voxel < 1 || mesh_steps_per_voxel > 4096) {
     return InvalidArgument("map.mesh_steps_per_voxel must be in [1, 4096]");
   }
@@ -479,18 +481,28 @@ void Session::PublishMesh(MapResult* timing) {
   tsdf::MeshDelta delta = map_->MeshChangesSince(published_generation_);
   const double meshing_ms = MsSince(t0);
   t0 = Clock::now();
-  std::vector<EncodedBlock> blocks;
-  blocks.reserve(delta.blocks.size());
+  // Blocks are coded independently, on encode_threads threads (a window on
+  // the GPU changes some 10^4 blocks: coded one after the other this was
+  // 1.4 s per window on an H100 server, ~100x its MVS, fusion and meshing).
+  std::vector<EncodedBlock> blocks(delta.blocks.size());
+  std::vector<size_t> coded_triangles(delta.blocks.size(), 0);
+  ParallelFor(
+      delta.blocks.size(), defaults_.encode_threads,
+      [&](size_t begin, size_t end) {
+        for (size_t i = begin; i < end; ++i) {
+          const tsdf::BlockMesh& b = delta.blocks[i];
+          auto bytes = mesh::EncodeMesh(b.mesh, codec_);
+          // A block that cannot be coded (it never happens for marching-cubes
+          // output) is sent as deleted rather than stalling the stream.
+          if (bytes.ok()) coded_triangles[i] = b.mesh.triangles.size();
+          blocks[i] = {b.index, b.version, std::make_shared<const std::string>(bytes.ok() ? std::move(*bytes) : "")};
+        }
+      },
+      /*min_chunk=*/64);
   uint64_t bytes_total = 0, triangles = 0;
-  for (const tsdf::BlockMesh& b : delta.blocks) {
-    auto bytes = mesh::EncodeMesh(b.mesh, codec_);
-    // A block that cannot be coded (it never happens for marching-cubes
-    // output) is sent as deleted rather than stalling the stream.
-    if (bytes.ok()) {
-      bytes_total += bytes->size();
-      triangles += b.mesh.triangles.size();
-    }
-    blocks.push_back({b.index, b.version, std::make_shared<const std::string>(bytes.ok() ? std::move(*bytes) : "")});
+  for (size_t i = 0; i < blocks.size(); ++i) {
+    bytes_total += blocks[i].draco->size();
+    triangles += coded_triangles[i];
   }
   const double draco_ms = MsSince(t0);
   if (timing != nullptr) {

@@ -58,6 +58,7 @@ using DepthObserver = std::function<void(const std::string& session_id, uint64_t
 struct MapDefaults {
   tsdf::TsdfOptions tsdf;              ///< voxel, truncation, max weight, depth range, policy
   int map_threads = 1;                 ///< CPU threads per map job (scheduler workers run in parallel)
+  int encode_threads = 0;              ///< threads Draco-coding a window's changed blocks (0 = all hardware threads)
   int mesh_steps_per_voxel = mesh::kDefaultStepsPerVoxel;
   float min_confidence = 0.5f;         ///< depth pixels below this confidence are not fused
   /// Multi-view consistency of predicted (cva_mvsnet) depth before fusion
