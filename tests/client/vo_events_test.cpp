@@ -174,6 +174,39 @@ TEST(voVisualOdometryEvents, KeyframeOnBrightnessTranslationFlowAndRotationFlow)
 // to seed 2's room (another scene and trajectory). The VO must say so (the
 // TRACKING LOST line, stats.resets), not go on with garbage poses, and
 // initialise again in the new room and track it.
+// Initialisation: a camera that does not move cannot initialise. The VO
+// says why in its log ("motion too small"), counts the failure, retries from
+// a later frame, and initialises once the camera moves; the frames after
+// that get poses.
+TEST(voVisualOdometryEvents, InitialisationFailsWithAReasonAndRetriesUntilTheCameraMoves) {
+  constexpr int kStill = 60, kMoving = 30;
+  const auto a = testing::RenderTestSequence(1, kMoving);
+  ASSERT_EQ(int(a.frames.size()), kMoving);
+  const double dt = a.frames[1].timestamp - a.frames[0].timestamp;
+  std::vector<Input> in;
+  for (int i = 0; i < kStill; ++i) in.push_back({a.frames[0].gray, i * dt});
+  for (const auto& f : a.frames) in.push_back({f.gray, kStill * dt + f.timestamp});
+  const VoRun r = RunInputs(a.camera, in, VoOptions{});
+  const size_t failed = r.log.find("initialisation failed from frame ");
+  ASSERT_NE(failed, std::string::npos) << r.log;
+  std::printf("log: %s\n", r.log.substr(failed, r.log.find('\n', failed) - failed).c_str());
+  EXPECT_NE(r.log.find("motion too small", failed), std::string::npos) << r.log;
+  EXPECT_NE(r.log.find("retrying from frame", failed), std::string::npos);
+  EXPECT_GE(r.stats.init_failures, 1u);
+  // Initialised from a frame of the moving part, and that part has poses.
+  const size_t ok = r.log.find("initialised from frames ");
+  ASSERT_NE(ok, std::string::npos) << r.log;
+  const size_t second = std::stoul(r.log.substr(r.log.find(" and ", ok) + 5));
+  std::printf("log: %s\n", r.log.substr(ok, r.log.find('\n', ok) - ok).c_str());
+  EXPECT_GE(second, size_t(kStill));
+  EXPECT_TRUE(r.initialized);
+  size_t moving_poses = 0;
+  for (const StampedPose& p : r.frames) moving_poses += p.timestamp >= kStill * dt - 1e-9;
+  std::printf("init failures %zu, poses in the moving part %zu of %d\n", r.stats.init_failures, moving_poses,
+              kMoving);
+  EXPECT_GE(moving_poses, size_t(kMoving) / 2);
+}
+
 TEST(voVisualOdometryEvents, ResetsWithLogLineWhenTheInputJumpsToAnotherRoomAndRecovers) {
   constexpr int kFirst = 30, kSecond = 40;
   const auto a = testing::RenderTestSequence(1, kFirst);
