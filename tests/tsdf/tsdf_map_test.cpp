@@ -1,6 +1,7 @@
 #include "tandem/tsdf/tsdf_map.h"
 
 #include <cmath>
+#include <cstring>
 #include <iostream>
 #include <map>
 #include <set>
@@ -266,6 +267,54 @@ TEST(TsdfMapTest, SaveLoadRoundTripAndCorruption) {
   EXPECT_EQ(TsdfMap::Load(dir + "/short.tsdf").status().code(), StatusCode::kDataLoss);
   ASSERT_TRUE(WriteFile(dir + "/junk.tsdf", "hello world, not a map at all").ok());
   EXPECT_NE(TsdfMap::Load(dir + "/junk.tsdf").status().message().find("magic"), std::string::npos);
+}
+
+// Version 1 files (every block raw) still load; version 2 files are
+// smaller than the raw voxels; an unknown version is named in the error.
+TEST(TsdfMapTest, MapFileVersions) {
+  auto map = FusedSphere();
+  const std::string dir = testing::MakeTempDir("tsdf_versions");
+  ASSERT_TRUE(map->Save(dir + "/v2.tsdf").ok());
+  auto v2 = ReadFile(dir + "/v2.tsdf");
+  ASSERT_TRUE(v2.ok());
+  const size_t raw = map->num_blocks() * (12 + kVoxelsPerBlock * sizeof(Voxel));
+  EXPECT_LT(v2->size(), raw / 4) << "blocks " << map->num_blocks();
+
+  // A version 1 file written by hand: the same header, then blocks raw.
+  std::string v1 = v2->substr(0, 8);
+  const uint32_t version = 1;
+  v1.append(reinterpret_cast<const char*>(&version), 4);
+  v1.append(v2->substr(12, 5 * 4 + 2 * 4 + 8));  // options, block count
+  for (const BlockIndex& b : map->BlockIndices()) {
+    v1.append(reinterpret_cast<const char*>(&b), sizeof(b));
+    v1.append(reinterpret_cast<const char*>(map->FindBlock(b)), kVoxelsPerBlock * sizeof(Voxel));
+  }
+  uint32_t crc = Crc32(v1.data(), v1.size());
+  v1.append(reinterpret_cast<const char*>(&crc), 4);
+  ASSERT_TRUE(WriteFile(dir + "/v1.tsdf", v1).ok());
+  auto back = TsdfMap::Load(dir + "/v1.tsdf");
+  ASSERT_TRUE(back.ok()) << back.status().ToString();
+  ASSERT_EQ((*back)->num_blocks(), map->num_blocks());
+  for (const BlockIndex& b : map->BlockIndices()) {
+    ASSERT_EQ(std::memcmp(map->FindBlock(b), (*back)->FindBlock(b), kVoxelsPerBlock * sizeof(Voxel)), 0);
+  }
+
+  std::string v9 = *v2;
+  const uint32_t nine = 9;
+  std::memcpy(&v9[8], &nine, 4);
+  crc = Crc32(v9.data(), v9.size() - 4);
+  std::memcpy(&v9[v9.size() - 4], &crc, 4);
+  ASSERT_TRUE(WriteFile(dir + "/v9.tsdf", v9).ok());
+  const Status s9 = TsdfMap::Load(dir + "/v9.tsdf").status();
+  EXPECT_EQ(s9.code(), StatusCode::kDataLoss);
+  EXPECT_NE(s9.message().find("format version 9"), std::string::npos) << s9.message();
+
+  // A payload cut short (checksum made right again) is refused, not read past.
+  std::string cut = v2->substr(0, v2->size() - 4 - 16);
+  crc = Crc32(cut.data(), cut.size());
+  cut.append(reinterpret_cast<const char*>(&crc), 4);
+  ASSERT_TRUE(WriteFile(dir + "/cut.tsdf", cut).ok());
+  EXPECT_EQ(TsdfMap::Load(dir + "/cut.tsdf").status().code(), StatusCode::kDataLoss);
 }
 
 TEST(TsdfMapTest, ColourIsFused) {

@@ -3,10 +3,13 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <cstddef>
 #include <cstdint>
 #include <cstring>
 #include <fstream>
 #include <limits>
+
+#include <zlib.h>
 
 #include "tandem/common/io.h"
 #include "tandem/common/parallel.h"
@@ -1020,10 +1023,20 @@ MeshDelta TsdfMap::MeshChangesSince(uint64_t since) const {
 TriangleMesh TsdfMap::ExtractMesh() const { return internal::MeshStoreExtract(meshes_); }
 
 // ---------------------------------------------------------------- files ----
+//
+// Version 2 (written): header (magic, version, options, block count,
+// payload size, compressed size), the payload deflated with zlib, then a
+// CRC-32 of everything before it. The payload holds the blocks in index
+// order; each is its index (3 x int32), a 512-bit mask of the voxels that
+// are not all zero bytes (voxels never observed are), then those voxels'
+// sdf values, their weights and their colour bytes (r, g, b, pad) as three
+// runs: like fields side by side deflate better. Version 1 (read): the
+// same header without the two sizes, then every block raw.
 
 namespace {
 constexpr char kMagic[8] = {'T', 'N', 'D', 'M', 'T', 'S', 'D', 'F'};
-constexpr uint32_t kFormatVersion = 1;
+constexpr uint32_t kFormatVersion = 2;
+constexpr size_t kMaskBytes = kVoxelsPerBlock / 8;
 
 template <typename T>
 void Put(std::string* s, const T& v) {
@@ -1036,11 +1049,81 @@ bool Take(const std::string& s, size_t* pos, T* v) {
   *pos += sizeof(T);
   return true;
 }
+
+bool AllZero(const Voxel& v) {
+  static const Voxel kZero{};
+  return std::memcmp(&v, &kZero, sizeof(Voxel)) == 0;
+}
+
+// Appends one block's payload record.
+void PutBlock(std::string* out, const BlockIndex& b, const Voxel* voxels) {
+  Put(out, b.x);
+  Put(out, b.y);
+  Put(out, b.z);
+  uint8_t mask[kMaskBytes] = {};
+  for (int i = 0; i < kVoxelsPerBlock; ++i) {
+    if (!AllZero(voxels[i])) mask[i / 8] |= uint8_t(1u << (i % 8));
+  }
+  out->append(reinterpret_cast<const char*>(mask), kMaskBytes);
+  int n = 0;
+  for (size_t i = 0; i < kMaskBytes; ++i) n += __builtin_popcount(mask[i]);
+  const size_t at = out->size();
+  out->resize(at + 12 * size_t(n));
+  char* sdf = &(*out)[at];
+  char* weight = sdf + 4 * size_t(n);
+  char* colour = weight + 4 * size_t(n);
+  for (int i = 0, j = 0; i < kVoxelsPerBlock; ++i) {
+    if (!(mask[i / 8] >> (i % 8) & 1)) continue;
+    std::memcpy(sdf + 4 * j, &voxels[i].sdf, 4);
+    std::memcpy(weight + 4 * j, &voxels[i].weight, 4);
+    std::memcpy(colour + 4 * j, &voxels[i].r, 4);
+    ++j;
+  }
+}
+static_assert(offsetof(Voxel, pad) == offsetof(Voxel, r) + 3, "colour bytes r, g, b, pad are adjacent");
+
+// Reads one block's record at *pos into voxels (cleared); false when the
+// payload ends inside it.
+bool TakeBlockVoxels(const std::string& payload, size_t* pos, Voxel* voxels) {
+  if (payload.size() - *pos < kMaskBytes) return false;
+  const auto* mask = reinterpret_cast<const uint8_t*>(payload.data() + *pos);
+  *pos += kMaskBytes;
+  int n = 0;
+  for (size_t i = 0; i < kMaskBytes; ++i) n += __builtin_popcount(mask[i]);
+  if ((payload.size() - *pos) / 12 < size_t(n)) return false;
+  const char* sdf = payload.data() + *pos;
+  const char* weight = sdf + 4 * size_t(n);
+  const char* colour = weight + 4 * size_t(n);
+  for (int i = 0, j = 0; i < kVoxelsPerBlock; ++i) {
+    if (!(mask[i / 8] >> (i % 8) & 1)) continue;
+    std::memcpy(&voxels[i].sdf, sdf + 4 * j, 4);
+    std::memcpy(&voxels[i].weight, weight + 4 * j, 4);
+    std::memcpy(&voxels[i].r, colour + 4 * j, 4);
+    ++j;
+  }
+  *pos += 12 * size_t(n);
+  return true;
+}
 }  // namespace
 
 Status TsdfMap::Save(const std::string& path) const {
+  std::string payload;
+  payload.reserve(blocks_.size() * (12 + kMaskBytes + kVoxelsPerBlock * sizeof(Voxel) / 2));
+  const std::vector<BlockIndex> order = BlockIndices();
+  for (const BlockIndex& b : order) PutBlock(&payload, b, FindBlock(b));
+  uLongf packed_size = compressBound(uLong(payload.size()));
+  std::string packed(packed_size, '\0');
+  // Level 1: most of the size comes from skipping unobserved voxels and
+  // deflating the runs; higher levels save little more for several times
+  // the time.
+  if (compress2(reinterpret_cast<Bytef*>(&packed[0]), &packed_size, reinterpret_cast<const Bytef*>(payload.data()),
+                uLong(payload.size()), 1) != Z_OK) {
+    return Internal("cannot deflate the TSDF map");
+  }
+  packed.resize(packed_size);
+
   std::string buf;
-  buf.reserve(64 + blocks_.size() * (12 + kVoxelsPerBlock * sizeof(Voxel)));
+  buf.reserve(96 + packed.size());
   buf.append(kMagic, 8);
   Put(&buf, kFormatVersion);
   Put(&buf, options_.voxel_size_m);
@@ -1050,13 +1133,10 @@ Status TsdfMap::Save(const std::string& path) const {
   Put(&buf, options_.max_depth_m);
   Put(&buf, int32_t(options_.max_blocks));
   Put(&buf, int32_t(options_.budget_policy));
-  Put(&buf, uint64_t(blocks_.size()));
-  for (const BlockIndex& b : BlockIndices()) {
-    Put(&buf, b.x);
-    Put(&buf, b.y);
-    Put(&buf, b.z);
-    buf.append(reinterpret_cast<const char*>(FindBlock(b)), kVoxelsPerBlock * sizeof(Voxel));
-  }
+  Put(&buf, uint64_t(order.size()));
+  Put(&buf, uint64_t(payload.size()));
+  Put(&buf, uint64_t(packed.size()));
+  buf.append(packed);
   Put(&buf, Crc32(buf.data(), buf.size()));
   // Write to a temporary name first so a crash never leaves half a map.
   const std::string tmp = path + ".tmp";
@@ -1080,8 +1160,8 @@ StatusOr<std::unique_ptr<TsdfMap>> TsdfMap::Load(const std::string& path) {
   int32_t max_blocks, policy;
   uint64_t n;
   if (!Take(buf, &pos, &version)) return DataLoss(where + " is truncated");
-  if (version != kFormatVersion) {
-    return DataLoss(where + " has format version " + std::to_string(version) + "; this build reads version " +
+  if (version != 1 && version != kFormatVersion) {
+    return DataLoss(where + " has format version " + std::to_string(version) + "; this build reads versions 1 and " +
                     std::to_string(kFormatVersion));
   }
   if (!(Take(buf, &pos, &o.voxel_size_m) && Take(buf, &pos, &o.truncation_m) && Take(buf, &pos, &o.max_weight) &&
@@ -1096,21 +1176,56 @@ StatusOr<std::unique_ptr<TsdfMap>> TsdfMap::Load(const std::string& path) {
   o.budget_policy = BudgetPolicy(policy);
   Status valid = o.Validate();
   if (!valid.ok()) return DataLoss(where + ": " + valid.message());
-  const size_t block_bytes = 12 + kVoxelsPerBlock * sizeof(Voxel);
-  if (n > (buf.size() - pos) / block_bytes || pos + n * block_bytes + 4 != buf.size()) {
-    return DataLoss(where + " has the wrong size for " + std::to_string(n) + " blocks");
-  }
   auto map = std::unique_ptr<TsdfMap>(new TsdfMap(o));
+
+  if (version == 1) {  // every block raw
+    const size_t block_bytes = 12 + kVoxelsPerBlock * sizeof(Voxel);
+    if (n > (buf.size() - pos) / block_bytes || pos + n * block_bytes + 4 != buf.size()) {
+      return DataLoss(where + " has the wrong size for " + std::to_string(n) + " blocks");
+    }
+    for (uint64_t i = 0; i < n; ++i) {
+      BlockIndex b;
+      Take(buf, &pos, &b.x);
+      Take(buf, &pos, &b.y);
+      Take(buf, &pos, &b.z);
+      Voxel* voxels = map->AddBlockForFill(b);
+      if (!voxels) return DataLoss(where + " lists a block twice");
+      std::memcpy(voxels, buf.data() + pos, kVoxelsPerBlock * sizeof(Voxel));
+      pos += kVoxelsPerBlock * sizeof(Voxel);
+    }
+    return map;
+  }
+
+  uint64_t payload_size, packed_size;
+  if (!(Take(buf, &pos, &payload_size) && Take(buf, &pos, &packed_size)) || packed_size != buf.size() - 4 - pos) {
+    return DataLoss(where + " is truncated in its header");
+  }
+  // A block record is at least its index and mask; at most that and all
+  // its voxels.
+  constexpr uint64_t kMinRecord = 12 + kMaskBytes, kMaxRecord = kMinRecord + kVoxelsPerBlock * sizeof(Voxel);
+  if (n > payload_size / kMinRecord || payload_size > n * kMaxRecord) {
+    return DataLoss(where + " has the wrong payload size for " + std::to_string(n) + " blocks");
+  }
+  std::string payload(payload_size, '\0');
+  uLongf unpacked = uLongf(payload_size);
+  if (uncompress(reinterpret_cast<Bytef*>(&payload[0]), &unpacked, reinterpret_cast<const Bytef*>(buf.data() + pos),
+                 uLong(packed_size)) != Z_OK ||
+      unpacked != payload_size) {
+    return DataLoss(where + " has a corrupt payload (inflate failed)");
+  }
+  size_t at = 0;
   for (uint64_t i = 0; i < n; ++i) {
     BlockIndex b;
-    Take(buf, &pos, &b.x);
-    Take(buf, &pos, &b.y);
-    Take(buf, &pos, &b.z);
+    if (!(Take(payload, &at, &b.x) && Take(payload, &at, &b.y) && Take(payload, &at, &b.z))) {
+      return DataLoss(where + " ends inside block " + std::to_string(i) + " of " + std::to_string(n));
+    }
     Voxel* voxels = map->AddBlockForFill(b);
     if (!voxels) return DataLoss(where + " lists a block twice");
-    std::memcpy(voxels, buf.data() + pos, kVoxelsPerBlock * sizeof(Voxel));
-    pos += kVoxelsPerBlock * sizeof(Voxel);
+    if (!TakeBlockVoxels(payload, &at, voxels)) {
+      return DataLoss(where + " ends inside block " + std::to_string(i) + " of " + std::to_string(n));
+    }
   }
+  if (at != payload.size()) return DataLoss(where + " has bytes after its last block");
   return map;
 }
 
