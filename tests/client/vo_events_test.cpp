@@ -207,6 +207,38 @@ TEST(voVisualOdometryEvents, InitialisationFailsWithAReasonAndRetriesUntilTheCam
   EXPECT_GE(moving_poses, size_t(kMoving) / 2);
 }
 
+// A camera that only turns (no baseline) cannot initialise either: the VO
+// names the rotation as the reason, retries, and initialises once the
+// camera also translates.
+TEST(voVisualOdometryEvents, InitialisationRefusesAPureRotationAndRetries) {
+  const auto start = testing::RenderTestSequence(1, 1);
+  ASSERT_EQ(start.frames.size(), 1u);
+  const SE3 T0 = start.frames[0].T_world_cam;
+  constexpr int kTurn = 60, kMove = 40;
+  std::vector<SE3> poses;
+  for (int i = 0; i < kTurn; ++i) {  // yaw about the camera centre, 0.25 deg per frame
+    poses.push_back(T0 * SE3(Eigen::Quaterniond(Eigen::AngleAxisd(0.25 * M_PI / 180.0 * i, Vec3::UnitY())), Vec3::Zero()));
+  }
+  const SE3 T1 = poses.back();
+  for (int i = 1; i <= kMove; ++i) poses.push_back(T1 * SE3(Eigen::Quaterniond::Identity(), Vec3(0.006 * i, 0, 0)));
+  const auto seq = testing::RenderAtPoses(1, poses);
+  ASSERT_EQ(seq.frames.size(), poses.size());
+  std::vector<Input> in;
+  for (const auto& f : seq.frames) in.push_back({f.gray, f.timestamp});
+  const VoRun r = RunInputs(seq.camera, in, VoOptions{});
+  const size_t failed = r.log.find("initialisation failed from frame ");
+  ASSERT_NE(failed, std::string::npos) << r.log;
+  std::printf("log: %s\n", r.log.substr(failed, r.log.find('\n', failed) - failed).c_str());
+  EXPECT_NE(r.log.substr(failed, r.log.find('\n', failed) - failed).find("rotational"), std::string::npos) << r.log;
+  EXPECT_GE(r.stats.init_failures, 1u);
+  const size_t ok = r.log.find("initialised from frames ");
+  ASSERT_NE(ok, std::string::npos) << r.log;
+  std::printf("log: %s\n", r.log.substr(ok, r.log.find('\n', ok) - ok).c_str());
+  const size_t second = std::stoul(r.log.substr(r.log.find(" and ", ok) + 5));
+  EXPECT_GE(second, size_t(kTurn));
+  EXPECT_TRUE(r.initialized);
+}
+
 TEST(voVisualOdometryEvents, ResetsWithLogLineWhenTheInputJumpsToAnotherRoomAndRecovers) {
   constexpr int kFirst = 30, kSecond = 40;
   const auto a = testing::RenderTestSequence(1, kFirst);

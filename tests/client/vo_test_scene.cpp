@@ -34,6 +34,23 @@ TestSequence RenderTestSequence(uint64_t seed, int num_frames, bool photometric)
   return seq;
 }
 
+TestSequence RenderAtPoses(uint64_t seed, const std::vector<SE3>& poses, double fps) {
+  render::SequenceOptions opt;
+  TestSequence seq;
+  seq.camera = opt.camera;
+  auto scene = render::GenerateScene(opt.scene, seed);
+  EXPECT_TRUE(scene.ok()) << scene.status().ToString();
+  if (!scene.ok()) return seq;
+  render::RenderOptions ro;
+  ro.compute_gray = true;
+  render::Renderer renderer(*scene, opt.camera, ro);
+  for (size_t i = 0; i < poses.size(); ++i) {
+    render::RenderedFrame f = renderer.Render(poses[i], render::PhotometricParams{});
+    seq.frames.push_back({std::move(f.gray), std::move(f.depth), poses[i], double(i) / fps});
+  }
+  return seq;
+}
+
 double TranslationError(const SE3& a, const SE3& b) { return (a.translation() - b.translation()).norm(); }
 double RotationErrorDeg(const SE3& a, const SE3& b) { return RotationAngle(a.inverse() * b) * 180.0 / M_PI; }
 

@@ -27,6 +27,9 @@ struct TestSequence {
 /// photometric preset (exposure changes, vignette, gamma, noise, blur).
 TestSequence RenderTestSequence(uint64_t seed, int num_frames, bool photometric = false);
 
+/// Renders the scene of `seed` at the given camera poses (clean, 640x480).
+TestSequence RenderAtPoses(uint64_t seed, const std::vector<SE3>& poses, double fps = 30.0);
+
 /// Translation (m) and rotation (deg) difference of two poses.
 double TranslationError(const SE3& a, const SE3& b);
 double RotationErrorDeg(const SE3& a, const SE3& b);
