@@ -12,6 +12,7 @@
 #include <cmath>
 #include <csignal>
 #include <cstdio>
+#include <cstdlib>
 #include <fstream>
 
 #include <gtest/gtest.h>
@@ -37,13 +38,22 @@ struct KillOnExit {
 
 TEST(MvsSessionTest, FullSessionWithCvaMvsNetDepthOverTheServerProcess) {
   if (!CvaMvsNetAvailable()) GTEST_SKIP() << "this build has no LibTorch, so no CVA-MVSNet";
-  const std::string weights = DefaultMvsWeightsPath("cpu");
+  // TANDEM_TEST_MVS_DEVICE=cuda (deploy/gpu-service-check.sh): CVA-MVSNet and
+  // the TSDF map on CUDA with the GPU weights (the bounds below were measured
+  // on the CPU); default: both on the CPU.
+  const char* env_device = std::getenv("TANDEM_TEST_MVS_DEVICE");
+  const std::string device = env_device && *env_device ? env_device : "cpu";
+  const std::string map_device = device == "cpu" ? "cpu" : "cuda";
+  const std::string weights = DefaultMvsWeightsPath(device);
   if (!std::ifstream(weights).good()) GTEST_SKIP() << "no MVS weight file at " << weights;
+  std::printf("mvs_session_test: MVS device %s, map device %s, weights %s\n", device.c_str(), map_device.c_str(),
+              weights.c_str());
   const std::string dir = tandem::testing::MakeTempDir("mvs_session_test");
-  // Small CPU network input (320x240 -> 160x128) and 3 views: seconds on 2 cores.
+  // Small CPU network input (320x240 -> 160x128) and 3 views: seconds on 2
+  // cores; on CUDA the camera size cropped to multiples of 32 (320x224).
   const std::string config = "depth_source: cva_mvsnet\n"
-                             "map:\n  device: cpu\n  min_confidence: 0.5\n"
-                             "mvs:\n  device: cpu\n  cpu_width: 160\n  cpu_height: 128\n  num_views: 3\n"
+                             "map:\n  device: " + map_device + "\n  min_confidence: 0.5\n"
+                             "mvs:\n  device: " + device + "\n  cpu_width: 160\n  cpu_height: 128\n  num_views: 3\n"
                              "  weights: \"" + weights + "\"\n";
   ServerProcess server = LaunchServer(TANDEM_SERVER_EXE, dir + "/store", config);
   KillOnExit guard{&server};
