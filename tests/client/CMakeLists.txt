@@ -17,3 +17,10 @@ tandem_test(tandem_photometric_test
   SOURCES photometric_test.cpp
   DEPS tandem_vo
   LABELS client)
+if(TARGET tandem_vo_run AND TARGET tandem_render_sequence AND TARGET tandem_eval_cli)
+  # The command's TUM outputs, read back by tandem_eval.
+  add_test(NAME vo_run_cli_tum_outputs
+           COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/vo_run_cli_test.sh $<TARGET_FILE:tandem_render_sequence>
+                   $<TARGET_FILE:tandem_vo_run> $<TARGET_FILE:tandem_eval_cli>)
+  set_tests_properties(vo_run_cli_tum_outputs PROPERTIES TIMEOUT 300 LABELS client)
+endif()
