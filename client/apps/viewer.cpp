@@ -201,9 +201,10 @@ int main(int argc, char** argv) {
     }
     if (every > 0 && std::chrono::duration<double>(std::chrono::steady_clock::now() - last_write).count() >= every) {
       last_write = std::chrono::steady_clock::now();
+      const double started = elapsed();  // the schedule's time: a big mesh takes a while to write
       size_t tris = 0;
       Status w = WriteMesh(assembler, follower ? follower->lattice_step() : step.load(), out, obj, &tris);
-      if (w.ok() && !quiet) std::printf("[%6.2fs] wrote %s (%zu triangles)\n", elapsed(), out.c_str(), tris);
+      if (w.ok() && !quiet) std::printf("[%6.2fs] wrote %s (%zu triangles)\n", started, out.c_str(), tris);
     }
     std::fflush(stdout);
   }

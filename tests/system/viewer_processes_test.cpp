@@ -199,7 +199,8 @@ TEST_F(ViewerProcessesTest, ViewerFollowingALiveSessionWritesObjEveryNSeconds) {
   EXPECT_NEAR(double(last.faces), double(final_mesh.triangles()), 0.005 * double(final_mesh.triangles()));
   const std::string out = viewer.Out();
   // "[  1.52s] wrote F (T triangles)" every 0.5 s: several writes while the
-  // session grew, with growing meshes and about 0.5 s apart.
+  // session grew, with growing meshes, at least 0.5 s apart (the viewer
+  // prints when each write began; writing a big mesh takes a while).
   const std::regex periodic(R"(\[ *([0-9.]+)s\] wrote \S+ \((\d+) triangles\))");
   std::vector<std::pair<double, size_t>> writes;
   for (auto it = std::sregex_iterator(out.begin(), out.end(), periodic); it != std::sregex_iterator(); ++it) {
