@@ -13,14 +13,6 @@ namespace tandem::apps {
 
 using Clock = std::chrono::steady_clock;
 
-double Percentile(std::vector<double> v, double p) {
-  if (v.empty()) return 0;
-  std::sort(v.begin(), v.end());
-  const double pos = std::clamp(p, 0.0, 100.0) / 100.0 * double(v.size() - 1);
-  const size_t i = size_t(pos);
-  const double f = pos - double(i);
-  return i + 1 < v.size() ? v[i] * (1 - f) + v[i + 1] * f : v[i];
-}
 
 void PrintStageTable(const service::StageTotals& t, const vo::VoStats& v) {
   auto per = [](double total, uint64_t n) { return n ? total / double(n) : 0.0; };

@@ -76,7 +76,4 @@ StatusOr<PipelineSessionResult> RunPipelineSession(const Dataset& dataset, const
 /// stages per keyframe / window), to stdout.
 void PrintStageTable(const service::StageTotals& server, const vo::VoStats& client);
 
-/// p-th percentile (0..100) of `values` (linear interpolation; 0 when empty).
-double Percentile(std::vector<double> values, double p);
-
 }  // namespace tandem::apps

@@ -45,6 +45,7 @@
 
 #include <grpcpp/grpcpp.h>
 
+#include "bench_report.h"
 #include "map_config.h"
 #include "pipeline_session.h"
 #include "tandem/common/config.h"
@@ -94,19 +95,6 @@ struct FusedDepth {
   PinholeCamera camera;
 };
 
-// Ground-truth depth sampled at the pixels of `camera` (a scaled / cropped
-// version of the dataset's camera K): nearest pixel along the same ray.
-DepthMap ResampleToCamera(const DepthMap& gt, const PinholeCamera& K, const PinholeCamera& camera) {
-  DepthMap out(camera.width, camera.height, 0.0f);
-  for (int y = 0; y < camera.height; ++y) {
-    const int v = int(std::lround((y - camera.cy) / camera.fy * K.fy + K.cy));
-    for (int x = 0; x < camera.width; ++x) {
-      const int u = int(std::lround((x - camera.cx) / camera.fx * K.fx + K.cx));
-      if (gt.inside(u, v)) out(x, y) = gt(u, v);
-    }
-  }
-  return out;
-}
 
 // The ATE's Sim(3) aligns positions only; along a short, nearly straight
 // path the rotation about the path is barely determined by them, and a
@@ -366,7 +354,7 @@ int main(int argc, char** argv) {
     for (const FusedDepth& f : fused) {
       const DepthMap* g = nullptr;
       if (!gt_depth(f.keyframe_id, &g)) continue;
-      auto m = eval::ComputeDepthMetrics(ResampleToCamera(*g, K, f.camera), f.depth, de);
+      auto m = eval::ComputeDepthMetrics(bench::ResampleToCamera(*g, K, f.camera), f.depth, de);
       if (m.ok()) mvs_acc.Add(*m);
     }
     for (const apps::RenderedSample& r : run->rendered) {
@@ -433,7 +421,7 @@ int main(int argc, char** argv) {
   if (run->map_wait_timeouts > 0) windows_note += ", " + std::to_string(run->map_wait_timeouts) + " waits timed out";
   std::printf("keyframe -> rendered depth latency: p50 %.0f ms  p95 %.0f ms (%zu depths); windows fused %llu, "
               "skipped %llu, errors %llu (%s); Draco %.2f bytes/triangle; up %.2f MB, down %.2f MB\n",
-              apps::Percentile(run->latency_ms, 50), apps::Percentile(run->latency_ms, 95), run->latency_ms.size(),
+              bench::Percentile(run->latency_ms, 50), bench::Percentile(run->latency_ms, 95), run->latency_ms.size(),
               (unsigned long long)c.fused, (unsigned long long)c.skipped, (unsigned long long)c.errors,
               windows_note.c_str(), t.draco_triangles ? double(t.draco_bytes) / double(t.draco_triangles) : 0.0,
               c.bytes_up / 1e6, c.bytes_down / 1e6);
@@ -456,8 +444,8 @@ int main(int argc, char** argv) {
   j.Key("alignment_rotation_residual_deg"); j.Value(residual.angle_deg);
   j.Key("mesh_accuracy_refined_alignment_m"); j.Value(refined_metrics ? refined_metrics->accuracy_m : -1.0);
   j.Key("mesh_completion_ratio_refined_alignment"); j.Value(refined_metrics ? refined_metrics->completion_ratio : -1.0);
-  j.Key("latency_p50_ms"); j.Value(apps::Percentile(run->latency_ms, 50));
-  j.Key("latency_p95_ms"); j.Value(apps::Percentile(run->latency_ms, 95));
+  j.Key("latency_p50_ms"); j.Value(bench::Percentile(run->latency_ms, 50));
+  j.Key("latency_p95_ms"); j.Value(bench::Percentile(run->latency_ms, 95));
   j.Key("fused"); j.Value(double(c.fused));
   j.Key("skipped"); j.Value(double(c.skipped));
   j.Key("depths_received"); j.Value(double(c.depths_received));
