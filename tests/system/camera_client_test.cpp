@@ -26,10 +26,6 @@
 namespace tandem::system_testing {
 namespace {
 
-double Seconds(std::chrono::steady_clock::time_point t0) {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-}
-
 // Mild barrel distortion of the raw stream (radial-tangential).
 DistortedCamera RawCamera(const PinholeCamera& K) {
   DistortedCamera d;

@@ -6,6 +6,7 @@
 
 #include <sys/types.h>
 
+#include <chrono>
 #include <map>
 #include <string>
 #include <vector>
@@ -14,6 +15,11 @@
 #include "tandem/v1/mapping.grpc.pb.h"
 
 namespace tandem::system_testing {
+
+/// Seconds since t0 (steady clock).
+inline double Seconds(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
 
 /// A child process whose stdout and stderr go to files.
 class ChildProcess {

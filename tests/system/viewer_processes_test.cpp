@@ -25,10 +25,6 @@
 namespace tandem::system_testing {
 namespace {
 
-double Seconds(std::chrono::steady_clock::time_point t0) {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-}
-
 class ViewerProcessesTest : public ::testing::Test {
  protected:
   void SetUp() override {
