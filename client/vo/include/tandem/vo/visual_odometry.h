@@ -47,7 +47,9 @@ struct VoOptions {
   TracerOptions tracer;
   WindowOptions window;
   InitializerOptions initializer;
-  DepthMode depth_mode = DepthMode::kSparse;
+  /// TANDEM's combined buffer: sparse VO depth first, a handed-in dense map
+  /// (the server's ray-cast) elsewhere; without a map it tracks as sparse.
+  DepthMode depth_mode = DepthMode::kCombined;
   bool real_time = false;        ///< never block the tracker; drop frames when behind
   int input_queue_capacity = 2;  ///< frames waiting for the tracker
   /// Offline mode: frames tracked against the previous reference while the
