@@ -478,11 +478,9 @@ TEST_F(MappingServerTest, ClientDisconnectingMidStreamLeavesTheSessionUsable) {
   const v1::OpenSessionResponse s = Open(seq.camera);
   {
     grpc::ClientContext ctx;
-    SetToken(&ctx, s.token());
-    auto stream = stub_->Track(&ctx);
-    v1::ClientMessage first;
-    first.set_session_id(s.session_id());
-    ASSERT_TRUE(stream->Write(first));
+    bool written = false;
+    auto stream = OpenTrack(stub_.get(), &ctx, s.session_id(), s.token(), &written);
+    ASSERT_TRUE(written);
     ASSERT_TRUE(stream->Write(KeyframeMessage(seq, 0, 1)));
     ASSERT_TRUE(stream->Write(WindowMessage(seq, 0, 0)));
     v1::ServerMessage m;

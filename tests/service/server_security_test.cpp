@@ -329,11 +329,9 @@ TEST_F(ServerSecurityTest, ClosedSessionsAndClientsThatVanishMidStream) {
   const v1::OpenSessionResponse s = Open();
   {
     grpc::ClientContext ctx;
-    SetToken(&ctx, s.token());
-    auto stream = stub_->Track(&ctx);
-    v1::ClientMessage first;
-    first.set_session_id(s.session_id());
-    ASSERT_TRUE(stream->Write(first));
+    bool written = false;
+    auto stream = OpenTrack(stub_.get(), &ctx, s.session_id(), s.token(), &written);
+    ASSERT_TRUE(written);
     ASSERT_TRUE(stream->Write(KeyframeMessage(*seq_, 0, 1)));
     v1::ServerMessage answer;
     ASSERT_TRUE(stream->Read(&answer));
@@ -357,11 +355,9 @@ TEST_F(ServerSecurityTest, ClosedSessionsAndClientsThatVanishMidStream) {
   // Closing a session ends its open streams and refuses later calls.
   {
     grpc::ClientContext ctx;
-    SetToken(&ctx, s.token());
-    auto stream = stub_->Track(&ctx);
-    v1::ClientMessage first;
-    first.set_session_id(s.session_id());
-    ASSERT_TRUE(stream->Write(first));
+    bool written = false;
+    auto stream = OpenTrack(stub_.get(), &ctx, s.session_id(), s.token(), &written);
+    ASSERT_TRUE(written);
     ASSERT_TRUE(stream->Write(KeyframeMessage(*seq_, 0, 10)));
     v1::ServerMessage attached;
     ASSERT_TRUE(stream->Read(&attached));  // the stream is on the session

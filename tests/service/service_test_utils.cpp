@@ -129,6 +129,19 @@ const v1::KeyframeStatus* TrackResult::Last(uint64_t id, v1::KeyframeStatus::Cod
   return found;
 }
 
+std::unique_ptr<TrackStream> OpenTrack(v1::Mapping::Stub* stub, grpc::ClientContext* ctx,
+                                       const std::string& session_id, const std::string& token, bool* first_written) {
+  if (!token.empty()) SetToken(ctx, token);
+  std::unique_ptr<TrackStream> stream = stub->Track(ctx);
+  *first_written = true;
+  if (!session_id.empty()) {
+    v1::ClientMessage first;
+    first.set_session_id(session_id);
+    *first_written = stream->Write(first);
+  }
+  return stream;
+}
+
 TrackResult RunTrack(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token,
                      const std::vector<v1::ClientMessage>& messages, bool paced) {
   TrackResult result;
@@ -138,8 +151,8 @@ TrackResult RunTrack(v1::Mapping::Stub* stub, const std::string& session_id, con
   bool ended = false;
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
-  if (!token.empty()) SetToken(&ctx, token);
-  auto stream = stub->Track(&ctx);
+  bool ok = true;
+  auto stream = OpenTrack(stub, &ctx, session_id, token, &ok);
   std::thread reader([&] {
     v1::ServerMessage m;
     while (stream->Read(&m)) {
@@ -155,12 +168,6 @@ TrackResult RunTrack(v1::Mapping::Stub* stub, const std::string& session_id, con
     ended = true;
     cv.notify_all();
   });
-  bool ok = true;
-  if (!session_id.empty()) {
-    v1::ClientMessage first;
-    first.set_session_id(session_id);
-    ok = stream->Write(first);
-  }
   for (const auto& m : messages) {
     if (!ok) break;
     // A window is answered by a status of its reference (the second-newest

@@ -44,6 +44,13 @@ struct TrackResult {
   /// Status for keyframe id (the last one received), or nullptr.
   const v1::KeyframeStatus* Last(uint64_t id, v1::KeyframeStatus::Code code) const;
 };
+using TrackStream = grpc::ClientReaderWriter<v1::ClientMessage, v1::ServerMessage>;
+/// Opens a Track stream on `ctx` (with `token`, unless empty) and writes the
+/// first message naming `session_id` (unless empty); *first_written says
+/// whether that write went through (true when there was none).
+std::unique_ptr<TrackStream> OpenTrack(v1::Mapping::Stub* stub, grpc::ClientContext* ctx,
+                                       const std::string& session_id, const std::string& token, bool* first_written);
+
 /// Opens a Track stream, sends a first message naming `session_id` (unless
 /// it is empty), then `messages`, half-closes and reads until the end.
 /// `paced`: after each window, waits for its map work's answer (a client
