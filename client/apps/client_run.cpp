@@ -262,7 +262,7 @@ int main(int argc, char** argv) {
     source = MakeDatasetSource(dataset, first, last);
   }
   const PinholeCamera K = source->camera();
-  auto calib = vo::app::MakeCalibration(*cfg, K);
+  auto calib = vo::app::MakeCalibration(*cfg, K, source->rectifier());
   if (!calib.ok()) {
     std::fprintf(stderr, "tandem_client: %s\n", calib.status().ToString().c_str());
     return 2;

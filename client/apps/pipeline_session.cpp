@@ -45,7 +45,7 @@ StatusOr<PipelineSessionResult> RunPipelineSession(const Dataset& dataset, const
   const PinholeCamera& K = dataset.camera();
   vo::app::RunConfig cfg = o.vo;
   if (o.feed_fps > 0) cfg.vo.real_time = true;
-  TANDEM_ASSIGN_OR_RETURN(vo::PhotometricCalibration calib, vo::app::MakeCalibration(cfg, K));
+  TANDEM_ASSIGN_OR_RETURN(vo::PhotometricCalibration calib, vo::app::MakeCalibration(cfg, K, dataset.rectifier()));
   TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<vo::VisualOdometry> vo, vo::VisualOdometry::Create(K, cfg.vo, calib));
 
   net::ClientOptions co;

@@ -274,6 +274,7 @@ class DatasetSource : public FrameSource {
   DatasetSource(std::shared_ptr<const Dataset> ds, size_t first, size_t last)
       : ds_(std::move(ds)), next_(first), last_(std::min(last, ds_->size())) {}
   const PinholeCamera& camera() const override { return ds_->camera(); }
+  const Rectifier* rectifier() const override { return ds_->rectifier(); }
   StatusOr<bool> Next(Frame* frame) override {
     if (next_ >= last_) return false;
     TANDEM_ASSIGN_OR_RETURN(*frame, ds_->Load(next_));

@@ -93,6 +93,9 @@ class FrameSource {
  public:
   virtual ~FrameSource() = default;
   virtual const PinholeCamera& camera() const = 0;
+  /// As Dataset::rectifier(): raw sensor images -> the frames Next gives
+  /// (null when frames are the sensor's pixels, or the source does not say).
+  virtual const Rectifier* rectifier() const { return nullptr; }
   /// The next frame; false at the end of the sequence.
   virtual StatusOr<bool> Next(Frame* frame) = 0;
 };
