@@ -483,9 +483,9 @@ void Session::PublishMesh(MapResult* timing) {
   t0 = Clock::now();
   // Blocks are coded independently, on encode_threads threads (a window on
   // the GPU changes some 10^4 blocks: coded one after the other this was
-  // 1.4 s per window on an H100 server, ~100x its MVS, fusion and meshing).
+  // 1.4 s per window on an H100 server, more than its MVS, fusion, ray-cast
+  // and meshing together).
   std::vector<EncodedBlock> blocks(delta.blocks.size());
-  std::vector<size_t> coded_triangles(delta.blocks.size(), 0);
   ParallelFor(
       delta.blocks.size(), defaults_.encode_threads,
       [&](size_t begin, size_t end) {
@@ -494,7 +494,6 @@ void Session::PublishMesh(MapResult* timing) {
           auto bytes = mesh::EncodeMesh(b.mesh, codec_);
           // A block that cannot be coded (it never happens for marching-cubes
           // output) is sent as deleted rather than stalling the stream.
-          if (bytes.ok()) coded_triangles[i] = b.mesh.triangles.size();
           blocks[i] = {b.index, b.version, std::make_shared<const std::string>(bytes.ok() ? std::move(*bytes) : "")};
         }
       },
@@ -502,7 +501,7 @@ void Session::PublishMesh(MapResult* timing) {
   uint64_t bytes_total = 0, triangles = 0;
   for (size_t i = 0; i < blocks.size(); ++i) {
     bytes_total += blocks[i].draco->size();
-    triangles += coded_triangles[i];
+    if (!blocks[i].draco->empty()) triangles += delta.blocks[i].mesh.triangles.size();  // coded
   }
   const double draco_ms = MsSince(t0);
   if (timing != nullptr) {
