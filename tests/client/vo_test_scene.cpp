@@ -10,45 +10,48 @@
 
 namespace tandem::vo::testing {
 
-TestSequence RenderTestSequence(uint64_t seed, int num_frames, bool photometric) {
-  render::SequenceOptions opt;
-  opt.trajectory.num_frames = num_frames;
-  if (photometric) opt.photometric = render::PhotometricPreset();
+namespace {
+
+// `scene` (of `seed`) rendered at `poses` with `opt`'s camera and
+// photometric effects (all off by default).
+TestSequence Render(const render::Scene& scene, uint64_t seed, const std::vector<SE3>& poses,
+                    const render::SequenceOptions& opt, double fps) {
   TestSequence seq;
   seq.camera = opt.camera;
-  auto scene = render::GenerateScene(opt.scene, seed);
-  EXPECT_TRUE(scene.ok()) << scene.status().ToString();
-  if (!scene.ok()) return seq;
-  auto poses = render::GenerateTrajectory(*scene, opt.trajectory, seed);
-  EXPECT_TRUE(poses.ok()) << poses.status().ToString();
-  if (!poses.ok()) return seq;
   render::RenderOptions ro;
   ro.compute_gray = true;
-  render::Renderer renderer(*scene, opt.camera, ro);
-  const auto gains = render::GenerateExposureGains(opt.photometric, num_frames, opt.trajectory.fps, seed);
-  for (int i = 0; i < num_frames; ++i) {
-    const render::PhotometricParams pp = render::FrameParams(opt.photometric, gains[i], seed, i);
-    render::RenderedFrame f = renderer.Render((*poses)[i], pp);
-    seq.frames.push_back({std::move(f.gray), std::move(f.depth), (*poses)[i], i / opt.trajectory.fps});
+  render::Renderer renderer(scene, opt.camera, ro);
+  const int n = int(poses.size());
+  const auto gains = render::GenerateExposureGains(opt.photometric, n, fps, seed);
+  for (int i = 0; i < n; ++i) {
+    const render::PhotometricParams pp = render::FrameParams(opt.photometric, gains[size_t(i)], seed, i);
+    render::RenderedFrame f = renderer.Render(poses[size_t(i)], pp);
+    seq.frames.push_back({std::move(f.gray), std::move(f.depth), poses[size_t(i)], i / fps});
   }
   return seq;
 }
 
-TestSequence RenderAtPoses(uint64_t seed, const std::vector<SE3>& poses, double fps) {
+}  // namespace
+
+TestSequence RenderTestSequence(uint64_t seed, int num_frames, bool photometric) {
   render::SequenceOptions opt;
-  TestSequence seq;
-  seq.camera = opt.camera;
+  opt.trajectory.num_frames = num_frames;
+  if (photometric) opt.photometric = render::PhotometricPreset();
   auto scene = render::GenerateScene(opt.scene, seed);
   EXPECT_TRUE(scene.ok()) << scene.status().ToString();
-  if (!scene.ok()) return seq;
-  render::RenderOptions ro;
-  ro.compute_gray = true;
-  render::Renderer renderer(*scene, opt.camera, ro);
-  for (size_t i = 0; i < poses.size(); ++i) {
-    render::RenderedFrame f = renderer.Render(poses[i], render::PhotometricParams{});
-    seq.frames.push_back({std::move(f.gray), std::move(f.depth), poses[i], double(i) / fps});
-  }
-  return seq;
+  if (!scene.ok()) return TestSequence{opt.camera, {}};
+  auto poses = render::GenerateTrajectory(*scene, opt.trajectory, seed);
+  EXPECT_TRUE(poses.ok()) << poses.status().ToString();
+  if (!poses.ok()) return TestSequence{opt.camera, {}};
+  return Render(*scene, seed, *poses, opt, opt.trajectory.fps);
+}
+
+TestSequence RenderAtPoses(uint64_t seed, const std::vector<SE3>& poses, double fps) {
+  const render::SequenceOptions opt;
+  auto scene = render::GenerateScene(opt.scene, seed);
+  EXPECT_TRUE(scene.ok()) << scene.status().ToString();
+  if (!scene.ok()) return TestSequence{opt.camera, {}};
+  return Render(*scene, seed, poses, opt, fps);
 }
 
 double TranslationError(const SE3& a, const SE3& b) { return (a.translation() - b.translation()).norm(); }
