@@ -41,6 +41,7 @@
 #include "bench_report.h"
 #include "map_config.h"
 #include "tandem/common/config.h"
+#include "tandem/common/crash_report.h"
 #include "tandem/common/io.h"
 #include "tandem/common/mesh.h"
 #include "tandem/dataset/dataset.h"
@@ -286,6 +287,7 @@ bool ParseDouble(const std::string& s, double lo, double hi, double* out) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  tandem::InstallCrashReport("tandem_bench_server");
   std::setvbuf(stdout, nullptr, _IOLBF, 0);  // line by line into logs and tee
   Options o;
   for (int i = 1; i < argc; ++i) {

@@ -16,6 +16,7 @@
 
 #include "map_config.h"
 #include "tandem/common/config.h"
+#include "tandem/common/crash_report.h"
 #include "tandem/service/mapping_server.h"
 #ifdef TANDEM_HAVE_DDS
 #include "tandem/dds/mesh_dds.h"
@@ -84,6 +85,7 @@ Status ReadConfig(const std::string& path, service::ServerOptions* o, DdsConfig*
 }  // namespace
 
 int main(int argc, char** argv) {
+  tandem::InstallCrashReport("tandem_server");
   std::string listen, store, config, depth_source;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];

@@ -37,6 +37,7 @@
 #include <string>
 #include <vector>
 
+#include "tandem/common/crash_report.h"
 #include "tandem/eval/depth_metrics.h"
 #include "tandem/mvs/cva_mvsnet.h"
 #include "tandem/mvs/mvs_device.h"
@@ -66,6 +67,7 @@ struct Variant {
   bool channels_last;
   bool cuda_graphs = true;
   bool channels_last_features = false;
+  bool fused_conv_relu = false;
 };
 
 double Percentile(std::vector<double> v, double q) {
@@ -212,6 +214,11 @@ int Run(int argc, char** argv) {
   if (fp16 && channels_last) variants.push_back({"fp16-cl", mvs::MvsPrecision::kFloat16, true});
   // The feature network channels-last too (MvsOptions::channels_last_features).
   if (fp16 && channels_last) variants.push_back({"fp16-clf", mvs::MvsPrecision::kFloat16, true, true, true});
+  // Convolution + bias + ReLU as one cuDNN call (MvsOptions::fused_conv_relu).
+  if (cuda) variants.push_back({"fp32-fused", mvs::MvsPrecision::kFloat32, false, true, false, true});
+  if (cuda && fp16 && channels_last) {
+    variants.push_back({"fp16-clf-fused", mvs::MvsPrecision::kFloat16, true, true, true, true});
+  }
   // The fastest variant without CUDA graphs: what the graphs gain.
   if (cuda && graphs_variant) {
     variants.push_back({fp16 && channels_last ? "fp16-cl-eager" : "fp32-eager",
@@ -230,6 +237,7 @@ int Run(int argc, char** argv) {
     o.channels_last = v.channels_last;
     o.channels_last_features = v.channels_last_features;
     o.cuda_graphs = v.cuda_graphs;
+    o.fused_conv_relu = v.fused_conv_relu;
     auto created = weights ? mvs::CvaMvsNet::Create(o, *weights) : mvs::CvaMvsNet::Create(o);
     if (!created.ok()) return Fail(created.status());
     mvs::CvaMvsNet& net = **created;
@@ -393,4 +401,7 @@ int Run(int argc, char** argv) {
 
 }  // namespace
 
-int main(int argc, char** argv) { return Run(argc, argv); }
+int main(int argc, char** argv) {
+  tandem::InstallCrashReport("tandem_bench_mvs");
+  return Run(argc, argv);
+}

@@ -1,0 +1,32 @@
+#include "tandem/common/crash_report.h"
+
+#include <csignal>
+#include <cstdlib>
+
+#include <gtest/gtest.h>
+
+namespace tandem {
+namespace {
+
+// Kept out of line so the stack has a frame of ours to show.
+[[gnu::noinline]] void CrashWith(int sig) {
+  InstallCrashReport("crash_report_test");
+  std::raise(sig);
+  std::abort();  // not reached: the handler re-raises with the default action
+}
+
+TEST(CrashReportTest, ASegfaultNamesTheProgramAndSignalAndPrintsTheStack) {
+  GTEST_FLAG_SET(death_test_style, "threadsafe");
+  EXPECT_EXIT(CrashWith(SIGSEGV), testing::KilledBySignal(SIGSEGV),
+              "crash_report_test: fatal signal 11 \\(Segmentation fault\\); stack of the thread that got it:\n"
+              "(.*\n)+");
+}
+
+TEST(CrashReportTest, TheProcessStillEndsByTheSignal) {
+  GTEST_FLAG_SET(death_test_style, "threadsafe");
+  EXPECT_EXIT(CrashWith(SIGABRT), testing::KilledBySignal(SIGABRT), "fatal signal 6 \\(Aborted\\)");
+  EXPECT_EXIT(CrashWith(SIGFPE), testing::KilledBySignal(SIGFPE), "fatal signal 8 \\(Floating point exception\\)");
+}
+
+}  // namespace
+}  // namespace tandem
