@@ -195,6 +195,95 @@ TEST(MvsReferenceTest, MatchesTheAuthorsCudaModuleAt640x480) {
   SetCudnnTf32Allowed(tf32);
 }
 
+// Where the GPU's differences on the random 640x480 window come from: each
+// engine (ours with plain or fused convolution+ReLU, the authors' module)
+// on the GPU with TF32 off and on, and on the CPU, compared pairwise. The
+// authors' module against itself across devices bounds what any
+// reimplementation can reach on this window. Checked here: our CPU network
+// matches the authors' CPU module at 640x480 (as the CPU test at 160x128).
+TEST(MvsReferenceTest, CudaDifferencesByCause) {
+  TANDEM_REQUIRE_SHARED(cpu_model, kModel);
+  TANDEM_REQUIRE_SHARED(cuda_model, "reference_cva_mvsnet/tandem_cva_mvsnet_640x480_7views.pt");
+  if (CudaDeviceCount() == 0) GTEST_SKIP() << "no CUDA device for this build (LibTorch " << TorchVersion() << ")";
+  const MvsWindow window = RandomWindow(7, 640, 480);
+  const double range = window.depth_max_m - window.depth_min_m;
+  const bool tf32 = CudnnTf32Allowed();
+  struct Engine {
+    std::string name;
+    MvsOutput out;
+  };
+  std::vector<Engine> engines;
+  auto run_ours = [&](const std::string& name, const std::string& model, MvsOptions o) {
+    auto weights = ImportTorchScriptWeights(model, o);
+    ASSERT_TRUE(weights.ok()) << weights.status().ToString();
+    auto net = CvaMvsNet::Create(o, *weights);
+    ASSERT_TRUE(net.ok()) << net.status().ToString();
+    auto out = (*net)->Predict(window);
+    ASSERT_TRUE(out.ok()) << name << ": " << out.status().ToString();
+    engines.push_back({name, std::move(*out)});
+  };
+  auto run_theirs = [&](const std::string& name, const std::string& model, MvsOptions o) {
+    auto reference = TorchScriptMvsNet::Load(model, o);
+    ASSERT_TRUE(reference.ok()) << reference.status().ToString();
+    auto out = (*reference)->Predict(window);
+    ASSERT_TRUE(out.ok()) << name << ": " << out.status().ToString();
+    engines.push_back({name, std::move(*out)});
+  };
+  MvsOptions gpu;
+  gpu.device = "cuda";
+  gpu.cudnn_benchmark = false;
+  gpu.cuda_graphs = false;
+  MvsOptions fused = gpu;
+  fused.fused_conv_relu = true;
+  SetCudnnTf32Allowed(false);
+  run_theirs("theirs-cuda", cuda_model, gpu);
+  run_ours("ours-cuda", cuda_model, gpu);
+  run_ours("ours-cuda-fused", cuda_model, fused);
+  SetCudnnTf32Allowed(true);
+  run_theirs("theirs-cuda-tf32", cuda_model, gpu);
+  run_ours("ours-cuda-fused-tf32", cuda_model, fused);
+  SetCudnnTf32Allowed(tf32);
+  run_theirs("theirs-cpu", cpu_model, MvsOptions{});
+  run_ours("ours-cpu", cpu_model, MvsOptions{});
+  ASSERT_EQ(engines.size(), 7u);
+  auto find = [&](const std::string& name) -> const MvsOutput& {
+    for (const Engine& e : engines) {
+      if (e.name == name) return e.out;
+    }
+    ADD_FAILURE() << "no engine " << name;
+    return engines.front().out;
+  };
+  struct Stats {
+    size_t over = 0;
+    double p999 = 0, max = 0;
+  };
+  auto compare = [&](const std::string& a, const std::string& b) {
+    const MvsOutput &x = find(a), &y = find(b);
+    std::vector<double> d(x.depth.size());
+    Stats st;
+    for (size_t i = 0; i < d.size(); ++i) {
+      d[i] = std::abs(double(x.depth.data()[i]) - y.depth.data()[i]) / range;
+      st.over += d[i] > 1e-3;
+      st.max = std::max(st.max, d[i]);
+    }
+    const size_t k = size_t(0.999 * double(d.size()));
+    std::nth_element(d.begin(), d.begin() + long(k), d.end());
+    st.p999 = d[k];
+    std::printf("[by cause] %-22s vs %-18s px over 1e-3: %7zu of %zu  p99.9 %.3g  max %.3g (of the range)\n",
+                a.c_str(), b.c_str(), st.over, d.size(), st.p999, st.max);
+    return st;
+  };
+  compare("ours-cuda", "theirs-cuda");
+  compare("ours-cuda-fused", "theirs-cuda");
+  compare("ours-cuda-fused", "ours-cuda");
+  compare("theirs-cuda-tf32", "theirs-cuda");
+  compare("ours-cuda-fused-tf32", "theirs-cuda-tf32");
+  compare("theirs-cpu", "theirs-cuda");
+  compare("ours-cuda", "ours-cpu");
+  const Stats cpu = compare("ours-cpu", "theirs-cpu");
+  EXPECT_LE(cpu.max, 1e-3) << "our CPU network against the authors' CPU module at 640x480";
+}
+
 TEST(MvsReferenceTest, EdgeFilterMatchesTheAuthorsModule) {
   TANDEM_REQUIRE_SHARED(model, kModel);
   MvsOptions options;

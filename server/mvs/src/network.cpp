@@ -126,6 +126,11 @@ void ConvUnitImpl::ToChannelsLast() {
 }
 
 torch::Tensor ConvUnitImpl::forward(torch::Tensor x) {
+  if (fused_relu_ && spec_.relu && !spec_.transposed && bn_.is_empty() && x.is_cuda() &&
+      !torch::GradMode::is_enabled()) {
+    return at::cudnn_convolution_relu(x, weight_, bias_, spec_.stride, spec_.padding, Repeat(spec_.dims, 1),
+                                      /*groups=*/1);
+  }
   if (spec_.dims == 2) {
     x = torch::conv2d(x, weight_, bias_, spec_.stride, spec_.padding);
   } else if (spec_.transposed) {
@@ -313,6 +318,10 @@ void CvaMvsNetModuleImpl::ScaleStageFeatures(const std::array<double, kNumStages
     if (options_.view_aggregation) layers.at(stage + ".aggregation.conv0")->weight().div_(k * k);
     layers.at(stage + ".regularization.conv0")->weight().div_(k * k);
   }
+}
+
+void CvaMvsNetModuleImpl::UseFusedConvRelu(bool on) {
+  for (auto& [name, layer] : Layers()) layer->UseFusedConvRelu(on);
 }
 
 void CvaMvsNetModuleImpl::FeaturesToChannelsLast() {

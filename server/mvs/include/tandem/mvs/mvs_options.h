@@ -61,6 +61,10 @@ struct MvsOptions {
   /// instead of a few hundred operator dispatches). Costs one capture per
   /// new size and keeps that size's working memory allocated.
   bool cuda_graphs = true;
+  /// CUDA only: run each convolution that is followed by ReLU as one fused
+  /// cuDNN convolution + bias + ReLU (aten::cudnn_convolution_relu, the
+  /// operator the authors' CUDA export uses), inference only.
+  bool fused_conv_relu = false;
 
   /// Ok, or InvalidArgument naming the offending field.
   Status Validate() const;

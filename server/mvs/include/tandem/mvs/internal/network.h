@@ -100,6 +100,11 @@ class ConvUnitImpl : public torch::nn::Module {
   void DropBatchNorm();
   /// Stores the weight channels-last (NHWC / NDHWC) for cuDNN.
   void ToChannelsLast();
+  /// Inference on CUDA: a convolution followed by ReLU (no batch norm left,
+  /// not transposed) runs as one cuDNN call, convolution + bias + ReLU
+  /// (aten::cudnn_convolution_relu, the operator the authors' CUDA export
+  /// was frozen to). Without autograd only; other layers are unaffected.
+  void UseFusedConvRelu(bool on) { fused_relu_ = on; }
   torch::Tensor& weight() { return weight_; }
   /// Undefined when the layer has no bias.
   torch::Tensor& bias() { return bias_; }
@@ -110,6 +115,7 @@ class ConvUnitImpl : public torch::nn::Module {
   ConvSpec spec_;
   torch::Tensor weight_, bias_;
   BatchNorm bn_{nullptr};
+  bool fused_relu_ = false;
 };
 TORCH_MODULE(ConvUnit);
 
@@ -224,6 +230,8 @@ class CvaMvsNetModuleImpl : public torch::nn::Module {
   /// The feature network's weights and activations channels-last (NHWC);
   /// its outputs stay NCHW.
   void FeaturesToChannelsLast();
+  /// ConvUnit::UseFusedConvRelu on every layer.
+  void UseFusedConvRelu(bool on);
   const MvsOptions& options() const { return options_; }
 
   FeatureNet feature{nullptr};
