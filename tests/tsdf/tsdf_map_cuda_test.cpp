@@ -1,11 +1,13 @@
 // The CUDA map against the CPU reference on the same inputs: blocks, voxels,
-// ray-casts and block meshes agree; map files round-trip through ToCpu /
-// FromCpu; budget, capacity errors, bad inputs; two maps on two streams.
+// ray-casts and block meshes agree (also over repeated calls that reuse the
+// map's buffers); map files round-trip through ToCpu / FromCpu; budget,
+// capacity errors, bad inputs; two maps on two streams; kernel timing.
 #include "tandem/tsdf/tsdf_map_cuda.h"
 
 #include <cmath>
 #include <cstring>
 #include <iostream>
+#include <iterator>
 #include <set>
 #include <thread>
 
@@ -268,6 +270,235 @@ TEST_F(CudaTsdfMapTest, PerFrameMeshDeltasMatchCpu) {
   EXPECT_TRUE(mg.Validate().ok());
   EXPECT_GT(mg.triangles.size(), 1000u);
   EXPECT_LE(std::abs(double(mc.triangles.size()) - double(mg.triangles.size())), 0.005 * double(mc.triangles.size()));
+}
+
+// The host-result ray-cast reuses grow-only device and pinned buffers
+// (depth, colour and normals packed in one). Casts at changing sizes and
+// with changing outputs, interleaved with integration and meshing, must
+// each match the CPU's and repeat bit for bit.
+TEST_F(CudaTsdfMapTest, RepeatedRaycastsAtDifferentSizesMatchCpu) {
+  auto cpu = MakeCpu();
+  auto gpu = MakeGpu();
+  ASSERT_TRUE(gpu);
+  FuseBoth(cpu.get(), gpu.get(), 0, 7);
+  const SE3 pose = SphereViews()[3];
+  auto first = gpu->Raycast(kCam, pose, {});
+  ASSERT_TRUE(first.ok()) << first.status().ToString();
+  struct Cast {
+    PinholeCamera camera;
+    bool color, normals;
+  };
+  const Cast casts[] = {{kCam, true, true},
+                        {kCam.Resized(2 * kCam.width, 2 * kCam.height), true, false},  // grows
+                        {kCam.Resized(kCam.width / 2, kCam.height / 2), false, true},  // smaller in larger buffers
+                        {kCam.Resized(3 * kCam.width / 2, kCam.height), true, true},
+                        {kCam, false, false},
+                        {kCam, true, false}};
+  for (int round = 0; round < 2; ++round) {
+    for (size_t k = 0; k < std::size(casts); ++k) {
+      const Cast& c = casts[k];
+      RaycastOptions ro;
+      ro.compute_color = c.color;
+      ro.compute_normals = c.normals;
+      auto a = cpu->Raycast(c.camera, pose, ro);
+      auto b = gpu->Raycast(c.camera, pose, ro);
+      ASSERT_TRUE(a.ok() && b.ok()) << b.status().ToString();
+      const size_t n = size_t(c.camera.width) * size_t(c.camera.height);
+      ASSERT_EQ(b->depth.width(), c.camera.width);
+      ASSERT_EQ(b->depth.height(), c.camera.height);
+      ASSERT_EQ(b->color.size(), c.color ? n : 0u);
+      ASSERT_EQ(b->normals_world.size(), c.normals ? n : 0u);
+      size_t close = 0, hits = 0, colour_close = 0, normal_close = 0, both = 0;
+      for (size_t i = 0; i < n; ++i) {
+        const float da = a->depth.data()[i], db = b->depth.data()[i];
+        close += std::abs(da - db) <= 1e-4f;
+        hits += db > 0;
+        if (da > 0 && db > 0) {
+          ++both;
+          if (c.color) {
+            const Rgb8 ca = a->color.data()[i], cb = b->color.data()[i];
+            colour_close += std::abs(ca.r - cb.r) <= 1 && std::abs(ca.g - cb.g) <= 1 && std::abs(ca.b - cb.b) <= 1;
+          }
+          if (c.normals) {
+            normal_close += a->normals_world.data()[i].dot(b->normals_world.data()[i]) > 0.999f ||
+                            (a->normals_world.data()[i].isZero() && b->normals_world.data()[i].isZero());
+          }
+        }
+      }
+      EXPECT_GT(hits, n / 20) << "cast " << k;
+      EXPECT_GE(close, n * 99 / 100) << "cast " << k;
+      if (c.color) {
+        EXPECT_GE(colour_close, both * 99 / 100) << "cast " << k;
+      }
+      if (c.normals) {
+        EXPECT_GE(normal_close, both * 99 / 100) << "cast " << k;
+      }
+      // Pixels without a hit are zero in every output, as on the CPU.
+      for (size_t i = 0; i < n; ++i) {
+        if (b->depth.data()[i] > 0) continue;
+        if (c.color) {
+          const Rgb8 cb = b->color.data()[i];
+          ASSERT_TRUE(cb.r == 0 && cb.g == 0 && cb.b == 0) << "cast " << k << " pixel " << i;
+        }
+        if (c.normals) {
+          ASSERT_TRUE(b->normals_world.data()[i].isZero()) << "cast " << k << " pixel " << i;
+        }
+      }
+    }
+    // The same cast as the first, after all those: bit-equal.
+    auto again = gpu->Raycast(kCam, pose, {});
+    ASSERT_TRUE(again.ok());
+    EXPECT_EQ(std::memcmp(again->depth.data(), first->depth.data(), first->depth.size() * sizeof(float)), 0);
+    EXPECT_EQ(std::memcmp(static_cast<const void*>(again->color.data()), static_cast<const void*>(first->color.data()),
+                          first->color.size() * sizeof(Rgb8)),
+              0);
+    // Meshing in between (it uploads the slot keys the tile pass reads too).
+    EXPECT_EQ(gpu->UpdateMesh(), cpu->UpdateMesh());
+    ASSERT_TRUE(gpu->last_error().ok()) << gpu->last_error().ToString();
+  }
+  // New blocks since the first cast (the tile pass sees their keys), then
+  // the CPU's cast again.
+  FuseBoth(cpu.get(), gpu.get(), 7, 14);
+  auto a = cpu->Raycast(kCam, pose, {});
+  auto b = gpu->Raycast(kCam, pose, {});
+  ASSERT_TRUE(a.ok() && b.ok());
+  size_t close = 0;
+  for (size_t i = 0; i < a->depth.size(); ++i) close += std::abs(a->depth.data()[i] - b->depth.data()[i]) <= 1e-4f;
+  EXPECT_GE(close, a->depth.size() * 99 / 100);
+}
+
+// UpdateMesh lists the dirty blocks on the device and reads them back with
+// their records once; store entries are cached per slot. Repeated updates
+// (some with nothing to do, some after many frames, some after one),
+// ray-casts in between, evictions and slots recycled: each returns the
+// CPU's count, and every delta and the final mesh match, versions included.
+TEST_F(CudaTsdfMapTest, RepeatedIncrementalMeshUpdatesMatchCpu) {
+  for (const bool budget : {false, true}) {
+    TsdfOptions o;
+    if (budget) {
+      // Blocks are evicted (host-side dirty flags, removed meshes) and their
+      // slots reused. Eviction ties may break differently on the two maps,
+      // so this half checks the GPU map against itself: the mesh of every
+      // kept block is the one a full re-mesh gives (through a CPU copy).
+      o.max_blocks = 400;
+      o.budget_policy = BudgetPolicy::kEvictFarthest;
+    }
+    auto cpu = MakeCpu(o);
+    auto gpu = MakeGpu(o);
+    ASSERT_TRUE(gpu);
+    const auto views = SphereViews();
+    std::vector<uint64_t> generations = {0};
+    size_t total_remeshed = 0;
+    const size_t steps[] = {3, 1, 1, 4, 1, 2, 2};  // views fused before each UpdateMesh
+    size_t next = 0;
+    for (size_t round = 0; round < 2; ++round) {
+      for (size_t step : steps) {
+        for (size_t k = 0; k < step; ++k, ++next) {
+          const size_t i = next % views.size();
+          const DepthMap d = SphereDepth(kCam, views[i], kCentre, kRadius);
+          const ImageRgb c = ViewColour(int(i));
+          ASSERT_TRUE(gpu->Integrate(d, &c, kCam, views[i]).ok());
+          if (!budget) {
+            ASSERT_TRUE(cpu->Integrate(d, &c, kCam, views[i]).ok());
+          }
+          ASSERT_TRUE(gpu->Raycast(kCam, views[(i + 5) % views.size()]).ok());
+        }
+        const size_t remeshed = gpu->UpdateMesh();
+        ASSERT_TRUE(gpu->last_error().ok()) << gpu->last_error().ToString();
+        total_remeshed += remeshed;
+        if (!budget) {
+          ASSERT_EQ(remeshed, cpu->UpdateMesh()) << "round " << round << " after view " << next;
+          ASSERT_EQ(gpu->generation(), cpu->generation());
+        }
+        EXPECT_EQ(gpu->UpdateMesh(), 0u);  // nothing changed since
+        generations.push_back(gpu->generation());
+      }
+    }
+    EXPECT_GT(total_remeshed, 100u);
+    if (budget) {
+      EXPECT_LE(gpu->num_blocks(), 400u);
+      // A CPU copy of the GPU map meshes every block from scratch.
+      auto copy = Download(*gpu);
+      ASSERT_TRUE(copy);
+      copy->UpdateMesh();
+      const MeshDelta full = copy->MeshChangesSince(0), ours = gpu->MeshChangesSince(0);
+      ASSERT_EQ(full.blocks.size(), ours.blocks.size());
+      size_t identical = 0;
+      for (size_t k = 0; k < full.blocks.size(); ++k) {
+        ASSERT_EQ(full.blocks[k].index, ours.blocks[k].index);
+        const TriangleMesh& x = full.blocks[k].mesh;
+        const TriangleMesh& y = ours.blocks[k].mesh;
+        bool same = x.vertices.size() == y.vertices.size() && x.triangles == y.triangles &&
+                    y.colors.size() == y.vertices.size();
+        for (size_t v = 0; same && v < x.vertices.size(); ++v) same = (x.vertices[v] - y.vertices[v]).norm() < 1e-5f;
+        identical += same;
+      }
+      EXPECT_GE(identical * 1000, full.blocks.size() * 995);
+      continue;
+    }
+    for (uint64_t since : generations) {
+      const MeshDelta a = cpu->MeshChangesSince(since), b = gpu->MeshChangesSince(since);
+      ASSERT_EQ(a.generation, b.generation);
+      ASSERT_EQ(a.blocks.size(), b.blocks.size()) << "since " << since;
+      size_t identical = 0;
+      for (size_t k = 0; k < a.blocks.size(); ++k) {
+        ASSERT_EQ(a.blocks[k].index, b.blocks[k].index);
+        EXPECT_EQ(a.blocks[k].version, b.blocks[k].version);
+        const TriangleMesh& x = a.blocks[k].mesh;
+        const TriangleMesh& y = b.blocks[k].mesh;
+        bool same = x.vertices.size() == y.vertices.size() && x.triangles == y.triangles &&
+                    y.colors.size() == y.vertices.size();
+        for (size_t v = 0; same && v < x.vertices.size(); ++v) same = (x.vertices[v] - y.vertices[v]).norm() < 1e-5f;
+        identical += same;
+      }
+      EXPECT_GE(identical * 1000, a.blocks.size() * 995) << "since " << since;
+    }
+    const TriangleMesh mc = cpu->ExtractMesh(), mg = gpu->ExtractMesh();
+    EXPECT_TRUE(mg.Validate().ok());
+    EXPECT_EQ(mc.vertices.size(), mg.vertices.size());
+    EXPECT_EQ(mc.triangles.size(), mg.triangles.size());
+  }
+}
+
+// A map uploaded from the CPU meshes every block at its first UpdateMesh
+// (host-side dirty flags, more output than the first guess), as the CPU map
+// after Load does.
+TEST_F(CudaTsdfMapTest, FirstUpdateMeshAfterFromCpuMatchesCpu) {
+  auto cpu = MakeCpu();
+  const auto views = SphereViews();
+  for (size_t i = 0; i < views.size(); ++i) {
+    ASSERT_TRUE(cpu->Integrate(SphereDepth(kCam, views[i], kCentre, kRadius), nullptr, kCam, views[i]).ok());
+  }
+  auto gpu = CudaTsdfMap::FromCpu(*cpu, CudaTsdfConfig{});
+  ASSERT_TRUE(gpu.ok()) << gpu.status().ToString();
+  auto copy = Download(**gpu);  // the same voxels, meshed from scratch on the CPU
+  ASSERT_TRUE(copy);
+  EXPECT_EQ((*gpu)->UpdateMesh(), copy->UpdateMesh());
+  ASSERT_TRUE((*gpu)->last_error().ok()) << (*gpu)->last_error().ToString();
+  EXPECT_EQ((*gpu)->UpdateMesh(), 0u);
+  const TriangleMesh a = copy->ExtractMesh(), b = (*gpu)->ExtractMesh();
+  EXPECT_GT(b.triangles.size(), 1000u);
+  EXPECT_EQ(a.vertices.size(), b.vertices.size());
+  EXPECT_EQ(a.triangles, b.triangles);
+}
+
+TEST_F(CudaTsdfMapTest, KernelTimesAreReportedWhenAskedFor) {
+  auto gpu = MakeGpu();
+  ASSERT_TRUE(gpu);
+  auto none = gpu->kernel_times();
+  ASSERT_TRUE(none.ok());
+  EXPECT_EQ(none->integrate_ms, -1);
+  gpu->set_kernel_timing(true);
+  const SE3 T = SphereViews()[0];
+  ASSERT_TRUE(gpu->Integrate(SphereDepth(kCam, T, kCentre, kRadius), nullptr, kCam, T).ok());
+  ASSERT_TRUE(gpu->Raycast(kCam, T).ok());
+  EXPECT_GT(gpu->UpdateMesh(), 0u);
+  auto t = gpu->kernel_times();
+  ASSERT_TRUE(t.ok()) << t.status().ToString();
+  EXPECT_GT(t->integrate_ms, 0);
+  EXPECT_GT(t->raycast_ms, 0);
+  EXPECT_GT(t->mesh_ms, 0);
+  EXPECT_LT(t->integrate_ms + t->raycast_ms + t->mesh_ms, 1000.0);
 }
 
 TEST_F(CudaTsdfMapTest, SaveLoadRoundTripThroughCpu) {

@@ -7,8 +7,15 @@
 //
 //   tandem_bench_tsdf [--frames N] [--warmup N] [--width W] [--height H]
 //                     [--threads N] [--voxel M] [--depth-max M] [--seed N]
-//                     [--no-open3d] [--cuda-only]
+//                     [--no-open3d] [--cuda-only] [--no-kernel-timing]
 //                     [--save-raycasts FILE] [--compare-raycasts FILE]
+//
+// For the CUDA map every stage is also timed on the device: CUDA events
+// around its kernels alone (CudaTsdfMap::set_kernel_timing), printed next to
+// the wall-clock time to host results, with the difference (host work,
+// synchronisations, copies). --no-kernel-timing leaves the events out (a few
+// event records per call) to check that they do not move the wall-clock
+// times.
 //
 // --save-raycasts / --compare-raycasts keep our CPU ray-casts of ~20 frames
 // in a file / compare with such a file, to check that an optimisation of the
@@ -71,6 +78,7 @@ struct Settings {
   uint64_t seed = 1;
   bool open3d = true;
   bool cuda_only = false;
+  bool kernel_timing = true;  // CUDA map: device time of the kernels alone
   std::string save_path, compare_path;
 };
 
@@ -206,6 +214,8 @@ struct RunResult {
   std::string name;
   bool ran = false;
   std::vector<double> integrate_ms, raycast_ms, mesh_ms, delta_ms, block_coords_ms;
+  // CUDA map with kernel timing: device time of each stage's kernels alone.
+  std::vector<double> integrate_kernel_ms, raycast_kernel_ms, mesh_kernel_ms;
   double blocks_touched = 0, blocks_remeshed = 0;  // summed over the measured frames
   size_t num_blocks = 0, bytes_per_block = 0, total_bytes = 0;
   bool has_mesh = true;
@@ -259,10 +269,34 @@ class Runner {
 // is drained here so that the integrate time includes it.
 template <typename Map>
 void WaitForQueuedWork(const Map&) {}
+// Device time of the kernels of the last Integrate / Raycast / UpdateMesh:
+// only the CUDA map has it.
+template <typename Map>
+void EnableKernelTiming(Map*) {}
+template <typename Map>
+bool ReadKernelTimes(const Map&, double*, double*, double*) {
+  return false;
+}
 #if defined(TANDEM_BENCH_HAVE_CUDA)
 template <>
 void WaitForQueuedWork<CudaTsdfMap>(const CudaTsdfMap& map) {
   cudaStreamSynchronize(map.stream());
+}
+template <>
+void EnableKernelTiming<CudaTsdfMap>(CudaTsdfMap* map) {
+  map->set_kernel_timing(true);
+}
+template <>
+bool ReadKernelTimes<CudaTsdfMap>(const CudaTsdfMap& map, double* integrate_ms, double* raycast_ms, double* mesh_ms) {
+  const StatusOr<CudaKernelTimes> t = map.kernel_times();
+  if (!t.ok()) {
+    std::fprintf(stderr, "ours-cuda: kernel times: %s\n", t.status().ToString().c_str());
+    return false;
+  }
+  *integrate_ms = t->integrate_ms;
+  *raycast_ms = t->raycast_ms;
+  *mesh_ms = t->mesh_ms;
+  return true;
 }
 #endif
 
@@ -276,6 +310,7 @@ class OursRunner : public Runner {
   OursRunner(std::string name, std::unique_ptr<Map> map, const Settings& s, const Sequence& seq)
       : map_(std::move(map)), s_(s), seq_(seq) {
     result.name = std::move(name);
+    if (s_.kernel_timing) EnableKernelTiming(map_.get());
   }
   const Map& map() const { return *map_; }
 
@@ -311,6 +346,13 @@ class OursRunner : public Runner {
       r->delta_ms.push_back(delta_ms);
       r->blocks_touched += double(stats->blocks_touched);
       r->blocks_remeshed += double(remeshed);
+      // Read after the timed stages: each has finished its work by now.
+      double ki = 0, kr = 0, km = 0;
+      if (s_.kernel_timing && ReadKernelTimes(*map_, &ki, &kr, &km)) {
+        r->integrate_kernel_ms.push_back(ki);
+        r->raycast_kernel_ms.push_back(kr);
+        r->mesh_kernel_ms.push_back(km);
+      }
     }
     if (KeptFrame(s_, i)) {
       r->kept_frames.push_back(i);
@@ -588,6 +630,33 @@ void PrintTable(const std::vector<const RunResult*>& runs, const Settings& s) {
               "   keyframe's worth, into the host mesh store (CUDA: one chunk, block meshes are views into it);\n"
               "   MeshChangesSince: then the delta since the previous frame's, copied out as per-block meshes)\n");
 
+  // Wall-clock to host against the kernels alone (CUDA events), per stage.
+  bool any_kernel_times = false;
+  for (const RunResult* r : runs) any_kernel_times = any_kernel_times || !r->integrate_kernel_ms.empty();
+  if (any_kernel_times) {
+    std::printf("\nCUDA stages: wall-clock to host results vs device time of the kernels alone (ms)\n");
+    std::printf("  %-22s %-10s %11s %11s %11s   %11s %11s %11s\n", "stage", "map", "wall med", "kernel med",
+                "host med", "wall mean", "kernel mean", "host mean");
+    auto row = [](const char* label, const RunResult& r, const std::vector<double>& wall,
+                  const std::vector<double>& kernel) {
+      if (kernel.size() != wall.size() || kernel.empty()) return;
+      std::vector<double> host(wall.size());
+      for (size_t i = 0; i < wall.size(); ++i) host[i] = wall[i] - kernel[i];
+      const Summary w = Summarise(wall), k = Summarise(kernel), h = Summarise(host);
+      std::printf("  %-22s %-10s %11.3f %11.3f %11.3f   %11.3f %11.3f %11.3f\n", label, r.name.c_str(), w.median,
+                  k.median, h.median, w.mean, k.mean, h.mean);
+    };
+    for (const RunResult* r : runs) {
+      row("integrate", *r, r->integrate_ms, r->integrate_kernel_ms);
+      row("ray-cast depth+colour", *r, r->raycast_ms, r->raycast_kernel_ms);
+      row("incremental mesh", *r, r->mesh_ms, r->mesh_kernel_ms);
+    }
+    std::printf("  (wall: the times above, until the results are on the host; kernel: CUDA events on the map's\n"
+                "   stream around its kernel launches only, summed over a call's kernel runs (gaps between an event\n"
+                "   and a launch on an idle GPU included); host = wall - kernel: host work, waits, launches and\n"
+                "   host<->device copies, per frame)\n");
+  }
+
   std::printf("\nblocks and memory (after %d frames)\n", s.frames);
   std::printf("  %-10s %10s %14s %14s %12s %14s %14s\n", "map", "blocks", "touched/frame", "blocks/s integ",
               "B/block", "voxel MiB", "remeshed/frame");
@@ -629,7 +698,7 @@ int Usage(const std::string& message) {
   std::fprintf(stderr,
                "error: %s\nusage: tandem_bench_tsdf [--frames N] [--warmup N] [--width W] [--height H] [--threads N]\n"
                "                         [--voxel M] [--depth-max M] [--seed N] [--no-open3d] [--cuda-only]\n"
-               "                         [--save-raycasts FILE] [--compare-raycasts FILE]\n",
+               "                         [--no-kernel-timing] [--save-raycasts FILE] [--compare-raycasts FILE]\n",
                message.c_str());
   return 2;
 }
@@ -646,6 +715,10 @@ int main(int argc, char** argv) {
     }
     if (flag == "--cuda-only") {
       s.cuda_only = true;
+      continue;
+    }
+    if (flag == "--no-kernel-timing") {
+      s.kernel_timing = false;
       continue;
     }
     if (i + 1 >= argc) return Usage("missing value after " + flag);

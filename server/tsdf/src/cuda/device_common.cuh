@@ -37,6 +37,14 @@ __device__ __forceinline__ uint64_t PackBlock(int x, int y, int z) {
   return (uint64_t(x + kPackOffset) << 42) | (uint64_t(y + kPackOffset) << 21) | uint64_t(z + kPackOffset);
 }
 
+/// Inverse of PackBlock.
+__device__ __forceinline__ void UnpackBlock(uint64_t k, int* x, int* y, int* z) {
+  constexpr uint64_t kMask = (uint64_t(1) << 21) - 1;
+  *x = int(int64_t((k >> 42) & kMask) - kPackOffset);
+  *y = int(int64_t((k >> 21) & kMask) - kPackOffset);
+  *z = int(int64_t(k & kMask) - kPackOffset);
+}
+
 /// Hash of a packed key (the splitmix64 finaliser: low bits depend on all
 /// key bits, which linear probing with a power-of-two mask needs).
 __device__ __forceinline__ uint32_t MixKey(uint64_t k) {

@@ -145,18 +145,42 @@ cudaError_t Raycast(const RaycastParams& p, cudaStream_t stream);
 cudaError_t UploadCubeCases(const uint8_t* num_triangles, const uint8_t* edges, const int* edge_corners,
                             cudaStream_t stream);
 
+/// The blocks to mesh, listed on the device: every pool slot below
+/// num_slots whose key is live and whose device flag (set by the integrate
+/// kernel) or host flag (evictions, FromCpu; may be null) is set. Clears
+/// every device flag it reads. Listed in no fixed order (a warp-aggregated
+/// atomic append); each listed block gets `item_stride` ints in items, the
+/// first its slot, and x, y, z in blocks.
+struct DirtyListParams {
+  const uint64_t* slot_keys = nullptr;  // per slot: packed key, or kEmptyKey
+  int num_slots = 0;
+  uint8_t* device_dirty = nullptr;
+  const uint8_t* host_dirty = nullptr;
+  int* count = nullptr;  // device int, zeroed by the host
+  int32_t* items = nullptr;
+  int item_stride = 0;
+  int32_t* blocks = nullptr;
+};
+cudaError_t ListDirtyBlocks(const DirtyListParams& p, cudaStream_t stream);
+
 struct MeshParams {
   HashTableView table{};
   const GpuVoxel* pool = nullptr;
   const int32_t* blocks = nullptr;  // x, y, z per block to mesh
-  int num_blocks = 0;
+  int num_blocks = 0;               // blocks launched (an upper bound when num_blocks_device is set)
+  /// When set, only the first *num_blocks_device blocks are meshed (the
+  /// count ListDirtyBlocks made; the host does not know it at launch).
+  const int* num_blocks_device = nullptr;
   float voxel_size = 0;
   float* vertices = nullptr;      // 3 floats per vertex
   uint8_t* colors = nullptr;      // 3 bytes per vertex
   int32_t* triangles = nullptr;   // 3 block-local vertex indices per triangle
   int vertex_capacity = 0, triangle_capacity = 0;
   int* counters = nullptr;        // [0] vertices, [1] triangles (totals, even past capacity)
-  int* records = nullptr;         // per block: vertex base, count, triangle base, count
+  /// Per block, at records[record_stride * block]: vertex base, count,
+  /// triangle base, count.
+  int* records = nullptr;
+  int record_stride = 4;
 };
 /// One CUDA block per voxel block, one thread per cube. Output is written
 /// only when the totals fit the capacities; otherwise the caller grows the

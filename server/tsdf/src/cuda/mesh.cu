@@ -72,6 +72,8 @@ __global__ void __launch_bounds__(kBlockVoxels) MeshKernel(MeshParams p) {
   __shared__ bool write_ok;
 
   const int item = blockIdx.x;  // grid = num_blocks
+  if (p.num_blocks_device && item >= *p.num_blocks_device) return;  // uniform across the block
+  int* const record = p.records + size_t(p.record_stride) * item;
   const int bx = p.blocks[3 * item], by = p.blocks[3 * item + 1], bz = p.blocks[3 * item + 2];
   const int x = threadIdx.x, y = threadIdx.y, z = threadIdx.z;
   const int tid = x + kBlockSide * (y + kBlockSide * z);  // the CPU's cube order
@@ -80,7 +82,7 @@ __global__ void __launch_bounds__(kBlockVoxels) MeshKernel(MeshParams p) {
   __syncthreads();
   if (neighbour_slot[0] < 0) {  // uniform across the block
     if (tid == 0) {
-      for (int k = 0; k < 4; ++k) p.records[4 * item + k] = 0;
+      for (int k = 0; k < 4; ++k) record[k] = 0;
     }
     return;
   }
@@ -124,10 +126,10 @@ __global__ void __launch_bounds__(kBlockVoxels) MeshKernel(MeshParams p) {
     vertex_base = vb;
     triangle_base = tb;
     write_ok = vb + total_vertices <= p.vertex_capacity && tb + total_triangles <= p.triangle_capacity;
-    p.records[4 * item] = vb;
-    p.records[4 * item + 1] = total_vertices;
-    p.records[4 * item + 2] = tb;
-    p.records[4 * item + 3] = total_triangles;
+    record[0] = vb;
+    record[1] = total_vertices;
+    record[2] = tb;
+    record[3] = total_triangles;
   }
   __syncthreads();
 
@@ -165,7 +167,43 @@ __global__ void __launch_bounds__(kBlockVoxels) MeshKernel(MeshParams p) {
   }
 }
 
+constexpr int kListThreads = 256;
+
+__global__ void __launch_bounds__(kListThreads) ListDirtyKernel(DirtyListParams p) {
+  const int s = blockIdx.x * blockDim.x + threadIdx.x;
+  bool want = false;
+  uint64_t key = kEmptyKey;
+  if (s < p.num_slots) {
+    const uint8_t device_flag = p.device_dirty[s];
+    if (device_flag) p.device_dirty[s] = 0;
+    key = p.slot_keys[s];
+    want = (device_flag || (p.host_dirty && p.host_dirty[s])) && key != kEmptyKey;
+  }
+  // One atomic per warp (every lane takes part: no early return above).
+  const unsigned lanes = __ballot_sync(0xffffffffu, want);
+  if (lanes == 0) return;
+  const int lane = int(threadIdx.x & 31);
+  const int leader = __ffs(lanes) - 1;
+  int base = 0;
+  if (lane == leader) base = atomicAdd(p.count, __popc(lanes));
+  base = __shfl_sync(0xffffffffu, base, leader);
+  if (!want) return;
+  const int i = base + __popc(lanes & ((1u << lane) - 1u));
+  p.items[size_t(p.item_stride) * i] = s;
+  int x, y, z;
+  UnpackBlock(key, &x, &y, &z);
+  p.blocks[3 * size_t(i)] = x;
+  p.blocks[3 * size_t(i) + 1] = y;
+  p.blocks[3 * size_t(i) + 2] = z;
+}
+
 }  // namespace
+
+cudaError_t ListDirtyBlocks(const DirtyListParams& p, cudaStream_t stream) {
+  if (p.num_slots <= 0) return cudaSuccess;
+  ListDirtyKernel<<<(p.num_slots + kListThreads - 1) / kListThreads, kListThreads, 0, stream>>>(p);
+  return cudaGetLastError();
+}
 
 cudaError_t UploadCubeCases(const uint8_t* num_triangles, const uint8_t* edges, const int* edge_corners,
                             cudaStream_t stream) {

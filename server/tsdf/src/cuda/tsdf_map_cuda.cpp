@@ -5,11 +5,13 @@
 #include "tandem/tsdf/tsdf_map_cuda.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstddef>
 #include <cstring>
 #include <mutex>
 #include <string>
+#include <type_traits>
 
 #include "kernels.h"
 #include "tandem/tsdf/internal/mesh_store.h"
@@ -30,6 +32,10 @@ static_assert(sizeof(ci::GpuVoxel) == sizeof(Voxel) && offsetof(ci::GpuVoxel, sd
               "GpuVoxel must have Voxel's layout");
 static_assert(sizeof(Rgb8) == 3, "colour images are copied as RGB bytes");
 static_assert(sizeof(Eigen::Vector3f) == 3 * sizeof(float), "normal images are copied as float triples");
+// CudaTsdfMap::slot_meshes_ keeps pointers to store entries across inserts.
+static_assert(std::is_same_v<internal::MeshStore,
+                             std::unordered_map<BlockIndex, internal::StoredMesh, BlockIndexHash>>,
+              "slot -> store entry pointers need a map whose references survive inserts (unordered_map)");
 
 constexpr uint64_t kPackOffset = uint64_t(1) << 20;
 
@@ -230,6 +236,107 @@ class Event {
   cudaEvent_t event_ = nullptr;
 };
 
+// Page-locked staging for host-to-device copies that should not make the
+// host wait (from pageable memory the driver may synchronise the stream).
+// The caller fills it, queues the copy out of it and calls Queued(); the
+// next Acquire first waits for that copy (usually long done), so the
+// memory is never rewritten under a pending copy.
+class PinnedUpload {
+ public:
+  /// At least `bytes` bytes that no queued copy reads any more.
+  StatusOr<char*> Acquire(size_t bytes, cudaStream_t stream) {
+    if (pending_) {
+      TANDEM_ASSIGN_OR_RETURN(cudaEvent_t done, done_.Get());
+      TANDEM_RETURN_IF_ERROR(CheckCuda(cudaEventSynchronize(done), "cudaEventSynchronize(upload staging)"));
+      pending_ = false;
+    }
+    TANDEM_RETURN_IF_ERROR(buffer_.Reserve(bytes, stream));
+    return buffer_.as<char>();
+  }
+  /// A copy out of the buffer is queued on `stream`.
+  Status Queued(cudaStream_t stream) {
+    TANDEM_ASSIGN_OR_RETURN(cudaEvent_t done, done_.Get());
+    TANDEM_RETURN_IF_ERROR(CheckCuda(cudaEventRecord(done, stream), "cudaEventRecord(upload staging)"));
+    pending_ = true;
+    return Status::Ok();
+  }
+
+ private:
+  PinnedBuffer buffer_;
+  Event done_;
+  bool pending_ = false;
+};
+
+// Device time of one stage's kernels: timing events recorded around each
+// run of kernels (Begin / End) of the stage's last call, summed on request.
+class StageTimer {
+ public:
+  static constexpr int kMaxSpans = 8;
+  StageTimer() = default;
+  StageTimer(const StageTimer&) = delete;
+  StageTimer& operator=(const StageTimer&) = delete;
+  ~StageTimer() {
+    for (cudaEvent_t e : events_) {
+      if (e) cudaEventDestroy(e);
+    }
+  }
+  void Start() {
+    spans_ = 0;
+    extend_ = false;
+    started_ = true;
+  }
+  Status Begin(cudaStream_t stream) {
+    if (spans_ == kMaxSpans) {  // more runs than spans: the last span stretches over them
+      extend_ = true;
+      return Status::Ok();
+    }
+    return Record(2 * spans_, stream);
+  }
+  Status End(cudaStream_t stream) {
+    if (extend_) return Record(2 * kMaxSpans - 1, stream);
+    TANDEM_RETURN_IF_ERROR(Record(2 * spans_ + 1, stream));
+    ++spans_;
+    return Status::Ok();
+  }
+  /// Summed span times (waits for the last events); -1 before any Start.
+  StatusOr<double> ElapsedMs() const {
+    if (!started_) return -1.0;
+    double total = 0;
+    for (int i = 0; i < spans_; ++i) {
+      TANDEM_RETURN_IF_ERROR(CheckCuda(cudaEventSynchronize(events_[2 * i + 1]), "cudaEventSynchronize(timer)"));
+      float ms = 0;
+      TANDEM_RETURN_IF_ERROR(
+          CheckCuda(cudaEventElapsedTime(&ms, events_[2 * i], events_[2 * i + 1]), "cudaEventElapsedTime"));
+      total += double(ms);
+    }
+    return total;
+  }
+
+ private:
+  Status Record(int i, cudaStream_t stream) {
+    if (!events_[size_t(i)]) {
+      TANDEM_RETURN_IF_ERROR(CheckCuda(cudaEventCreate(&events_[size_t(i)]), "cudaEventCreate(timer)"));
+    }
+    return CheckCuda(cudaEventRecord(events_[size_t(i)], stream), "cudaEventRecord(timer)");
+  }
+  std::array<cudaEvent_t, 2 * kMaxSpans> events_{};
+  int spans_ = 0;
+  bool extend_ = false, started_ = false;
+};
+
+// "No entry in the store" in CudaTsdfMap::slot_meshes_ (never written).
+internal::StoredMesh* NoStoredMesh() {
+  static internal::StoredMesh none;
+  return &none;
+}
+
+// Per dirty block in UpdateMesh's read-back: slot (from the dirty-list
+// kernel), then the mesh kernel's record: first vertex, vertices, first
+// triangle, triangles. After kMeshMetaInts ints: [0] listed blocks, [1]
+// vertices, [2] triangles.
+constexpr size_t kMeshItemInts = 5;
+constexpr size_t kMeshMetaInts = 4;
+
 Status CheckDevicePointer(const void* p, int device, const char* what) {
   cudaPointerAttributes attr{};
   const cudaError_t err = cudaPointerGetAttributes(&attr, p);
@@ -264,25 +371,31 @@ struct CudaTsdfMap::Buffers {
   DeviceBuffer<float> depth;
   DeviceBuffer<Rgb8> color;
   DeviceBuffer<uint64_t> keys;
-  DeviceBuffer<int32_t> ints;  // slots, work items or block lists
   DeviceBuffer<int32_t> slots;
   DeviceBuffer<uint8_t> slot_dirty;  // per pool slot (capacity_blocks): mesh dirty, set by the integrate kernel
+  DeviceBuffer<uint8_t> host_dirty;  // copy of CudaTsdfMap::slot_mesh_dirty_ (uploaded when a flag is set)
 
-  DeviceBuffer<float> ray_depth;
-  DeviceBuffer<Rgb8> ray_color;
-  DeviceBuffer<float> ray_normals;
+  // Host-result ray-casts: depth, colour right after it, normals (16-byte
+  // aligned) in one buffer, so one copy brings them back.
+  DeviceBuffer<uint8_t> ray_out;
+  PinnedBuffer ray_staging;
   DeviceBuffer<uint64_t> slot_keys;  // copy of CudaTsdfMap::slot_keys_
+  PinnedUpload slot_keys_upload;
+  PinnedUpload host_dirty_upload;
   DeviceBuffer<int> tiles;           // ray-cast tile starts
-  PinnedBuffer staging;              // device-to-host results
+  PinnedBuffer staging;              // Integrate's read-back of counters and new keys
   std::shared_ptr<PinnedPool> mesh_pool = std::make_shared<PinnedPool>();
-  Event mesh_records_ready;  // the mesh records are on the host (the rest of the chunk may still be copying)
   // Chunks made by UpdateMesh (views in the store keep them alive).
   std::vector<std::weak_ptr<const PinnedMeshChunk>> mesh_chunks;
 
   DeviceBuffer<float> mesh_vertices;
   DeviceBuffer<uint8_t> mesh_colors;
   DeviceBuffer<int32_t> mesh_triangles;
-  DeviceBuffer<int32_t> mesh_records;
+  DeviceBuffer<int32_t> mesh_meta;    // kMeshMetaInts counters, then kMeshItemInts per dirty block
+  DeviceBuffer<int32_t> mesh_blocks;  // x, y, z per dirty block
+  PinnedBuffer mesh_meta_staging;     // its read-back
+
+  StageTimer timers[3];  // by CudaTsdfMap::Stage
 
   ci::HashTableView Table() const {
     return {hash_keys.get(), hash_values.get(), uint32_t(hash_capacity - 1)};
@@ -290,9 +403,9 @@ struct CudaTsdfMap::Buffers {
   size_t Bytes() const {
     return pool.bytes() + hash_keys.bytes() + hash_values.bytes() + set_keys.bytes() + set_list.bytes() +
            set_work.bytes() + set_fresh.bytes() +
-           counters.bytes() + depth.bytes() + color.bytes() + keys.bytes() + ints.bytes() + slots.bytes() +
-           slot_dirty.bytes() + ray_depth.bytes() + ray_color.bytes() + ray_normals.bytes() + mesh_vertices.bytes() +
-           mesh_colors.bytes() + mesh_triangles.bytes() + mesh_records.bytes() + slot_keys.bytes() + tiles.bytes();
+           counters.bytes() + depth.bytes() + color.bytes() + keys.bytes() + slots.bytes() + slot_dirty.bytes() +
+           host_dirty.bytes() + ray_out.bytes() + mesh_vertices.bytes() + mesh_colors.bytes() +
+           mesh_triangles.bytes() + mesh_meta.bytes() + mesh_blocks.bytes() + slot_keys.bytes() + tiles.bytes();
   }
 };
 
@@ -413,18 +526,61 @@ int CudaTsdfMap::AllocateSlot(uint64_t key) {
     slot = slots_used_++;
     slot_keys_.resize(size_t(slots_used_), ci::kEmptyKey);
     slot_mesh_dirty_.resize(size_t(slots_used_), 0);
+    slot_meshes_.resize(size_t(slots_used_), nullptr);
   }
   slot_keys_[size_t(slot)] = key;
   slot_mesh_dirty_[size_t(slot)] = 0;  // as the CPU's AllocateBlock: clean until integrated
-  slot_keys_stale_ = true;
+  slot_meshes_[size_t(slot)] = nullptr;
+  SlotKeyChanged(size_t(slot));
   return slot;
 }
 
+void CudaTsdfMap::SlotKeyChanged(size_t slot) {
+  if (slot_keys_stale_lo_ >= slot_keys_stale_hi_) {
+    slot_keys_stale_lo_ = slot;
+    slot_keys_stale_hi_ = slot + 1;
+  } else {
+    slot_keys_stale_lo_ = std::min(slot_keys_stale_lo_, slot);
+    slot_keys_stale_hi_ = std::max(slot_keys_stale_hi_, slot + 1);
+  }
+}
+
 Status CudaTsdfMap::UploadSlotKeys() {
-  if (!slot_keys_stale_) return Status::Ok();
-  TANDEM_RETURN_IF_ERROR(Upload(&buffers_->slot_keys, slot_keys_, stream_));
-  slot_keys_stale_ = false;
+  Buffers& b = *buffers_;
+  const size_t n = slot_keys_.size();
+  if (b.slot_keys.size() < n) {
+    TANDEM_RETURN_IF_ERROR(Reserve(&b.slot_keys, n, stream_));  // new memory: all of it
+    slot_keys_stale_lo_ = 0;
+    slot_keys_stale_hi_ = n;
+  }
+  const size_t lo = slot_keys_stale_lo_, hi = std::min(slot_keys_stale_hi_, n);
+  if (lo >= hi) return Status::Ok();
+  const size_t bytes = (hi - lo) * sizeof(uint64_t);
+  TANDEM_ASSIGN_OR_RETURN(char* staged, b.slot_keys_upload.Acquire(bytes, stream_));
+  std::memcpy(staged, slot_keys_.data() + lo, bytes);
+  TANDEM_CUDA_RETURN_IF_ERROR(cudaMemcpyAsync(b.slot_keys.get() + lo, staged, bytes, cudaMemcpyHostToDevice, stream_));
+  TANDEM_RETURN_IF_ERROR(b.slot_keys_upload.Queued(stream_));
+  slot_keys_stale_lo_ = slot_keys_stale_hi_ = 0;
   return Status::Ok();
+}
+
+void CudaTsdfMap::TimerStart(Stage stage) {
+  if (kernel_timing_) buffers_->timers[int(stage)].Start();
+}
+Status CudaTsdfMap::TimerBegin(Stage stage) {
+  return kernel_timing_ ? buffers_->timers[int(stage)].Begin(stream_) : Status::Ok();
+}
+Status CudaTsdfMap::TimerEnd(Stage stage) {
+  return kernel_timing_ ? buffers_->timers[int(stage)].End(stream_) : Status::Ok();
+}
+
+StatusOr<CudaKernelTimes> CudaTsdfMap::kernel_times() const {
+  TANDEM_DEVICE_SCOPE(config_.device);
+  CudaKernelTimes t;
+  TANDEM_ASSIGN_OR_RETURN(t.integrate_ms, buffers_->timers[int(Stage::kIntegrate)].ElapsedMs());
+  TANDEM_ASSIGN_OR_RETURN(t.raycast_ms, buffers_->timers[int(Stage::kRaycast)].ElapsedMs());
+  TANDEM_ASSIGN_OR_RETURN(t.mesh_ms, buffers_->timers[int(Stage::kMesh)].ElapsedMs());
+  return t;
 }
 
 void CudaTsdfMap::MarkMeshDirty(const BlockIndex& b) {
@@ -433,7 +589,10 @@ void CudaTsdfMap::MarkMeshDirty(const BlockIndex& b) {
     for (int dy = 0; dy < 2; ++dy) {
       for (int dx = 0; dx < 2; ++dx) {
         auto it = blocks_.find(PackBlock({b.x - dx, b.y - dy, b.z - dz}));
-        if (it != blocks_.end()) slot_mesh_dirty_[size_t(it->second.slot)] = 1;
+        if (it != blocks_.end()) {
+          slot_mesh_dirty_[size_t(it->second.slot)] = 1;
+          host_dirty_pending_ = true;
+        }
       }
     }
   }
@@ -445,7 +604,8 @@ void CudaTsdfMap::RemoveBlock(uint64_t key) {
   free_slots_.push_back(it->second.slot);
   slot_keys_[size_t(it->second.slot)] = ci::kEmptyKey;
   slot_mesh_dirty_[size_t(it->second.slot)] = 0;
-  slot_keys_stale_ = true;
+  slot_meshes_[size_t(it->second.slot)] = nullptr;
+  SlotKeyChanged(size_t(it->second.slot));
   blocks_.erase(it);
   const BlockIndex index = UnpackBlock(key);
   auto m = meshes_.find(index);
@@ -550,14 +710,16 @@ Status CudaTsdfMap::CollectTouched(const float* depth, const PinholeCamera& came
     p.work = b.set_work.get();
     p.fresh = b.set_fresh.get();
     p.counters = b.counters.get();
-    TANDEM_CUDA_RETURN_IF_ERROR(ci::ClearHashKeys(b.set_keys.get(), size_t(b.set_capacity), stream_));
-    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(b.counters.get(), 0, 2 * sizeof(int), stream_));
-    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(b.counters.get() + 5, 0, 2 * sizeof(int), stream_));
-    TANDEM_CUDA_RETURN_IF_ERROR(ci::CollectBlocks(p, stream_));
     // One round trip: the counters and (speculatively) the first new keys,
     // as many as a few frames like the last ones bring.
     const size_t guess = std::min(size_t(b.set_capacity), std::max<size_t>(4096, 2 * fresh_hint_));
     TANDEM_RETURN_IF_ERROR(b.staging.Reserve(kCounterBytes + guess * sizeof(uint64_t), stream_));
+    TANDEM_RETURN_IF_ERROR(TimerBegin(Stage::kIntegrate));
+    TANDEM_CUDA_RETURN_IF_ERROR(ci::ClearHashKeys(b.set_keys.get(), size_t(b.set_capacity), stream_));
+    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(b.counters.get(), 0, 2 * sizeof(int), stream_));
+    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(b.counters.get() + 5, 0, 2 * sizeof(int), stream_));
+    TANDEM_CUDA_RETURN_IF_ERROR(ci::CollectBlocks(p, stream_));
+    TANDEM_RETURN_IF_ERROR(TimerEnd(Stage::kIntegrate));
     TANDEM_CUDA_RETURN_IF_ERROR(cudaMemcpyAsync(b.staging.as<int>(), b.counters.get(), 7 * sizeof(int),
                                                 cudaMemcpyDeviceToHost, stream_));
     TANDEM_CUDA_RETURN_IF_ERROR(cudaMemcpyAsync(b.staging.as<uint64_t>(kCounterBytes), b.set_fresh.get(),
@@ -647,6 +809,7 @@ StatusOr<IntegrateStats> CudaTsdfMap::Integrate(const float* depth_device, const
 StatusOr<IntegrateStats> CudaTsdfMap::IntegrateOnDevice(const float* depth, const uint8_t* color,
                                                         const PinholeCamera& camera, const SE3& T_world_cam) {
   Buffers& b = *buffers_;
+  TimerStart(Stage::kIntegrate);
   // 1. Blocks in the truncation band (deduplicated on the device, listed
   // in no fixed order). Existing ones became work items (slot, x, y, z) on
   // the device; only the new keys come back, sorted here so slots are
@@ -737,21 +900,32 @@ StatusOr<IntegrateStats> CudaTsdfMap::IntegrateOnDevice(const float* depth, cons
   stats.blocks_evicted = evict.size();
   stats.blocks_refused = refused;
   TANDEM_RETURN_IF_ERROR(Upload(&b.slots, fresh_slots, stream_));
-  TANDEM_CUDA_RETURN_IF_ERROR(ci::ResetBlocks(reinterpret_cast<ci::GpuVoxel*>(b.pool.get()), b.slot_dirty.get(),
-                                              b.slots.get(), int(fresh_slots.size()), stream_));
+  if (!fresh_slots.empty()) {
+    TANDEM_RETURN_IF_ERROR(TimerBegin(Stage::kIntegrate));
+    TANDEM_CUDA_RETURN_IF_ERROR(ci::ResetBlocks(reinterpret_cast<ci::GpuVoxel*>(b.pool.get()), b.slot_dirty.get(),
+                                                b.slots.get(), int(fresh_slots.size()), stream_));
+    TANDEM_RETURN_IF_ERROR(TimerEnd(Stage::kIntegrate));
+  }
   if (rebuild) {
+    // Timed with its uploads (rare: the table grows or sheds tombstones).
+    TANDEM_RETURN_IF_ERROR(TimerBegin(Stage::kIntegrate));
     TANDEM_RETURN_IF_ERROR(RebuildHashTable(hash_capacity));
+    TANDEM_RETURN_IF_ERROR(TimerEnd(Stage::kIntegrate));
   } else {
     if (!evict.empty()) {
       TANDEM_RETURN_IF_ERROR(Upload(&b.keys, evict, stream_));
+      TANDEM_RETURN_IF_ERROR(TimerBegin(Stage::kIntegrate));
       TANDEM_CUDA_RETURN_IF_ERROR(ci::HashErase(b.Table(), b.keys.get(), int(evict.size()), stream_));
+      TANDEM_RETURN_IF_ERROR(TimerEnd(Stage::kIntegrate));
       hash_tombstones_ += int(evict.size());
     }
     if (!fresh.empty()) {
       // b.slots still holds fresh_slots (uploaded above, same order as fresh).
       TANDEM_RETURN_IF_ERROR(Upload(&b.keys, fresh, stream_));
+      TANDEM_RETURN_IF_ERROR(TimerBegin(Stage::kIntegrate));
       TANDEM_CUDA_RETURN_IF_ERROR(
           ci::HashInsert(b.Table(), b.keys.get(), b.slots.get(), int(fresh.size()), b.counters.get() + 2, stream_));
+      TANDEM_RETURN_IF_ERROR(TimerEnd(Stage::kIntegrate));
     }
   }
 
@@ -793,7 +967,9 @@ StatusOr<IntegrateStats> CudaTsdfMap::IntegrateOnDevice(const float* depth, cons
   p.min_depth = std::max(options_.min_depth_m, 1e-6f);
   p.max_depth = options_.max_depth_m;
   p.max_weight = options_.max_weight;
+  TANDEM_RETURN_IF_ERROR(TimerBegin(Stage::kIntegrate));
   TANDEM_CUDA_RETURN_IF_ERROR(ci::IntegrateBlocks(p, stream_));
+  TANDEM_RETURN_IF_ERROR(TimerEnd(Stage::kIntegrate));
   return stats;
 }
 
@@ -807,15 +983,17 @@ Status CudaTsdfMap::Raycast(const PinholeCamera& camera, const SE3& T_world_cam,
   if (!out.depth) return InvalidArgument("ray-cast output depth is null");
   TANDEM_DEVICE_SCOPE(config_.device);
   Buffers& b = *buffers_;
+  TimerStart(Stage::kRaycast);
   // The tile pass of TsdfMap::Raycast: where each tile's rays can first
   // meet a block (the march starts there; the result is that of a march
   // from min_depth_m, as on the CPU).
   const int tiles_x = (camera.width + ci::kTileSide - 1) / ci::kTileSide;
   const int tiles_y = (camera.height + ci::kTileSide - 1) / ci::kTileSide;
   TANDEM_RETURN_IF_ERROR(Reserve(&b.tiles, size_t(tiles_x) * size_t(tiles_y), stream_));
+  TANDEM_RETURN_IF_ERROR(UploadSlotKeys());
+  TANDEM_RETURN_IF_ERROR(TimerBegin(Stage::kRaycast));
   TANDEM_CUDA_RETURN_IF_ERROR(
       cudaMemsetAsync(b.tiles.get(), ci::kNoTileByte, size_t(tiles_x) * size_t(tiles_y) * sizeof(int), stream_));
-  TANDEM_RETURN_IF_ERROR(UploadSlotKeys());
   if (!blocks_.empty()) {
     const Eigen::Matrix3f R_cw = T_world_cam.rotation().cast<float>().transpose();
     ci::TileStartParams tp;
@@ -846,7 +1024,8 @@ Status CudaTsdfMap::Raycast(const PinholeCamera& camera, const SE3& T_world_cam,
   p.depth = out.depth;
   p.color = ro.compute_color ? reinterpret_cast<uint8_t*>(out.color) : nullptr;
   p.normals = ro.compute_normals ? out.normals_world : nullptr;
-  return CheckCuda(ci::Raycast(p, stream_), "ray-cast kernel launch");
+  TANDEM_RETURN_IF_ERROR(CheckCuda(ci::Raycast(p, stream_), "ray-cast kernel launch"));
+  return TimerEnd(Stage::kRaycast);
 }
 
 StatusOr<RaycastResult> CudaTsdfMap::Raycast(const PinholeCamera& camera, const SE3& T_world_cam,
@@ -855,124 +1034,180 @@ StatusOr<RaycastResult> CudaTsdfMap::Raycast(const PinholeCamera& camera, const 
   TANDEM_DEVICE_SCOPE(config_.device);
   Buffers& b = *buffers_;
   const size_t n = size_t(camera.width) * size_t(camera.height);
-  TANDEM_RETURN_IF_ERROR(Reserve(&b.ray_depth, n, stream_));
-  if (ro.compute_color) TANDEM_RETURN_IF_ERROR(Reserve(&b.ray_color, n, stream_));
-  if (ro.compute_normals) TANDEM_RETURN_IF_ERROR(Reserve(&b.ray_normals, 3 * n, stream_));
+  // Depth, then colour right after it (7 bytes a pixel), then normals: one
+  // device buffer and one copy into one pinned buffer, both grow-only.
+  const size_t depth_bytes = n * sizeof(float);
+  const size_t color_bytes = ro.compute_color ? n * sizeof(Rgb8) : 0;
+  const size_t normals_offset = Align16(depth_bytes + color_bytes);
+  const size_t normal_bytes = ro.compute_normals ? 3 * n * sizeof(float) : 0;
+  const size_t total_bytes = ro.compute_normals ? normals_offset + normal_bytes : depth_bytes + color_bytes;
+  // Sized (and so synchronised, if they grow) before the kernels go.
+  TANDEM_RETURN_IF_ERROR(Reserve(&b.ray_out, total_bytes, stream_));
+  TANDEM_RETURN_IF_ERROR(b.ray_staging.Reserve(total_bytes, stream_));
+  uint8_t* device = b.ray_out.get();
   RaycastDeviceOutput out;
-  out.depth = b.ray_depth.get();
-  out.color = ro.compute_color ? b.ray_color.get() : nullptr;
-  out.normals_world = ro.compute_normals ? b.ray_normals.get() : nullptr;
-  // Staging sized (and so synchronised, if it grows) before the kernels go.
-  const size_t depth_bytes = Align16(n * sizeof(float)), color_bytes = ro.compute_color ? Align16(n * sizeof(Rgb8)) : 0;
-  const size_t normal_bytes = ro.compute_normals ? n * 3 * sizeof(float) : 0;
-  TANDEM_RETURN_IF_ERROR(b.staging.Reserve(depth_bytes + color_bytes + normal_bytes, stream_));
+  out.depth = reinterpret_cast<float*>(device);
+  out.color = ro.compute_color ? reinterpret_cast<Rgb8*>(device + depth_bytes) : nullptr;
+  out.normals_world = ro.compute_normals ? reinterpret_cast<float*>(device + normals_offset) : nullptr;
   TANDEM_RETURN_IF_ERROR(Raycast(camera, T_world_cam, ro, out));
-  // All copies queued, then one synchronisation.
-  float* depth_host = b.staging.as<float>();
-  Rgb8* color_host = b.staging.as<Rgb8>(depth_bytes);
-  float* normals_host = b.staging.as<float>(depth_bytes + color_bytes);
+  const uint8_t* host = b.ray_staging.as<uint8_t>();
   TANDEM_CUDA_RETURN_IF_ERROR(
-      cudaMemcpyAsync(depth_host, out.depth, n * sizeof(float), cudaMemcpyDeviceToHost, stream_));
-  if (ro.compute_color) {
-    TANDEM_CUDA_RETURN_IF_ERROR(
-        cudaMemcpyAsync(color_host, out.color, n * sizeof(Rgb8), cudaMemcpyDeviceToHost, stream_));
-  }
-  if (ro.compute_normals) {
-    TANDEM_CUDA_RETURN_IF_ERROR(
-        cudaMemcpyAsync(normals_host, out.normals_world, normal_bytes, cudaMemcpyDeviceToHost, stream_));
-  }
-  TANDEM_RETURN_IF_ERROR(Sync(stream_));
+      cudaMemcpyAsync(b.ray_staging.as<uint8_t>(), device, total_bytes, cudaMemcpyDeviceToHost, stream_));
+  // The result images are allocated (first touch of fresh pages) while the
+  // GPU works; then one synchronisation and one copy per image.
   RaycastResult result;
   result.depth = DepthMap(camera.width, camera.height);
-  std::memcpy(result.depth.data(), depth_host, n * sizeof(float));
-  if (ro.compute_color) {
-    result.color = ImageRgb(camera.width, camera.height);
-    std::memcpy(result.color.data(), color_host, n * sizeof(Rgb8));
-  }
-  if (ro.compute_normals) {
-    result.normals_world = Image<Vec3f>(camera.width, camera.height, Vec3f::Zero());
-    std::memcpy(result.normals_world.data()->data(), normals_host, normal_bytes);
-  }
+  if (ro.compute_color) result.color = ImageRgb(camera.width, camera.height);
+  if (ro.compute_normals) result.normals_world = Image<Vec3f>(camera.width, camera.height, Vec3f::Zero());
+  TANDEM_RETURN_IF_ERROR(Sync(stream_));
+  std::memcpy(result.depth.data(), host, depth_bytes);
+  if (ro.compute_color) std::memcpy(static_cast<void*>(result.color.data()), host + depth_bytes, color_bytes);
+  if (ro.compute_normals) std::memcpy(result.normals_world.data()->data(), host + normals_offset, normal_bytes);
   return result;
 }
 
-Status CudaTsdfMap::MeshDirtyBlocks(const std::vector<BlockIndex>& dirty,
-                                    std::shared_ptr<const internal::MeshChunk>* chunk_out,
-                                    const int32_t** records_out) {
+Status CudaTsdfMap::MeshDirtyBlocks(size_t* num_dirty_out, const int32_t** items_out,
+                                    std::shared_ptr<const internal::MeshChunk>* chunk_out) {
   Buffers& b = *buffers_;
+  *num_dirty_out = 0;
+  *items_out = nullptr;
   chunk_out->reset();
-  *records_out = nullptr;
-  if (dirty.empty()) return Status::Ok();
-  std::vector<int32_t> blocks;
-  blocks.reserve(3 * dirty.size());
-  for (const BlockIndex& d : dirty) blocks.insert(blocks.end(), {d.x, d.y, d.z});
-  TANDEM_RETURN_IF_ERROR(Upload(&b.ints, blocks, stream_));
-  TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_records, 4 * dirty.size(), stream_));
-  // A first guess; the kernel reports the real totals when they do not fit.
-  TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_vertices, 3 * std::max<size_t>(dirty.size() * 64, 1 << 14), stream_));
-  TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_colors, b.mesh_vertices.size(), stream_));
-  TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_triangles, 3 * std::max<size_t>(dirty.size() * 64, 1 << 14), stream_));
-  int totals[2] = {0, 0};
-  for (int attempt = 0; attempt < 2; ++attempt) {
-    ci::MeshParams p;
-    p.table = b.Table();
-    p.pool = reinterpret_cast<const ci::GpuVoxel*>(b.pool.get());
-    p.blocks = b.ints.get();
-    p.num_blocks = int(dirty.size());
-    p.voxel_size = options_.voxel_size_m;
+  const size_t num_slots = size_t(slots_used_);
+  if (num_slots == 0) return Status::Ok();
+  TANDEM_RETURN_IF_ERROR(UploadSlotKeys());
+  // The host's flags (evictions, FromCpu) join the integrate kernel's on the
+  // device; they stay set on the host until meshing succeeds.
+  const uint8_t* host_dirty = nullptr;
+  if (host_dirty_pending_) {
+    TANDEM_RETURN_IF_ERROR(Reserve(&b.host_dirty, num_slots, stream_));
+    TANDEM_ASSIGN_OR_RETURN(char* staged, b.host_dirty_upload.Acquire(num_slots, stream_));
+    std::memcpy(staged, slot_mesh_dirty_.data(), num_slots);
+    TANDEM_CUDA_RETURN_IF_ERROR(
+        cudaMemcpyAsync(b.host_dirty.get(), staged, num_slots, cudaMemcpyHostToDevice, stream_));
+    TANDEM_RETURN_IF_ERROR(b.host_dirty_upload.Queued(stream_));
+    host_dirty = b.host_dirty.get();
+  }
+  // All sizing first (growth synchronises), then the kernels back to back.
+  const size_t meta_ints = kMeshMetaInts + kMeshItemInts * num_slots;
+  TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_meta, meta_ints, stream_));
+  TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_blocks, 3 * num_slots, stream_));
+  TANDEM_RETURN_IF_ERROR(b.mesh_meta_staging.Reserve(meta_ints * sizeof(int32_t), stream_));
+  // Output sized from the last call's totals; the kernel reports the real
+  // ones, and runs again into larger buffers when they do not fit.
+  const size_t vertex_guess = std::max<size_t>(last_mesh_vertices_ + last_mesh_vertices_ / 4, 1 << 14);
+  const size_t triangle_guess = std::max<size_t>(last_mesh_triangles_ + last_mesh_triangles_ / 4, 1 << 14);
+  TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_vertices, 3 * vertex_guess, stream_));
+  TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_colors, 3 * vertex_guess, stream_));
+  TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_triangles, 3 * triangle_guess, stream_));
+  int32_t* meta = b.mesh_meta.get();
+  int32_t* meta_host = b.mesh_meta_staging.as<int32_t>();
+
+  TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(meta, 0, kMeshMetaInts * sizeof(int32_t), stream_));
+  TANDEM_RETURN_IF_ERROR(TimerBegin(Stage::kMesh));
+  ci::DirtyListParams lp;
+  lp.slot_keys = b.slot_keys.get();
+  lp.num_slots = int(num_slots);
+  lp.device_dirty = b.slot_dirty.get();
+  lp.host_dirty = host_dirty;
+  lp.count = meta;
+  lp.items = meta + kMeshMetaInts;
+  lp.item_stride = int(kMeshItemInts);
+  lp.blocks = b.mesh_blocks.get();
+  TANDEM_CUDA_RETURN_IF_ERROR(ci::ListDirtyBlocks(lp, stream_));
+  ci::MeshParams p;
+  p.table = b.Table();
+  p.pool = reinterpret_cast<const ci::GpuVoxel*>(b.pool.get());
+  p.blocks = b.mesh_blocks.get();
+  p.num_blocks = int(num_slots);  // at most; the kernel reads the listed count
+  p.num_blocks_device = meta;
+  p.voxel_size = options_.voxel_size_m;
+  p.counters = meta + 1;
+  p.records = meta + kMeshMetaInts + 1;  // after each item's slot
+  p.record_stride = int(kMeshItemInts);
+  auto set_outputs = [&] {
     p.vertices = b.mesh_vertices.get();
     p.colors = b.mesh_colors.get();
     p.triangles = b.mesh_triangles.get();
     p.vertex_capacity = int(std::min<size_t>(b.mesh_vertices.size() / 3, b.mesh_colors.size() / 3));
     p.triangle_capacity = int(b.mesh_triangles.size() / 3);
-    p.counters = b.counters.get() + 3;
-    p.records = b.mesh_records.get();
-    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(p.counters, 0, 2 * sizeof(int), stream_));
-    TANDEM_CUDA_RETURN_IF_ERROR(ci::MeshBlocks(p, stream_));
-    TANDEM_RETURN_IF_ERROR(Download(p.counters, 2, totals, stream_));
-    if (totals[0] <= p.vertex_capacity && totals[1] <= p.triangle_capacity) break;
-    if (attempt == 1) return Internal("CUDA TSDF meshing: output totals changed between two runs");
-    TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_vertices, 3 * size_t(totals[0]), stream_));
-    TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_colors, 3 * size_t(totals[0]), stream_));
-    TANDEM_RETURN_IF_ERROR(Reserve(&b.mesh_triangles, 3 * size_t(totals[1]), stream_));
+  };
+  set_outputs();
+  TANDEM_CUDA_RETURN_IF_ERROR(ci::MeshBlocks(p, stream_));
+  TANDEM_RETURN_IF_ERROR(TimerEnd(Stage::kMesh));
+  // One read-back: the counts and the items of as many blocks as a few
+  // calls like the last ones list (the rest, if any, in a second copy).
+  const size_t guess = std::min(num_slots, std::max<size_t>(4096, 2 * last_dirty_));
+  TANDEM_RETURN_IF_ERROR(Download(meta, kMeshMetaInts + kMeshItemInts * guess, meta_host, stream_));
+  const int32_t listed = meta_host[0];
+  if (listed < 0 || size_t(listed) > num_slots || meta_host[1] < 0 || meta_host[2] < 0) {
+    return Internal("CUDA TSDF meshing: bad counts read back (" + std::to_string(listed) + " blocks listed of " +
+                    std::to_string(num_slots) + " slots)");
   }
-  // Records and the compacted vertices / colours / triangles of all blocks
-  // go into one page-locked chunk (from the map's pool) with one
-  // synchronisation; the store's block meshes become views into it.
-  const size_t nv = size_t(totals[0]), nt = size_t(totals[1]);
-  const size_t records_bytes = Align16(4 * dirty.size() * sizeof(int32_t));
+  const size_t num_dirty = size_t(listed);
+  if (num_dirty > guess) {
+    TANDEM_RETURN_IF_ERROR(Download(meta + kMeshMetaInts + kMeshItemInts * guess, kMeshItemInts * (num_dirty - guess),
+                                    meta_host + kMeshMetaInts + kMeshItemInts * guess, stream_));
+  }
+  // The list is on the host and its device flags are cleared: from here on
+  // a failure flags the listed blocks on the host, to be meshed next time.
+  const int32_t* items = meta_host + kMeshMetaInts;
+  auto fail = [&](Status st) {
+    for (size_t i = 0; i < num_dirty; ++i) slot_mesh_dirty_[size_t(items[kMeshItemInts * i])] = 1;
+    if (num_dirty > 0) host_dirty_pending_ = true;
+    return st;
+  };
+  size_t nv = size_t(meta_host[1]), nt = size_t(meta_host[2]);
+  if (nv > size_t(p.vertex_capacity) || nt > size_t(p.triangle_capacity)) {
+    // The list stays on the device: mesh it again into larger buffers.
+    Status st = Reserve(&b.mesh_vertices, 3 * nv, stream_);
+    if (st.ok()) st = Reserve(&b.mesh_colors, 3 * nv, stream_);
+    if (st.ok()) st = Reserve(&b.mesh_triangles, 3 * nt, stream_);
+    if (st.ok()) st = CheckCuda(cudaMemsetAsync(meta + 1, 0, 2 * sizeof(int32_t), stream_), "cudaMemsetAsync");
+    if (st.ok()) st = TimerBegin(Stage::kMesh);
+    set_outputs();
+    if (st.ok()) st = CheckCuda(ci::MeshBlocks(p, stream_), "mesh kernel launch");
+    if (st.ok()) st = TimerEnd(Stage::kMesh);
+    if (st.ok()) st = Download(meta, kMeshMetaInts + kMeshItemInts * num_dirty, meta_host, stream_);
+    if (!st.ok()) return fail(st);
+    if (size_t(meta_host[1]) != nv || size_t(meta_host[2]) != nt || size_t(meta_host[0]) != num_dirty) {
+      return fail(Internal("CUDA TSDF meshing: output totals changed between two runs"));
+    }
+  }
+  if (num_dirty > 0) {  // a call with nothing to do says nothing about the next keyframe's
+    last_dirty_ = num_dirty;
+    last_mesh_vertices_ = nv;
+    last_mesh_triangles_ = nt;
+  }
+  *num_dirty_out = num_dirty;
+  *items_out = items;
+  if (nt == 0) return Status::Ok();  // no surface anywhere: no chunk
+  // The compacted vertices / colours / triangles of all blocks go into one
+  // page-locked chunk (from the map's pool); the store's block meshes
+  // become views into it. The copies are queued, not waited for: the
+  // caller builds the views meanwhile and synchronises before returning.
   const size_t vertex_bytes = Align16(3 * nv * sizeof(float)), color_bytes = Align16(3 * nv);
   const size_t triangle_bytes = 3 * nt * sizeof(int32_t);
   auto chunk = std::make_shared<PinnedMeshChunk>();
   chunk->pool = b.mesh_pool;
-  chunk->used_bytes = records_bytes + vertex_bytes + color_bytes + triangle_bytes;
-  TANDEM_RETURN_IF_ERROR(b.mesh_pool->Take(chunk->used_bytes, &chunk->ptr, &chunk->capacity));
+  chunk->used_bytes = vertex_bytes + color_bytes + triangle_bytes;
+  Status st = b.mesh_pool->Take(std::max<size_t>(chunk->used_bytes, 16), &chunk->ptr, &chunk->capacity);
+  if (!st.ok()) return fail(st);
   char* base = static_cast<char*>(chunk->ptr);
-  int32_t* records = reinterpret_cast<int32_t*>(base);
-  chunk->vertices = reinterpret_cast<const float*>(base + records_bytes);
-  chunk->colors = reinterpret_cast<const uint8_t*>(base + records_bytes + vertex_bytes);
-  chunk->triangles = reinterpret_cast<const int32_t*>(base + records_bytes + vertex_bytes + color_bytes);
+  chunk->vertices = reinterpret_cast<const float*>(base);
+  chunk->colors = reinterpret_cast<const uint8_t*>(base + vertex_bytes);
+  chunk->triangles = reinterpret_cast<const int32_t*>(base + vertex_bytes + color_bytes);
   auto copy = [&](const void* device, const void* host, size_t bytes) {
     if (bytes == 0) return Status::Ok();
     return CheckCuda(cudaMemcpyAsync(const_cast<void*>(host), device, bytes, cudaMemcpyDeviceToHost, stream_),
                      "cudaMemcpyAsync(mesh to host)");
   };
-  // The records first, then an event: the caller builds the views from
-  // them while the rest copies, and synchronises the stream before anyone
-  // reads the chunk.
-  StatusOr<cudaEvent_t> ready = b.mesh_records_ready.Get();
-  Status st = ready.status();
-  if (st.ok()) st = copy(b.mesh_records.get(), records, 4 * dirty.size() * sizeof(int32_t));
-  if (st.ok()) st = CheckCuda(cudaEventRecord(*ready, stream_), "cudaEventRecord");
-  if (st.ok()) st = copy(b.mesh_vertices.get(), chunk->vertices, 3 * nv * sizeof(float));
+  st = copy(b.mesh_vertices.get(), chunk->vertices, 3 * nv * sizeof(float));
   if (st.ok()) st = copy(b.mesh_colors.get(), chunk->colors, 3 * nv);
   if (st.ok()) st = copy(b.mesh_triangles.get(), chunk->triangles, triangle_bytes);
-  if (st.ok()) st = CheckCuda(cudaEventSynchronize(*ready), "cudaEventSynchronize");
   if (!st.ok()) {
     cudaStreamSynchronize(stream_);  // no copy may still target the chunk when it goes back to the pool
-    return st;
+    return fail(st);
   }
-  *records_out = records;
   *chunk_out = chunk;
   return Status::Ok();
 }
@@ -1015,28 +1250,15 @@ void CudaTsdfMap::CompactMeshChunks() {
 StatusOr<size_t> CudaTsdfMap::TryUpdateMesh() {
   TANDEM_DEVICE_SCOPE(config_.device);
   Buffers& b = *buffers_;
-  // The integrate kernel's dirty flags join the host's (which stay set
-  // until meshing succeeds), and are cleared on the device.
-  if (slots_used_ > 0) {
-    const size_t n = size_t(slots_used_);
-    TANDEM_RETURN_IF_ERROR(b.staging.Reserve(n, stream_));
-    TANDEM_CUDA_RETURN_IF_ERROR(
-        cudaMemcpyAsync(b.staging.as<uint8_t>(), b.slot_dirty.get(), n, cudaMemcpyDeviceToHost, stream_));
-    TANDEM_RETURN_IF_ERROR(Sync(stream_));
-    const uint8_t* device_dirty = b.staging.as<uint8_t>();
-    for (size_t s = 0; s < n; ++s) slot_mesh_dirty_[s] |= device_dirty[s];
-    TANDEM_CUDA_RETURN_IF_ERROR(cudaMemsetAsync(b.slot_dirty.get(), 0, n, stream_));
-  }
-  // Live dirty blocks in slot order (deterministic: slots are assigned in
-  // key order).
-  std::vector<BlockIndex> dirty;
-  std::vector<int> dirty_slots;
-  for (size_t s = 0; s < slot_keys_.size(); ++s) {
-    if (slot_mesh_dirty_[s] && slot_keys_[s] != ci::kEmptyKey) {
-      dirty.push_back(UnpackBlock(slot_keys_[s]));
-      dirty_slots.push_back(int(s));
-    }
-  }
+  TimerStart(Stage::kMesh);
+  // Live dirty blocks, listed on the device (the integrate kernel's flags
+  // and the host's), meshed there, their counts and records read back;
+  // their vertices, colours and triangles are still copying on return.
+  size_t num_dirty = 0;
+  const int32_t* items = nullptr;  // kMeshItemInts per block: slot, first vertex, vertices, first triangle, triangles
+  std::shared_ptr<const internal::MeshChunk> chunk;
+  TANDEM_RETURN_IF_ERROR(MeshDirtyBlocks(&num_dirty, &items, &chunk));
+  host_dirty_pending_ = false;  // every live flagged slot is listed
   // The store's "removed, pending" entries (the CPU map finds them by a
   // scan; here RemoveBlock lists them; a block removed twice is listed
   // twice, hence the dedup).
@@ -1048,13 +1270,10 @@ StatusOr<size_t> CudaTsdfMap::TryUpdateMesh() {
   }
   std::sort(removed.begin(), removed.end());
   removed.erase(std::unique(removed.begin(), removed.end()), removed.end());
-  if (dirty.empty() && removed.empty()) {
+  if (num_dirty == 0 && removed.empty()) {
     removed_pending_.clear();
     return size_t(0);
   }
-  std::shared_ptr<const internal::MeshChunk> chunk;
-  const int32_t* records = nullptr;
-  TANDEM_RETURN_IF_ERROR(MeshDirtyBlocks(dirty, &chunk, &records));
   ++generation_;
   for (const BlockIndex& bi : removed) {
     internal::StoredMesh& m = meshes_[bi];
@@ -1062,23 +1281,41 @@ StatusOr<size_t> CudaTsdfMap::TryUpdateMesh() {
     m.version = generation_;
   }
   removed_pending_.clear();
+  // One pass over the listed blocks, while the chunk copies. Store entries
+  // come from the slot's cached pointer (a hash look-up only the first time
+  // a slot's block is meshed), prefetched a few blocks ahead.
+  constexpr size_t kPrefetchAhead = 8;
+  internal::StoredMesh* const none = NoStoredMesh();
   size_t views = 0;
-  for (size_t i = 0; i < dirty.size(); ++i) {
-    slot_mesh_dirty_[size_t(dirty_slots[i])] = 0;
-    const int32_t* r = records + 4 * i;  // first vertex, vertices, first triangle, triangles
-    const bool has_surface = r[3] > 0;  // records of blocks without cubes are all zero
-    auto it = meshes_.find(dirty[i]);
+  for (size_t i = 0; i < num_dirty; ++i) {
+    if (i + kPrefetchAhead < num_dirty) {
+      const internal::StoredMesh* ahead = slot_meshes_[size_t(items[kMeshItemInts * (i + kPrefetchAhead)])];
+      if (ahead && ahead != none) {
+        __builtin_prefetch(ahead, 1);
+        __builtin_prefetch(reinterpret_cast<const char*>(ahead) + 64, 1);
+      }
+    }
+    const int32_t* r = items + kMeshItemInts * i;  // slot, first vertex, vertices, first triangle, triangles
+    const size_t slot = size_t(r[0]);
+    slot_mesh_dirty_[slot] = 0;
+    const bool has_surface = r[4] > 0;  // records of blocks without cubes are all zero
+    internal::StoredMesh*& entry = slot_meshes_[slot];
+    if (!entry) {
+      auto it = meshes_.find(UnpackBlock(slot_keys_[slot]));
+      entry = it == meshes_.end() ? none : &it->second;
+    }
     // A block that never had a surface and still has none is not news.
-    if (!has_surface && (it == meshes_.end() || it->second.empty())) continue;
-    internal::StoredMesh& m = it == meshes_.end() ? meshes_[dirty[i]] : it->second;
+    if (!has_surface && (entry == none || entry->empty())) continue;
+    if (entry == none) entry = &meshes_[UnpackBlock(slot_keys_[slot])];
+    internal::StoredMesh& m = *entry;
     m.Clear();
     m.version = generation_;
     if (!has_surface) continue;
     m.chunk = chunk;
-    m.first_vertex = uint32_t(r[0]);
-    m.num_vertices = uint32_t(r[1]);
-    m.first_triangle = uint32_t(r[2]);
-    m.num_triangles = uint32_t(r[3]);
+    m.first_vertex = uint32_t(r[1]);
+    m.num_vertices = uint32_t(r[2]);
+    m.first_triangle = uint32_t(r[3]);
+    m.num_triangles = uint32_t(r[4]);
     ++views;
   }
   if (chunk && views > 0) {
@@ -1086,23 +1323,25 @@ StatusOr<size_t> CudaTsdfMap::TryUpdateMesh() {
     pinned->num_views = views;
     b.mesh_chunks.push_back(pinned);
   }
+  // Older chunks only (their data landed in earlier calls), so this too
+  // overlaps the copies.
+  CompactMeshChunks();
   // The chunk's vertices, colours and triangles have landed; until here
-  // only the records were read.
+  // only the counts and records were read.
   const Status copied = Sync(stream_);
   if (!copied.ok()) {
     // The views are there but their data may not be: drop them, and mesh
     // these blocks again next time.
-    if (chunk) {
-      for (auto& kv : meshes_) {
-        if (kv.second.chunk == chunk) kv.second.Clear();
-      }
+    for (size_t i = 0; i < num_dirty; ++i) {
+      const size_t slot = size_t(items[kMeshItemInts * i]);
+      internal::StoredMesh* entry = slot_meshes_[slot];
+      if (chunk && entry && entry != none && entry->chunk == chunk) entry->Clear();
+      slot_mesh_dirty_[slot] = 1;
     }
-    for (int slot : dirty_slots) slot_mesh_dirty_[size_t(slot)] = 1;
+    host_dirty_pending_ = num_dirty > 0;
     return copied;
   }
-  chunk.reset();  // a chunk without views goes back to the pool now
-  CompactMeshChunks();
-  return dirty.size() + removed.size();
+  return num_dirty + removed.size();
 }
 
 size_t CudaTsdfMap::UpdateMesh() {
@@ -1158,8 +1397,11 @@ StatusOr<std::unique_ptr<CudaTsdfMap>> CudaTsdfMap::FromCpu(const TsdfMap& cpu, 
     map->slot_keys_.push_back(PackBlock(indices[i]));
     map->slot_mesh_dirty_.push_back(1);  // meshed at the next UpdateMesh, as after TsdfMap::Load
   }
+  map->slot_meshes_.assign(n, nullptr);
   map->slots_used_ = int(n);
-  map->slot_keys_stale_ = true;
+  map->slot_keys_stale_lo_ = 0;
+  map->slot_keys_stale_hi_ = n;
+  map->host_dirty_pending_ = n > 0;
   if (n > 0) {
     TANDEM_RETURN_IF_ERROR(map->buffers_->pool.CopyFromHost(voxels.data(), voxels.size(), map->stream_));
   }

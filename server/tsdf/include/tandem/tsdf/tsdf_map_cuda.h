@@ -80,6 +80,17 @@ struct RaycastDeviceOutput {
   float* normals_world = nullptr;
 };
 
+/// Device time (ms) of the kernels alone of the last call of each stage:
+/// CUDA events on the map's stream around its kernel launches, so host
+/// work, waits and host<->device copies are left out (what a stage costs
+/// the GPU, against the wall-clock time it costs its caller). -1: the stage
+/// has not run since timing was switched on.
+struct CudaKernelTimes {
+  double integrate_ms = -1;  ///< Integrate: touched-block collection, slot set-up, voxel update
+  double raycast_ms = -1;    ///< Raycast: tile pass and ray march
+  double mesh_ms = -1;       ///< UpdateMesh: dirty-block list and marching cubes
+};
+
 /// True when a CUDA device is present and this build's kernels run on it.
 bool CudaTsdfAvailable();
 
@@ -147,6 +158,13 @@ class CudaTsdfMap {
   /// meshed at its next UpdateMesh.
   StatusOr<std::unique_ptr<TsdfMap>> ToCpu() const;
 
+  /// Records CUDA events around the kernels of every Integrate, Raycast and
+  /// UpdateMesh (off by default; a few event records per call when on).
+  /// For benchmarks.
+  void set_kernel_timing(bool on) { kernel_timing_ = on; }
+  /// The kernel times of the last timed calls; waits for those events only.
+  StatusOr<CudaKernelTimes> kernel_times() const;
+
  private:
   struct BlockInfo {
     int slot = 0;
@@ -168,18 +186,27 @@ class CudaTsdfMap {
   Status GrowTouchedSet(int capacity);
   Status EnsurePoolCapacity(int slots);
   Status RebuildHashTable(int capacity);
-  /// Meshes the blocks on the device and copies all their meshes into one
-  /// page-locked chunk; records (4 ints per block: first vertex, vertices,
-  /// first triangle, triangles) point into it. Returns when the records are
-  /// on the host; the rest may still be copying (synchronise the stream
-  /// before reading the chunk).
-  Status MeshDirtyBlocks(const std::vector<BlockIndex>& dirty, std::shared_ptr<const internal::MeshChunk>* chunk,
-                         const int32_t** records);
+  /// Lists the live dirty blocks on the device, meshes them there and
+  /// queues the copy of all their meshes into one page-locked chunk. Returns
+  /// when the items (5 ints per block: slot, first vertex, vertices, first
+  /// triangle, triangles; pointing into the chunk) are on the host; the
+  /// chunk may still be copying (synchronise the stream before reading it).
+  /// On failure after the list came back, its blocks are flagged dirty on
+  /// the host.
+  Status MeshDirtyBlocks(size_t* num_dirty, const int32_t** items, std::shared_ptr<const internal::MeshChunk>* chunk);
   /// Frees mostly-unused mesh chunks (their last views become owned meshes).
   void CompactMeshChunks();
   int AllocateSlot(uint64_t key);
-  /// Uploads slot_keys_ when it changed (the ray-cast's tile pass reads it).
+  /// Uploads the changed range of slot_keys_ (the ray-cast's tile pass and
+  /// the dirty-block list read it) through pinned memory, asynchronously.
   Status UploadSlotKeys();
+  void SlotKeyChanged(size_t slot);
+  enum class Stage { kIntegrate = 0, kRaycast = 1, kMesh = 2 };
+  /// Kernel timing (when on): a stage call starts afresh, then brackets
+  /// each run of kernels with Begin / End.
+  void TimerStart(Stage stage);
+  Status TimerBegin(Stage stage);
+  Status TimerEnd(Stage stage);
   void RemoveBlock(uint64_t key);
   void MarkMeshDirty(const BlockIndex& index);
 
@@ -196,7 +223,16 @@ class CudaTsdfMap {
   // Pool slot -> mesh dirty, as marked on the host (evictions, FromCpu); the
   // integrate kernel marks a device copy, merged in at UpdateMesh.
   std::vector<uint8_t> slot_mesh_dirty_;
-  bool slot_keys_stale_ = true;      // the device copy differs
+  // Slots whose keys the device copy lacks: [lo, hi) (empty when lo >= hi).
+  size_t slot_keys_stale_lo_ = 0, slot_keys_stale_hi_ = 0;
+  bool host_dirty_pending_ = false;  // slot_mesh_dirty_ has a flag set (upload it at UpdateMesh)
+  // Pool slot -> its block's entry in meshes_ (entries are never erased, and
+  // unordered_map keeps references stable), nullptr while not looked up, or
+  // a sentinel (NoStoredMesh() in the .cpp) while the block has no entry;
+  // reset when the slot changes hands.
+  std::vector<internal::StoredMesh*> slot_meshes_;
+  size_t last_mesh_vertices_ = 0, last_mesh_triangles_ = 0, last_dirty_ = 0;  // size the next UpdateMesh's guesses
+  bool kernel_timing_ = false;
   int slots_used_ = 0;        // high-water mark of slots
   int hash_tombstones_ = 0;   // erased entries still occupying the device table
   size_t fresh_hint_ = 0;     // new blocks of the last frame (sizes the speculative read-back)
