@@ -54,14 +54,25 @@ void Usage() {
       "                   the mean sparse VO depth every keyframe carries.\n"
       "  --out            frame trajectory (TUM format, VO scale)\n"
       "  --session-file   keeps the session id and tokens: created on first run, resumed when it exists\n"
-      "                   (a restarted client replays the dataset and sends only what the server lacks)\n"
+      "                   (a restarted client replays the dataset and sends only what the server lacks);\n"
+      "                   the session of map N (after a VO reset, below) is kept in FILE-N likewise\n"
       "  --keyframes-out  the keyframe ids of this run, one per line\n"
       "  --depth-mode     sparse | combined | dense: how the tracker uses the rendered depth coming back\n"
       "  --voxel-size     the session's TSDF voxel in VO units (0 = server default)\n"
-      "  --rates-every    seconds between rate lines on stderr (0 = none; default 1)\n"
+      "  --rates-every    seconds between rate lines on stderr (0 = none; default 1); they count keyframes\n"
+      "                   the server refused for now (its byte-rate limit) and the client retried\n"
       "  --tls-ca         connect with TLS: the CA that signed the server's certificate (else insecure)\n"
       "  --tls-cert/--tls-key  client certificate + key, for a server that requires them (tls.client_ca_file)\n"
-      "  --tls-server-name the name in the server's certificate, when it is not the --server host\n");
+      "  --tls-server-name the name in the server's certificate, when it is not the --server host\n"
+      "Connection: a dropped stream or a restarted server is resumed with back-off (same session; what the\n"
+      "server did not acknowledge is resent). A keyframe over the session's byte rate is kept and resent\n"
+      "after a growing back-off, never dropped; one the server rejects as bad input is reported once.\n"
+      "VO reset: when tracking is lost the VO re-initialises a new map in a new, unrelated frame and scale.\n"
+      "Its keyframes go to a NEW session, named \"<client name>-N\" for map N = 2, 3, ...: the previous\n"
+      "session is finished (all its keyframes acknowledged and answered), saved on the server and left\n"
+      "open for its viewers until the server closes it when idle; its map is never mixed with the new one.\n"
+      "Each new session is printed (\"new map after a VO reset: session ID ...\"); --out holds the frames of\n"
+      "all maps, each in its own frame.\n");
 }
 
 std::atomic<bool> g_stop{false};
@@ -134,16 +145,25 @@ Status WriteSessionFile(const std::string& path, const net::SessionCredentials& 
 
 void PrintRates(const net::ClientStats& s, const net::ClientStats& prev, size_t frames, size_t prev_frames,
                 double dt, double t) {
+  std::string retries;
+  if (s.keyframe_refusals > 0) {
+    char buf[96];
+    std::snprintf(buf, sizeof buf, "  retries %llu (+%llu, back-off %.2f s)",
+                  static_cast<unsigned long long>(s.keyframe_refusals),
+                  static_cast<unsigned long long>(s.keyframe_refusals - prev.keyframe_refusals), s.retry_delay_s_last);
+    retries = buf;
+  }
   std::fprintf(stderr,
                "[%6.1fs] %5.1f frames/s  %4.1f keyframes/s  depth rtt %5.0f ms (mean %5.0f)  up %s/s  down %s/s  "
-               "acked %llu/%llu  fused %llu  %s%s\n",
+               "acked %llu/%llu  fused %llu%s  %s%s%s\n",
                t, double(frames - prev_frames) / dt, double(s.keyframes_added - prev.keyframes_added) / dt,
                s.depth_rtt_ms_last, s.depth_rtt_ms_mean, net::HumanBytes(double(s.bytes_up - prev.bytes_up) / dt).c_str(),
                net::HumanBytes(double(s.bytes_down - prev.bytes_down) / dt).c_str(),
                static_cast<unsigned long long>(s.keyframes_acknowledged + s.keyframes_already_stored),
                static_cast<unsigned long long>(s.keyframes_added + s.keyframes_already_stored),
-               static_cast<unsigned long long>(s.fused), s.connected ? "connected" : "DISCONNECTED",
-               s.reconnects ? (" (reconnects " + std::to_string(s.reconnects) + ")").c_str() : "");
+               static_cast<unsigned long long>(s.fused), retries.c_str(), s.connected ? "connected" : "DISCONNECTED",
+               s.reconnects ? (" (reconnects " + std::to_string(s.reconnects) + ")").c_str() : "",
+               s.sessions > 1 ? ("  session " + std::to_string(s.sessions)).c_str() : "");
 }
 
 }  // namespace
@@ -318,6 +338,36 @@ int main(int argc, char** argv) {
                       : "");
   std::fflush(stdout);
 
+  // Once per thing worth knowing (on the client's stream threads).
+  std::atomic<bool> retry_reported{false};
+  client->SetEventCallback([&retry_reported](const net::ClientEvent& e) {
+    using Kind = net::ClientEvent::Kind;
+    switch (e.kind) {
+      case Kind::kKeyframeRejected:
+        std::fprintf(stderr, "tandem_client: keyframe %llu rejected by the server (not resent): %s\n",
+                     static_cast<unsigned long long>(e.keyframe_id), e.message.c_str());
+        break;
+      case Kind::kKeyframeRetry:
+        if (!retry_reported.exchange(true) || e.attempt == 10) {
+          std::fprintf(stderr,
+                       "tandem_client: keyframe %llu refused for now (%d time%s): %s; kept, resent after %.2f s "
+                       "(the rates line counts retries)\n",
+                       static_cast<unsigned long long>(e.keyframe_id), e.attempt, e.attempt == 1 ? "" : "s",
+                       e.message.c_str(), e.delay_s);
+        }
+        break;
+      case Kind::kSessionSaved:
+        std::printf("session %s finished and saved: %s\n", e.session.session_id.c_str(), e.message.c_str());
+        std::fflush(stdout);
+        break;
+      case Kind::kSessionStarted:
+        std::printf("new map after a VO reset: session %s \"%s\" (viewer token %s)\n", e.session.session_id.c_str(),
+                    e.message.c_str(), e.session.viewer_token.c_str());
+        std::fflush(stdout);
+        break;
+    }
+  });
+
   auto frames = std::make_shared<net::RecentFrames>(64);
   std::mutex ids_mutex;
   std::vector<uint64_t> kf_ids;
@@ -327,6 +377,24 @@ int main(int argc, char** argv) {
     std::lock_guard<std::mutex> lock(ids_mutex);
     kf_ids.push_back(id);
   };
+  if (!session_file.empty()) {
+    // Map N's session in FILE-N: a restarted client replaying the dataset
+    // resumes each map's session when its VO resets at the same place.
+    link.next_session = [session_file](int map_number) {
+      net::NextSession next;
+      const std::string path = session_file + "-" + std::to_string(map_number);
+      if (std::filesystem::exists(path)) {
+        auto saved = ReadSessionFile(path);
+        if (saved.ok()) next.resume = *saved;
+        else std::fprintf(stderr, "tandem_client: %s (a new session instead)\n", saved.status().ToString().c_str());
+      }
+      next.on_credentials = [path](const net::SessionCredentials& c) {
+        Status w = WriteSessionFile(path, c);
+        if (!w.ok()) std::fprintf(stderr, "tandem_client: %s\n", w.ToString().c_str());
+      };
+      return next;
+    };
+  }
   net::LinkVisualOdometry(vo.get(), client.get(), frames, link);
   client->Start();
 
@@ -385,14 +453,16 @@ int main(int argc, char** argv) {
     if (!w.ok()) rc = 1;
   }
   std::printf("frames %zu in %.1f s (%.1f frames/s); keyframes %llu new + %llu already stored, acknowledged %llu, "
-              "resent %llu, rejected %llu, dropped %llu; windows %llu (coalesced %llu), fused %llu, skipped %llu; "
-              "final status %llu of %llu keyframes; depths %llu, rtt mean %.0f ms; up %s (%s/s), down %s (%s/s); "
-              "reconnects %llu\n",
+              "resent %llu, rejected %llu, dropped %llu; retries %llu (longest back-off %.2f s); windows %llu "
+              "(coalesced %llu), fused %llu, skipped %llu; final status %llu of %llu keyframes; depths %llu, rtt mean "
+              "%.0f ms; up %s (%s/s), down %s (%s/s); reconnects %llu; sessions %llu\n",
               fed, vo_s, double(fed) / vo_s, static_cast<unsigned long long>(s.keyframes_added),
               static_cast<unsigned long long>(s.keyframes_already_stored),
               static_cast<unsigned long long>(s.keyframes_acknowledged),
               static_cast<unsigned long long>(s.keyframes_resent), static_cast<unsigned long long>(s.keyframes_rejected),
-              static_cast<unsigned long long>(s.keyframes_dropped), static_cast<unsigned long long>(s.windows_added),
+              static_cast<unsigned long long>(s.keyframes_dropped),
+              static_cast<unsigned long long>(s.keyframes_retried), s.retry_delay_s_max,
+              static_cast<unsigned long long>(s.windows_added),
               static_cast<unsigned long long>(s.windows_coalesced), static_cast<unsigned long long>(s.fused),
               static_cast<unsigned long long>(s.skipped),
               static_cast<unsigned long long>(s.keyframes_with_final_status),
@@ -400,7 +470,8 @@ int main(int argc, char** argv) {
               static_cast<unsigned long long>(s.depths_received),
               s.depth_rtt_ms_mean, net::HumanBytes(double(s.bytes_up)).c_str(),
               net::HumanBytes(double(s.bytes_up) / total_s).c_str(), net::HumanBytes(double(s.bytes_down)).c_str(),
-              net::HumanBytes(double(s.bytes_down) / total_s).c_str(), static_cast<unsigned long long>(s.reconnects));
+              net::HumanBytes(double(s.bytes_down) / total_s).c_str(), static_cast<unsigned long long>(s.reconnects),
+              static_cast<unsigned long long>(s.sessions));
   if (live) {
     const vo::VoStats vs = vo->stats();
     std::printf("camera: %zu frames to the VO, %zu dropped by the camera source and %zu by the VO (slower than "

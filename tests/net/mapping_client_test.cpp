@@ -1,15 +1,20 @@
 // MappingClient and the gRPC mesh follower against the real server on
 // loopback: a session streamed through the client, a server restart in the
-// middle (reconnect, resume, resend), and the mesh lattice a follower takes
-// from the server. Late viewers over gRPC and DDS are tested as processes
+// middle (reconnect, resume, resend), keyframes over the server's byte-rate
+// limit (kept and retried with back-off), a keyframe rejected as bad input,
+// a new session for a new map (StartNewSession), and the mesh lattice a
+// follower takes from the server. Late viewers over gRPC and DDS are tested as processes
 // (tests/system/viewer_processes_test.cpp).
 #include "tandem/net/mapping_client.h"
 
 
 #include <chrono>
 #include <cmath>
+#include <condition_variable>
 #include <cstdio>
 #include <filesystem>
+#include <map>
+#include <mutex>
 #include <set>
 #include <thread>
 #include <tuple>
@@ -44,6 +49,10 @@ class MappingClientTest : public ::testing::Test {
   void StartServer(const std::string& address = "127.0.0.1:0") {
     service::ServerOptions o;
     o.store_dir = store_;
+    if (max_bytes_per_s_ > 0) {
+      o.session.max_bytes_per_s = max_bytes_per_s_;
+      o.session.burst_s = burst_s_;
+    }
     o.log_events = false;
     o.mesh_observer = observer_;
     if (steps_per_voxel_ > 0) o.map.mesh_steps_per_voxel = steps_per_voxel_;
@@ -92,7 +101,46 @@ class MappingClientTest : public ::testing::Test {
   std::unique_ptr<service::MappingServer> server_;
   int port_ = 0;
   int steps_per_voxel_ = 0;  // 0: the server default
+  double max_bytes_per_s_ = 0, burst_s_ = 1;  // 0: the server's default rate limit
 };
+
+// What a client's event callback saw, with arrival times.
+struct EventLog {
+  std::mutex mutex;
+  std::condition_variable cv;
+  std::vector<std::pair<ClientEvent, std::chrono::steady_clock::time_point>> events;
+  void Attach(MappingClient* c) {
+    c->SetEventCallback([this](const ClientEvent& e) {
+      std::lock_guard<std::mutex> lock(mutex);
+      events.emplace_back(e, std::chrono::steady_clock::now());
+      cv.notify_all();
+    });
+  }
+  std::vector<std::pair<ClientEvent, std::chrono::steady_clock::time_point>> Of(ClientEvent::Kind kind) {
+    std::lock_guard<std::mutex> lock(mutex);
+    std::vector<std::pair<ClientEvent, std::chrono::steady_clock::time_point>> out;
+    for (const auto& e : events) {
+      if (e.first.kind == kind) out.push_back(e);
+    }
+    return out;
+  }
+};
+
+// The final map status of every keyframe a session holds (LoadSession, with
+// the read-write token).
+std::map<uint64_t, v1::KeyframeStatus::Code> KeyframeStates(int port, const SessionCredentials& c,
+                                                            std::vector<uint64_t>* held = nullptr) {
+  grpc::ClientContext ctx;
+  service::testing::SetToken(&ctx, c.token);
+  v1::LoadSessionRequest req;
+  req.set_session_id(c.session_id);
+  v1::OpenSessionResponse resp;
+  EXPECT_TRUE(service::testing::Connect(port)->LoadSession(&ctx, req, &resp).ok());
+  std::map<uint64_t, v1::KeyframeStatus::Code> states;
+  for (const v1::KeyframeStatus& k : resp.keyframe_states()) states[k.keyframe_id()] = k.code();
+  if (held) held->assign(resp.acknowledged_keyframes().begin(), resp.acknowledged_keyframes().end());
+  return states;
+}
 Sequence* MappingClientTest::seq_ = nullptr;
 
 TEST_F(MappingClientTest, StreamsASessionAndDeliversRenderedDepth) {
@@ -204,6 +252,208 @@ TEST_F(MappingClientTest, ReconnectsAfterServerRestartAndResendsWhatWasNotStored
   v1::OpenSessionResponse resp;
   ASSERT_TRUE(service::testing::Connect(port_)->LoadSession(&ctx, req, &resp).ok());
   EXPECT_EQ(resp.keyframe_states_size(), 10);
+}
+
+// The server's byte-rate limit (a token bucket of max_bytes_per_s, burst_s
+// seconds deep) refuses keyframes that come faster: RESOURCE_EXHAUSTED for
+// the keyframe. The client keeps each one and writes it again after a
+// growing back-off until it is stored; none is lost, the windows stay
+// consistent (no NOT_FOUND) and the ids reach the server in order.
+TEST_F(MappingClientTest, RateLimitedKeyframesAreResentWithGrowingBackoffAndNoneIsLost) {
+  // The largest keyframe message (320x240 JPEG + 16-bit depth PNG): 40 kB.
+  double kf_bytes = 0;
+  for (size_t i = 0; i < seq_->frames.size(); ++i) {
+    kf_bytes = std::max(kf_bytes, double(service::testing::KeyframeMessage(*seq_, i, i + 1).ByteSizeLong()));
+  }
+  // 1 keyframe a second, slower than the server maps one (0.5 s on a
+  // loaded 2-core machine), so that the rate, not the map, paces them; the
+  // bucket holds 1.25 (the first passes at once; none is too large to pass).
+  max_bytes_per_s_ = kf_bytes;
+  burst_s_ = 1.25;
+  StartServer();
+  auto client = MakeClient();  // retry back-off 0.05 s doubling, up to 2 s
+  ASSERT_TRUE(client);
+  ASSERT_TRUE(client->Open().ok());
+  EventLog log;
+  log.Attach(client.get());
+  client->Start();
+  const auto t0 = std::chrono::steady_clock::now();
+  // The VO hands in 6 at once (5 s of the allowed rate).
+  constexpr size_t kKeyframes = 6;
+  for (size_t i = 0; i < kKeyframes; ++i) Feed(client.get(), i);
+  ASSERT_TRUE(client->Finish(60).ok()) << client->stats().last_error;
+  const double wall = Seconds(t0);
+  const ClientStats s = client->stats();
+  std::printf("%.0f B a keyframe at %.0f B/s: 6 keyframes in %.2f s, %llu refusals, %llu retries, back-off up to "
+              "%.2f s, fused %llu, skipped %llu\n",
+              kf_bytes, max_bytes_per_s_, wall, static_cast<unsigned long long>(s.keyframe_refusals),
+              static_cast<unsigned long long>(s.keyframes_retried), s.retry_delay_s_max,
+              static_cast<unsigned long long>(s.fused), static_cast<unsigned long long>(s.skipped));
+  // None lost: every keyframe stored, none rejected or dropped.
+  EXPECT_EQ(s.keyframes_acknowledged, kKeyframes);
+  EXPECT_EQ(s.keyframes_rejected, 0u);
+  EXPECT_EQ(s.keyframes_dropped, 0u);
+  EXPECT_EQ(s.pending_keyframes, 0u);
+  EXPECT_EQ(s.errors, 0u) << s.last_error;  // no window named a keyframe the server lacked
+  EXPECT_EQ(Describe(client->credentials()).keyframes(), kKeyframes);
+  // The limit bit: the 5 keyframes after the first need 3.75 s at the rate
+  // (a fifth off for the differing sizes), and each was refused before it
+  // got in.
+  EXPECT_GE(wall, 3.0);
+  EXPECT_GE(s.keyframe_refusals, kKeyframes - 1);
+  EXPECT_EQ(s.keyframes_retried, s.keyframe_refusals);  // every refusal was followed by one resend
+  // Each keyframe got a final status, and every reference was fused or
+  // skipped by latest wins; no map error.
+  EXPECT_EQ(s.keyframes_with_final_status, kKeyframes);
+  const auto states = KeyframeStates(port_, client->credentials());
+  EXPECT_EQ(states.size(), kKeyframes);
+  for (const auto& [id, code] : states) EXPECT_NE(code, v1::KeyframeStatus::CODE_ERROR) << "keyframe " << id;
+  EXPECT_GE(s.fused, 2u);
+  // Growing delay: within one keyframe's refusals each back-off doubles,
+  // and the next write came no sooner than it said (measured from the
+  // refusal to the next refusal of the same keyframe).
+  const auto retries = log.Of(ClientEvent::Kind::kKeyframeRetry);
+  ASSERT_EQ(retries.size(), s.keyframe_refusals);
+  for (const auto& [e, t] : retries) {
+    std::printf("  %5.2f s: keyframe %llu refused (%d), next write after %.2f s\n",
+                std::chrono::duration<double>(t - t0).count(), static_cast<unsigned long long>(e.keyframe_id),
+                e.attempt, e.delay_s);
+  }
+  size_t doubled = 0;
+  for (size_t k = 1; k < retries.size(); ++k) {
+    const ClientEvent& a = retries[k - 1].first;
+    const ClientEvent& b = retries[k].first;
+    EXPECT_NE(b.message.find("rate limit"), std::string::npos) << b.message;
+    if (a.keyframe_id != b.keyframe_id) {
+      EXPECT_GT(b.keyframe_id, a.keyframe_id);  // in id order: one keyframe at a time
+      continue;
+    }
+    EXPECT_EQ(b.attempt, a.attempt + 1);
+    EXPECT_NEAR(b.delay_s, std::min(2.0, 2 * a.delay_s), 1e-9);
+    const double gap = std::chrono::duration<double>(retries[k].second - retries[k - 1].second).count();
+    EXPECT_GE(gap, a.delay_s) << "keyframe " << a.keyframe_id << " attempt " << a.attempt;
+    ++doubled;
+  }
+  EXPECT_GE(doubled, 1u) << "no keyframe was refused twice in a row";
+  EXPECT_GT(s.retry_delay_s_max, 0.05);
+}
+
+// A refusal that waiting cannot fix (bad input: here a timestamp that is
+// not finite) is reported once, the keyframe is not resent and later
+// keyframes and windows (which leave it out) go on.
+TEST_F(MappingClientTest, RejectedKeyframeIsReportedOnceAndNotResent) {
+  StartServer();
+  auto client = MakeClient();
+  ASSERT_TRUE(client);
+  ASSERT_TRUE(client->Open().ok());
+  EventLog log;
+  log.Attach(client.get());
+  client->Start();
+  for (size_t i = 0; i < 5; ++i) {
+    if (i != 2) {
+      Feed(client.get(), i);
+      continue;
+    }
+    KeyframeUpload kf;
+    kf.id = 3;
+    kf.timestamp = std::nan("");
+    kf.image = std::make_shared<const ImageRgb>(seq_->frames[i].rgb);
+    kf.T_world_cam = seq_->poses[i];
+    client->AddKeyframe(kf);
+    std::vector<WindowMemberPose> w;
+    for (size_t k = 0; k <= i; ++k) w.push_back({k + 1, seq_->poses[k], 0, 0});
+    client->UpdateWindow(w);
+  }
+  ASSERT_TRUE(client->Finish(60).ok()) << client->stats().last_error;
+  const ClientStats s = client->stats();
+  EXPECT_EQ(s.keyframes_rejected, 1u);
+  EXPECT_EQ(s.keyframes_acknowledged, 4u);
+  EXPECT_EQ(s.keyframes_written, 5u);  // keyframe 3 once, never again
+  EXPECT_EQ(s.keyframe_refusals, 0u);
+  EXPECT_EQ(s.errors, 0u) << s.last_error;  // no window named keyframe 3
+  const auto rejected = log.Of(ClientEvent::Kind::kKeyframeRejected);
+  ASSERT_EQ(rejected.size(), 1u);
+  EXPECT_EQ(rejected[0].first.keyframe_id, 3u);
+  EXPECT_NE(rejected[0].first.message.find("timestamp"), std::string::npos) << rejected[0].first.message;
+  std::vector<uint64_t> held;
+  KeyframeStates(port_, client->credentials(), &held);
+  EXPECT_EQ(held, (std::vector<uint64_t>{1, 2, 4, 5}));
+}
+
+// A new map (the VO reset: an unrelated world frame) goes to a new session;
+// the first session is finished, saved and keeps exactly its own keyframes
+// and map.
+TEST_F(MappingClientTest, StartNewSessionKeepsTheSecondMapApartFromTheFirst) {
+  StartServer();
+  auto client = MakeClient();
+  ASSERT_TRUE(client);
+  ASSERT_TRUE(client->Open().ok());
+  EventLog log;
+  log.Attach(client.get());
+  client->Start();
+  for (size_t i = 0; i < 5; ++i) Feed(client.get(), i);
+  client->StartNewSession();
+  client->StartNewSession();  // nothing added since: ignored
+  // The second map: keyframes 6..10 in a frame 3 m away (as unrelated as a
+  // re-initialised VO's), windows of its own keyframes only.
+  const SE3 T_new_old(Mat3::Identity(), Vec3(3, 0, 0));
+  for (size_t i = 5; i < 10; ++i) {
+    KeyframeUpload kf;
+    kf.id = i + 1;
+    kf.timestamp = double(i);
+    kf.image = std::make_shared<const ImageRgb>(seq_->frames[i].rgb);
+    kf.sensor_depth = std::make_shared<const DepthMap>(seq_->frames[i].depth);
+    kf.T_world_cam = T_new_old * seq_->poses[i];
+    client->AddKeyframe(kf);
+    std::vector<WindowMemberPose> w;
+    for (size_t k = 5; k <= i; ++k) w.push_back({k + 1, T_new_old * seq_->poses[k], 0, 0});
+    client->UpdateWindow(w);
+  }
+  // The first session as it was when the switch happened.
+  {
+    std::unique_lock<std::mutex> lock(log.mutex);
+    ASSERT_TRUE(log.cv.wait_for(lock, std::chrono::seconds(60), [&] {
+      for (const auto& e : log.events) {
+        if (e.first.kind == ClientEvent::Kind::kSessionStarted) return true;
+      }
+      return false;
+    }));
+  }
+  const std::vector<SessionCredentials> sessions = client->sessions();
+  ASSERT_EQ(sessions.size(), 2u);
+  const v1::SessionInfo first_at_switch = Describe(sessions[0]);
+  ASSERT_TRUE(client->Finish(60).ok()) << client->stats().last_error;
+  const ClientStats s = client->stats();
+  EXPECT_EQ(s.sessions, 2u);
+  EXPECT_EQ(s.keyframes_acknowledged, 10u);
+  EXPECT_EQ(s.keyframes_with_final_status, 10u);
+  EXPECT_EQ(s.errors, 0u) << s.last_error;
+  EXPECT_NE(sessions[0].session_id, sessions[1].session_id);
+  EXPECT_EQ(client->credentials().session_id, sessions[1].session_id);
+  // Saved when it ended; named apart.
+  const auto saved = log.Of(ClientEvent::Kind::kSessionSaved);
+  ASSERT_EQ(saved.size(), 1u);
+  EXPECT_EQ(saved[0].first.session.session_id, sessions[0].session_id);
+  EXPECT_TRUE(std::filesystem::exists(saved[0].first.message)) << saved[0].first.message;
+  const v1::SessionInfo first = Describe(sessions[0]);
+  const v1::SessionInfo second = Describe(sessions[1]);
+  EXPECT_EQ(first.client_name(), "tandem_client");
+  EXPECT_EQ(second.client_name(), "tandem_client-2");
+  // Each map holds its own keyframes only; the first did not change after
+  // the switch (no block, no mesh generation).
+  std::vector<uint64_t> held_first, held_second;
+  const auto states_first = KeyframeStates(port_, sessions[0], &held_first);
+  const auto states_second = KeyframeStates(port_, sessions[1], &held_second);
+  EXPECT_EQ(held_first, (std::vector<uint64_t>{1, 2, 3, 4, 5}));
+  EXPECT_EQ(held_second, (std::vector<uint64_t>{6, 7, 8, 9, 10}));
+  EXPECT_EQ(states_first.size(), 5u);
+  EXPECT_EQ(states_second.size(), 5u);
+  EXPECT_EQ(first.keyframes(), 5u);
+  EXPECT_EQ(first.blocks(), first_at_switch.blocks());
+  EXPECT_EQ(first.mesh_generation(), first_at_switch.mesh_generation());
+  EXPECT_EQ(first.keyframes_fused(), first_at_switch.keyframes_fused());
+  EXPECT_GT(first.blocks(), 0u);
+  EXPECT_GT(second.blocks(), 0u);
 }
 
 TEST_F(MappingClientTest, ViewersTakeTheMeshLatticeFromTheServer) {

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <condition_variable>
 #include <cstdio>
+#include <deque>
 #include <map>
 #include <mutex>
 #include <optional>
@@ -39,6 +40,9 @@ Status ClientOptions::Validate() const {
   if (!(initial_backoff_s > 0) || !(max_backoff_s >= initial_backoff_s)) {
     return InvalidArgument("backoff: need 0 < initial_backoff_s <= max_backoff_s");
   }
+  if (!(retry_backoff_s > 0) || !(max_retry_backoff_s >= retry_backoff_s)) {
+    return InvalidArgument("retry back-off: need 0 < retry_backoff_s <= max_retry_backoff_s");
+  }
   if (!(rpc_timeout_s > 0)) return InvalidArgument("rpc_timeout_s must be > 0");
   if (max_receive_message_bytes < 1024) return InvalidArgument("max_receive_message_bytes must be >= 1024");
   return security.Validate();
@@ -59,8 +63,19 @@ struct MappingClient::Impl {
   struct Pending {
     KeyframeUpload upload;
     std::shared_ptr<const v1::ClientMessage> encoded;  // built once by the sender
-    bool sent_on_stream = false;
+    bool sent_on_stream = false;  // written on the current stream, no answer yet
     int writes = 0;
+    int refusals = 0;             // retryable refusals in a row
+    double last_delay_s = 0;      // the back-off before the latest retry
+    Clock::time_point retry_at{};  // not written again before
+  };
+  // A session StartNewSession asked for: what was added for it meanwhile.
+  // Its keyframes are those with ids >= first_id (below the next one's).
+  struct Upcoming {
+    uint64_t first_id = 0;
+    NextSession next;
+    std::optional<std::vector<WindowMemberPose>> window;
+    std::set<uint64_t> marginalized;
   };
 
   ClientOptions opt;
@@ -69,12 +84,15 @@ struct MappingClient::Impl {
   std::unique_ptr<v1::Mapping::Stub> stub;
   DepthCallback depth_cb;
   CredentialsCallback credentials_cb;
+  EventCallback event_cb;
 
   mutable std::mutex mutex;
   std::condition_variable cv;  // work, acks, stream state
   SessionCredentials creds;
+  CredentialsCallback session_credentials_cb;  // of the current session (NextSession), else credentials_cb
+  std::vector<SessionCredentials> all_sessions;
   std::vector<uint64_t> acked_at_open;
-  std::set<uint64_t> acknowledged;  // held by the server
+  std::set<uint64_t> acknowledged;  // held by the server (any session of this client)
   std::map<uint64_t, Pending> pending;
   // Windows written whose reference has no final status yet, by reference
   // id: resent (in id order, before newer windows) on the next stream.
@@ -87,9 +105,15 @@ struct MappingClient::Impl {
   std::set<uint64_t> final_status;  // ids with a FUSED / SKIPPED / map ERROR status
   uint64_t newest_added = 0;
   bool any_added = false;
-  std::optional<std::vector<WindowMemberPose>> window;  // not yet written
-  std::set<uint64_t> marginalized;                      // not yet written
-  std::map<uint64_t, Clock::time_point> depth_asked;    // newest member -> UpdateWindow time
+  bool added_since_boundary = false;  // a keyframe for the newest session (current or upcoming)
+  // The current session's newest window, until written with all its members
+  // (a window waiting for members may go out without them first).
+  std::optional<std::vector<WindowMemberPose>> window;
+  uint64_t window_written_newest = 0;  // newest member of the last window written (this session)
+  std::set<uint64_t> marginalized;     // not yet written
+  std::deque<Upcoming> upcoming;       // sessions after the current one, in order
+  std::map<uint64_t, Clock::time_point> depth_asked;  // newest member -> UpdateWindow time
+  double retry_first_s = 0;  // first back-off of the next refusal chain
   ClientStats st;
   double rtt_sum_ms = 0;
 
@@ -102,14 +126,24 @@ struct MappingClient::Impl {
 
   grpc::Status LoadSession(SessionCredentials* c, std::vector<uint64_t>* acks,
                            std::vector<v1::KeyframeStatus>* states = nullptr);
+  grpc::Status OpenNewSession(const std::string& name, SessionCredentials* c);
   void SenderLoop();
+  // The current session is finished: save it, open the next one. False when
+  // stopping or the server refuses for good.
+  bool SwitchSession();
   // One stream from open to end; returns when it ends (false: give up).
   bool RunStream(bool* clean_end);
   void ReaderLoop(grpc::ClientReaderWriter<v1::ClientMessage, v1::ServerMessage>* stream, bool* broken);
   void OnMessage(const v1::ServerMessage& m);
   void Acknowledge(uint64_t id);
   std::shared_ptr<const v1::ClientMessage> Encode(const KeyframeUpload& kf, std::string* error) const;
-  bool HasWorkLocked() const;
+  // Keyframes of the current session: ids below this.
+  uint64_t SessionLimitLocked() const { return upcoming.empty() ? UINT64_MAX : upcoming.front().first_id; }
+  // The window to write now (members the server holds), or null.
+  std::shared_ptr<v1::ClientMessage> WindowToWriteLocked(bool* complete);
+  // Nothing of the current session is left to write.
+  bool SessionDrainedLocked() const;
+  void Emit(std::vector<ClientEvent>* events);
   std::string GrpcError(const std::string& what, const grpc::Status& s) const {
     return DescribeCallError(what, s, opt.security);
   }
@@ -167,9 +201,45 @@ grpc::Status MappingClient::Impl::LoadSession(SessionCredentials* c, std::vector
   return s;
 }
 
+grpc::Status MappingClient::Impl::OpenNewSession(const std::string& name, SessionCredentials* c) {
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::milliseconds(int64_t(opt.rpc_timeout_s * 1e3)));
+  v1::OpenSessionRequest req;
+  req.set_client_name(name);
+  CameraToProto(camera, req.mutable_camera());
+  req.mutable_map()->set_voxel_size(float(opt.voxel_size));
+  req.set_protocol_version(kProtocolVersion);
+  v1::OpenSessionResponse resp;
+  grpc::Status s = stub->OpenSession(&ctx, req, &resp);
+  if (!s.ok()) return s;
+  c->session_id = resp.session_id();
+  c->token = resp.token();
+  c->viewer_token = resp.viewer_token();
+  return s;
+}
+
 void MappingClient::Impl::Acknowledge(uint64_t id) {
   acknowledged.insert(id);
-  if (pending.erase(id)) ++st.keyframes_acknowledged;
+  auto it = pending.find(id);
+  if (it == pending.end()) return;
+  // The rate was met: the next refusal chain starts from half this one's
+  // last delay (or decays towards the first back-off).
+  const double learnt = it->second.refusals > 0 ? it->second.last_delay_s / 2 : retry_first_s / 2;
+  retry_first_s = std::max(opt.retry_backoff_s, learnt);
+  pending.erase(it);
+  ++st.keyframes_acknowledged;
+}
+
+void MappingClient::Impl::Emit(std::vector<ClientEvent>* events) {
+  EventCallback cb;
+  {
+    std::lock_guard<std::mutex> lock(mutex);
+    cb = event_cb;
+  }
+  if (cb) {
+    for (const ClientEvent& e : *events) cb(e);
+  }
+  events->clear();
 }
 
 void MappingClient::Impl::OnMessage(const v1::ServerMessage& m) {
@@ -182,6 +252,7 @@ void MappingClient::Impl::OnMessage(const v1::ServerMessage& m) {
     const bool map_status = s.code() == v1::KeyframeStatus::CODE_FUSED || s.code() == v1::KeyframeStatus::CODE_SKIPPED ||
                             (s.code() == v1::KeyframeStatus::CODE_ERROR && !pending.count(id));
     if (map_status && final_status.insert(id).second) st.keyframes_with_final_status = final_status.size();
+    std::optional<ClientEvent> event;
     switch (s.code()) {
       case v1::KeyframeStatus::CODE_RECEIVED:
         Acknowledge(id);
@@ -197,14 +268,30 @@ void MappingClient::Impl::OnMessage(const v1::ServerMessage& m) {
         const int code = s.error_code();
         if (it != pending.end() && it->second.sent_on_stream && code != int(grpc::StatusCode::NOT_FOUND)) {
           // About the keyframe message itself.
+          Pending& p = it->second;
+          p.sent_on_stream = false;
           if (code == int(grpc::StatusCode::ALREADY_EXISTS)) {
             Acknowledge(id);
-          } else if (code == int(grpc::StatusCode::RESOURCE_EXHAUSTED) && it->second.writes < 4) {
-            it->second.sent_on_stream = false;  // server busy or over its rate: resend
+          } else if (code == int(grpc::StatusCode::RESOURCE_EXHAUSTED)) {
+            // Over the session's byte rate (or a full server queue): it
+            // passes. Kept, and written again after a back-off; later
+            // keyframes wait (ids must reach the server in order).
+            const double delay =
+                p.refusals == 0 ? retry_first_s : std::min(opt.max_retry_backoff_s, 2 * p.last_delay_s);
+            ++p.refusals;
+            p.last_delay_s = delay;
+            p.retry_at = Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                                            std::chrono::duration<double>(delay));
+            ++st.keyframe_refusals;
+            st.retry_delay_s_last = delay;
+            st.retry_delay_s_max = std::max(st.retry_delay_s_max, delay);
+            event = ClientEvent{ClientEvent::Kind::kKeyframeRetry, id, p.refusals, delay, s.message(), creds};
           } else {
+            // Bad input: resending the same bytes cannot help.
             ++st.keyframes_rejected;
             st.last_error = "keyframe " + std::to_string(id) + ": " + s.message();
             pending.erase(it);
+            event = ClientEvent{ClientEvent::Kind::kKeyframeRejected, id, 0, 0, s.message(), creds};
           }
         } else {
           ++st.errors;
@@ -216,6 +303,9 @@ void MappingClient::Impl::OnMessage(const v1::ServerMessage& m) {
         break;
     }
     cv.notify_all();
+    EventCallback cb = event_cb;
+    lock.unlock();
+    if (event && cb) cb(*event);
     return;
   }
   if (m.has_rendered_depth()) {
@@ -256,14 +346,43 @@ void MappingClient::Impl::ReaderLoop(grpc::ClientReaderWriter<v1::ClientMessage,
   cv.notify_all();
 }
 
-bool MappingClient::Impl::HasWorkLocked() const {
-  for (const auto& [id, p] : pending) {
-    if (!p.sent_on_stream) return true;
+std::shared_ptr<v1::ClientMessage> MappingClient::Impl::WindowToWriteLocked(bool* complete) {
+  *complete = true;
+  if (!window) return nullptr;
+  auto m = std::make_shared<v1::ClientMessage>();
+  for (const WindowMemberPose& w : *window) {
+    if (!acknowledged.count(w.keyframe_id)) {
+      // Still on its way (in flight or waiting for a retry): not yet.
+      // Neither held nor pending: rejected or dropped, left out for good.
+      if (pending.count(w.keyframe_id)) *complete = false;
+      continue;
+    }
+    v1::WindowUpdate::Member* mb = m->mutable_window()->add_members();
+    mb->set_keyframe_id(w.keyframe_id);
+    PoseToProto(w.T_world_cam, mb->mutable_pose());
+    mb->mutable_brightness()->set_a(w.affine_a);
+    mb->mutable_brightness()->set_b(w.affine_b);
   }
+  const int n = m->window().members_size();
+  if (n == 0) {
+    if (*complete) window.reset();  // nothing the server will ever hold
+    return nullptr;
+  }
+  // Without all its members, only once it brings the server a newer
+  // keyframe than the last window did (a reference that moves on).
+  if (!*complete && m->window().members(n - 1).keyframe_id() <= window_written_newest) return nullptr;
+  return m;
+}
+
+bool MappingClient::Impl::SessionDrainedLocked() const {
+  const uint64_t limit = SessionLimitLocked();
+  if (!pending.empty() && pending.begin()->first < limit) return false;
   for (const auto& [id, u] : unanswered) {
-    if (u.queued) return true;
+    if (u.queued) return false;
   }
-  return !marginalized.empty() || window.has_value();
+  // Marginalised ids still pending keep `pending` non-empty; the rest are
+  // written (or dropped) before the window.
+  return marginalized.empty() && !window.has_value();
 }
 
 bool MappingClient::Impl::RunStream(bool* clean_end) {
@@ -276,6 +395,7 @@ bool MappingClient::Impl::RunStream(bool* clean_end) {
     session_id = creds.session_id;
     for (auto& [id, p] : pending) p.sent_on_stream = false;
     for (auto& [id, u] : unanswered) u.queued = u.resends < 3;
+    window_written_newest = 0;  // the window may not have reached the server
     live_ctx = &ctx;
   }
   auto stream = stub->Track(&ctx);
@@ -294,80 +414,102 @@ bool MappingClient::Impl::RunStream(bool* clean_end) {
   bool half_closed = false;
   while (ok) {
     std::shared_ptr<const v1::ClientMessage> msg;
-    bool is_resend = false;
     {
       std::unique_lock<std::mutex> lock(mutex);
-      cv.wait(lock, [&] {
-        return stopping || broken || HasWorkLocked() || (finishing && !half_closed && pending.empty());
-      });
       if (stopping || broken) break;
+      const uint64_t limit = SessionLimitLocked();
+      const auto now = Clock::now();
+      std::optional<Clock::time_point> wake;  // a retry comes due
+      // The current session's oldest keyframe: the only one that may be
+      // written (one in flight, in id order).
       Pending* next = nullptr;
-      for (auto& [id, p] : pending) {
+      if (!pending.empty() && pending.begin()->first < limit) {
+        Pending& p = pending.begin()->second;
         if (!p.sent_on_stream) {
-          next = &p;
-          break;
+          if (now >= p.retry_at) next = &p;
+          else wake = p.retry_at;
         }
       }
-      if (next != nullptr) {
-        if (!next->encoded) {
-          // Encoding happens once, outside the lock (the VO keeps adding).
-          KeyframeUpload copy = next->upload;
-          const uint64_t id = copy.id;
-          lock.unlock();
-          std::string error;
-          auto encoded = Encode(copy, &error);
-          lock.lock();
-          auto it = pending.find(id);
-          if (it == pending.end()) continue;
-          if (!encoded) {
-            ++st.keyframes_rejected;
-            st.last_error = error;
-            pending.erase(it);
-            continue;
+      // Encoding happens once, outside the lock (the VO keeps adding); a
+      // keyframe waiting behind a retry is encoded meanwhile, so that the
+      // store holds compressed bytes rather than images.
+      Pending* encode = next != nullptr && !next->encoded ? next : nullptr;
+      if (encode == nullptr && next == nullptr) {
+        for (auto& [id, p] : pending) {
+          if (!p.encoded && id < limit) {
+            encode = &p;
+            break;
           }
-          it->second.encoded = encoded;
-          it->second.upload.image.reset();  // the encoded bytes are kept for resending
-          it->second.upload.sensor_depth.reset();
-          next = &it->second;
         }
+      }
+      if (encode != nullptr) {
+        KeyframeUpload copy = encode->upload;
+        const uint64_t id = copy.id;
+        lock.unlock();
+        std::string error;
+        auto encoded = Encode(copy, &error);
+        lock.lock();
+        auto it = pending.find(id);
+        if (it == pending.end()) continue;
+        if (!encoded) {
+          ++st.keyframes_rejected;
+          st.last_error = error;
+          pending.erase(it);
+          std::vector<ClientEvent> events{ClientEvent{ClientEvent::Kind::kKeyframeRejected, id, 0, 0, error, creds}};
+          lock.unlock();
+          Emit(&events);
+          continue;
+        }
+        it->second.encoded = encoded;
+        it->second.upload.image.reset();  // the encoded bytes are kept for resending
+        it->second.upload.sensor_depth.reset();
+        continue;  // decide again: the world may have moved meanwhile
+      }
+      bool window_complete = true;
+      std::shared_ptr<v1::ClientMessage> w;
+      auto u = std::find_if(unanswered.begin(), unanswered.end(), [](const auto& e) { return e.second.queued; });
+      if (next != nullptr) {
         next->sent_on_stream = true;
-        is_resend = next->writes > 0;
+        if (next->writes > 0) ++st.keyframes_resent;
+        if (next->refusals > 0) ++st.keyframes_retried;
         ++next->writes;
         msg = next->encoded;
         ++st.keyframes_written;
-        if (is_resend) ++st.keyframes_resent;
-      } else if (auto u = std::find_if(unanswered.begin(), unanswered.end(), [](const auto& e) { return e.second.queued; });
-                 u != unanswered.end()) {
+      } else if (u != unanswered.end()) {
         u->second.queued = false;
         ++u->second.resends;
         ++st.windows_resent;
         msg = u->second.window;
-      } else if (!marginalized.empty()) {
+      } else if (std::any_of(marginalized.begin(), marginalized.end(),
+                             [&](uint64_t id) { return acknowledged.count(id) || !pending.count(id); })) {
+        // Ids the server holds go out; pending ones wait for their
+        // acknowledgement; ids it will never hold are dropped.
         auto m = std::make_shared<v1::ClientMessage>();
-        for (uint64_t id : marginalized) {
-          if (acknowledged.count(id)) m->mutable_marginalized()->add_keyframe_ids(id);
+        for (auto it = marginalized.begin(); it != marginalized.end();) {
+          if (acknowledged.count(*it)) {
+            m->mutable_marginalized()->add_keyframe_ids(*it);
+            it = marginalized.erase(it);
+          } else if (!pending.count(*it)) {
+            it = marginalized.erase(it);
+          } else {
+            ++it;
+          }
         }
-        marginalized.clear();
         if (m->marginalized().keyframe_ids_size() == 0) continue;
         msg = m;
-      } else if (window) {
-        auto m = std::make_shared<v1::ClientMessage>();
-        for (const WindowMemberPose& w : *window) {
-          if (!acknowledged.count(w.keyframe_id) && !pending.count(w.keyframe_id)) continue;
-          v1::WindowUpdate::Member* mb = m->mutable_window()->add_members();
-          mb->set_keyframe_id(w.keyframe_id);
-          PoseToProto(w.T_world_cam, mb->mutable_pose());
-          mb->mutable_brightness()->set_a(w.affine_a);
-          mb->mutable_brightness()->set_b(w.affine_b);
+      } else if ((w = WindowToWriteLocked(&window_complete))) {
+        const int n = w->window().members_size();
+        window_written_newest = w->window().members(n - 1).keyframe_id();
+        if (window_complete) {
+          window.reset();
+          ++st.windows_written;
+        } else {
+          ++st.windows_written_partial;
         }
-        window.reset();
-        if (m->window().members_size() == 0) continue;
-        ++st.windows_written;
-        const int n = m->window().members_size();
-        unanswered[m->window().members(n >= 2 ? n - 2 : 0).keyframe_id()] = Unanswered{m, 0, false};
+        unanswered[w->window().members(n >= 2 ? n - 2 : 0).keyframe_id()] = Unanswered{w, 0, false};
         while (unanswered.size() > 64) unanswered.erase(unanswered.begin());
-        msg = m;
-      } else if (finishing && pending.empty() && !half_closed) {
+        msg = w;
+      } else if ((finishing || !upcoming.empty()) && !half_closed && SessionDrainedLocked()) {
         half_closed = true;
         lock.unlock();
         stream->WritesDone();
@@ -376,6 +518,8 @@ bool MappingClient::Impl::RunStream(bool* clean_end) {
         cv.wait(lock, [&] { return stopping || broken; });
         break;
       } else {
+        if (wake) cv.wait_until(lock, *wake);
+        else cv.wait(lock);
         continue;
       }
       st.bytes_up += msg->ByteSizeLong();
@@ -401,6 +545,85 @@ bool MappingClient::Impl::RunStream(bool* clean_end) {
       return false;
     default:
       return true;
+  }
+}
+
+bool MappingClient::Impl::SwitchSession() {
+  SessionCredentials done;
+  NextSession next;
+  size_t number = 0;
+  {
+    std::lock_guard<std::mutex> lock(mutex);
+    done = creds;
+    next = upcoming.front().next;
+    number = all_sessions.size() + 1;
+  }
+  std::vector<ClientEvent> events;
+  // The finished map on disk; the session stays open for its viewers.
+  {
+    grpc::ClientContext ctx;
+    ctx.AddMetadata(kTokenKey, done.token);
+    ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::milliseconds(int64_t(opt.rpc_timeout_s * 1e3)));
+    v1::SessionRef ref;
+    ref.set_session_id(done.session_id);
+    v1::SaveSessionResponse resp;
+    grpc::Status s = stub->SaveSession(&ctx, ref, &resp);
+    events.push_back(ClientEvent{ClientEvent::Kind::kSessionSaved, 0, 0, 0,
+                                 s.ok() ? resp.saved_path() : GrpcError("SaveSession", s), done});
+  }
+  Emit(&events);
+  const std::string name = next.client_name.empty() ? opt.client_name + "-" + std::to_string(number) : next.client_name;
+  double backoff = opt.initial_backoff_s;
+  for (;;) {
+    SessionCredentials c;
+    std::vector<uint64_t> acks;
+    std::vector<v1::KeyframeStatus> states;
+    grpc::Status s;
+    if (next.resume) {
+      c = *next.resume;
+      s = LoadSession(&c, &acks, &states);
+      if (s.error_code() == grpc::StatusCode::NOT_FOUND || s.error_code() == grpc::StatusCode::PERMISSION_DENIED ||
+          s.error_code() == grpc::StatusCode::DATA_LOSS) {
+        next.resume.reset();  // the server lost it: a new session instead
+        c = {};
+        s = OpenNewSession(name, &c);
+      }
+    } else {
+      s = OpenNewSession(name, &c);
+    }
+    std::unique_lock<std::mutex> lock(mutex);
+    if (!s.ok()) {
+      st.last_error = GrpcError(next.resume ? "LoadSession" : "OpenSession", s);
+      if (s.error_code() == grpc::StatusCode::INVALID_ARGUMENT || s.error_code() == grpc::StatusCode::UNAUTHENTICATED) {
+        return false;
+      }
+      cv.wait_for(lock, std::chrono::duration<double>(backoff), [&] { return stopping; });
+      backoff = std::min(opt.max_backoff_s, backoff * 2);
+      if (stopping) return false;
+      continue;
+    }
+    creds = c;
+    all_sessions.push_back(c);
+    ++st.sessions;
+    for (uint64_t id : acks) Acknowledge(id);
+    for (const v1::KeyframeStatus& k : states) {
+      if (final_status.insert(k.keyframe_id()).second) st.keyframes_with_final_status = final_status.size();
+    }
+    Upcoming u = std::move(upcoming.front());
+    upcoming.pop_front();
+    // The previous stream ended cleanly: every window was answered.
+    unanswered.clear();
+    window = std::move(u.window);
+    window_written_newest = 0;
+    marginalized = std::move(u.marginalized);
+    session_credentials_cb = next.on_credentials;
+    CredentialsCallback cb = next.on_credentials ? next.on_credentials : credentials_cb;
+    cv.notify_all();
+    lock.unlock();
+    if (cb) cb(c);
+    events.push_back(ClientEvent{ClientEvent::Kind::kSessionStarted, 0, 0, 0, name, c});
+    Emit(&events);
+    return true;
   }
 }
 
@@ -443,13 +666,16 @@ void MappingClient::Impl::SenderLoop() {
         std::lock_guard<std::mutex> lock(mutex);
         changed = c.token != creds.token;
         creds = c;
+        for (SessionCredentials& known : all_sessions) {
+          if (known.session_id == c.session_id) known = c;
+        }
         for (uint64_t id : acks) Acknowledge(id);
         for (const v1::KeyframeStatus& k : states) {
           if (final_status.insert(k.keyframe_id()).second) st.keyframes_with_final_status = final_status.size();
           // A fused reference's answer was lost, not its work: no resend.
           if (k.code() == v1::KeyframeStatus::CODE_FUSED) unanswered.erase(k.keyframe_id());
         }
-        cb = credentials_cb;
+        cb = session_credentials_cb ? session_credentials_cb : credentials_cb;
       }
       if (changed && cb) cb(c);
     }
@@ -458,6 +684,20 @@ void MappingClient::Impl::SenderLoop() {
     bool clean = false;
     const bool again = RunStream(&clean);
     std::unique_lock<std::mutex> lock(mutex);
+    if (clean && !upcoming.empty() && !stopping) {
+      // A map ended (the VO reset): the next session takes over.
+      lock.unlock();
+      if (!SwitchSession()) {
+        lock.lock();
+        finished = true;
+        if (!stopping) finish_status = FailedPrecondition("cannot open the next session: " + st.last_error);
+        cv.notify_all();
+        return;
+      }
+      first = true;  // a fresh (or freshly resumed) session: no LoadSession
+      backoff = opt.initial_backoff_s;
+      continue;
+    }
     if (clean) {
       finished = true;
       finish_status = Status::Ok();
@@ -499,6 +739,7 @@ StatusOr<std::unique_ptr<MappingClient>> MappingClient::Create(const ClientOptio
   auto impl = std::make_unique<Impl>();
   impl->opt = options;
   impl->camera = camera;
+  impl->retry_first_s = options.retry_backoff_s;
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(options.max_receive_message_bytes);
   args.SetInt(GRPC_ARG_KEEPALIVE_TIME_MS, 10000);
@@ -525,22 +766,12 @@ Status MappingClient::Open(const SessionCredentials* resume) {
     grpc::Status s = d.LoadSession(&c, &acks, &states);
     if (!s.ok()) return FailedPrecondition(d.GrpcError("LoadSession " + c.session_id, s));
   } else {
-    grpc::ClientContext ctx;
-    ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::milliseconds(int64_t(d.opt.rpc_timeout_s * 1e3)));
-    v1::OpenSessionRequest req;
-    req.set_client_name(d.opt.client_name);
-    CameraToProto(d.camera, req.mutable_camera());
-    req.mutable_map()->set_voxel_size(float(d.opt.voxel_size));
-    req.set_protocol_version(kProtocolVersion);
-    v1::OpenSessionResponse resp;
-    grpc::Status s = d.stub->OpenSession(&ctx, req, &resp);
+    grpc::Status s = d.OpenNewSession(d.opt.client_name, &c);
     if (!s.ok()) return FailedPrecondition(d.GrpcError("OpenSession", s));
-    c.session_id = resp.session_id();
-    c.token = resp.token();
-    c.viewer_token = resp.viewer_token();
   }
   std::lock_guard<std::mutex> lock(d.mutex);
   d.creds = c;
+  d.all_sessions = {c};
   d.acked_at_open = acks;
   for (uint64_t id : acks) d.Acknowledge(id);
   for (const v1::KeyframeStatus& k : states) d.final_status.insert(k.keyframe_id());
@@ -553,9 +784,19 @@ SessionCredentials MappingClient::credentials() const {
   return impl_->creds;
 }
 
+std::vector<SessionCredentials> MappingClient::sessions() const {
+  std::lock_guard<std::mutex> lock(impl_->mutex);
+  return impl_->all_sessions;
+}
+
 std::vector<uint64_t> MappingClient::acknowledged_at_open() const {
   std::lock_guard<std::mutex> lock(impl_->mutex);
   return impl_->acked_at_open;
+}
+
+void MappingClient::SetEventCallback(EventCallback callback) {
+  std::lock_guard<std::mutex> lock(impl_->mutex);
+  impl_->event_cb = std::move(callback);
 }
 
 void MappingClient::SetDepthCallback(DepthCallback callback) {
@@ -582,6 +823,7 @@ void MappingClient::AddKeyframe(KeyframeUpload kf) {
   if (d.any_added && kf.id <= d.newest_added) return;  // the VO re-announced a keyframe
   d.any_added = true;
   d.newest_added = kf.id;
+  d.added_since_boundary = true;
   if (d.acknowledged.count(kf.id)) {
     ++d.st.keyframes_already_stored;
     return;
@@ -593,6 +835,8 @@ void MappingClient::AddKeyframe(KeyframeUpload kf) {
   }
   ++d.st.keyframes_added;
   if (d.pending.size() >= d.opt.max_pending_keyframes) {
+    d.st.last_error = "keyframe " + std::to_string(d.pending.begin()->first) + " dropped: " +
+                      std::to_string(d.pending.size()) + " keyframes wait for the server (max_pending_keyframes)";
     d.pending.erase(d.pending.begin());
     ++d.st.keyframes_dropped;
   }
@@ -606,10 +850,13 @@ void MappingClient::UpdateWindow(std::vector<WindowMemberPose> members) {
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
   ++d.st.windows_added;
-  if (d.window) ++d.st.windows_coalesced;
   d.depth_asked[members.back().keyframe_id] = Clock::now();
   while (d.depth_asked.size() > 64) d.depth_asked.erase(d.depth_asked.begin());
-  d.window = std::move(members);
+  // The newest session's slot (a window of the next map waits there while
+  // the previous session is finished).
+  auto& slot = d.upcoming.empty() ? d.window : d.upcoming.back().window;
+  if (slot) ++d.st.windows_coalesced;
+  slot = std::move(members);
   d.cv.notify_all();
 }
 
@@ -617,7 +864,16 @@ void MappingClient::Marginalize(const std::vector<uint64_t>& ids) {
   if (ids.empty()) return;
   Impl& d = *impl_;
   std::lock_guard<std::mutex> lock(d.mutex);
-  d.marginalized.insert(ids.begin(), ids.end());
+  (d.upcoming.empty() ? d.marginalized : d.upcoming.back().marginalized).insert(ids.begin(), ids.end());
+  d.cv.notify_all();
+}
+
+void MappingClient::StartNewSession(NextSession next) {
+  Impl& d = *impl_;
+  std::lock_guard<std::mutex> lock(d.mutex);
+  if (!d.added_since_boundary) return;  // an empty map: nothing to keep apart
+  d.added_since_boundary = false;
+  d.upcoming.push_back(Impl::Upcoming{d.newest_added + 1, std::move(next), std::nullopt, {}});
   d.cv.notify_all();
 }
 

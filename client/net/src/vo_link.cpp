@@ -55,7 +55,15 @@ void LinkVisualOdometry(vo::VisualOdometry* vo, MappingClient* client, std::shar
                         const VoLinkOptions& options) {
   // Ratios of recent keyframes; touched only on the VO's mapping thread.
   auto ratios = std::make_shared<std::deque<double>>();
-  vo->SetKeyframeCallback([client, frames, options, ratios](const vo::KeyframeMessage& m) {
+  auto map_index = std::make_shared<int>(0);  // of the last message; mapping thread only
+  vo->SetKeyframeCallback([client, frames, options, ratios, map_index](const vo::KeyframeMessage& m) {
+    if (m.map_index != *map_index) {
+      // A reset: a new map in its own frame, so a new session. The depth
+      // scale of the old map means nothing in the new one either.
+      *map_index = m.map_index;
+      ratios->clear();
+      client->StartNewSession(options.next_session ? options.next_session(m.map_index + 1) : NextSession{});
+    }
     KeyframeUpload kf;
     kf.id = uint64_t(m.keyframe_id);
     kf.timestamp = m.timestamp;

@@ -130,7 +130,9 @@ struct VisualOdometry::Impl {
   bool initialized = false;
   int next_keyframe_id = 0;
 
-  // Mapper-thread state: the newest dense map taken (bounded: one map).
+  // Mapper-thread state: the map the keyframes belong to (one more after
+  // each reset) and the newest dense map taken (bounded: one map).
+  int map_index = 0;
   std::optional<DenseInput> latest_dense;
 
   // Tracker-thread state.
@@ -421,6 +423,7 @@ struct VisualOdometry::Impl {
 
   void ResetJob() {
     window = Window(opt.window);
+    ++map_index;
     latest_dense.reset();
     std::lock_guard<std::mutex> lock(state_mutex);
     pending_dense.reset();
@@ -653,6 +656,7 @@ struct VisualOdometry::Impl {
     Keyframe& newest = *window.newest();
     KeyframeMessage msg;
     msg.keyframe_id = newest.id;
+    msg.map_index = map_index;
     msg.frame_index = newest.frame_index;
     msg.timestamp = newest.timestamp;
     msg.image = newest.image;

@@ -11,8 +11,30 @@
 //   - A sender thread encodes keyframes (JPEG image, 16-bit PNG sensor
 //     depth) once and writes, keyframes first in id order, then
 //     marginalisation notices, then the newest window; one write at a time.
+//     One keyframe is in flight at a time: the next is written once the
+//     server has answered the previous one, because the server stores ids
+//     only in increasing order (a keyframe refused while a later one got
+//     in could never be stored). A window is written with the members the
+//     server holds; while some are still on their way it waits for them
+//     (or, once more members are held than the last window written had,
+//     goes out without the missing ones and again when they are held).
+//     Marginalisation notices wait for their keyframes likewise.
+//   - A keyframe the server refuses for a reason that passes (its byte-rate
+//     limit or a full queue: RESOURCE_EXHAUSTED) is kept and written again
+//     after a back-off: retry_backoff_s, doubling on each refusal of the same
+//     keyframe up to max_retry_backoff_s; a chain that succeeds leaves half
+//     its last delay as the next chain's first (the rate is learnt, not
+//     hammered). It is never dropped while the session lives. Any other
+//     refusal (bad image, pose, order: the client's input is wrong) is final:
+//     the keyframe is dropped from the store, reported once (ClientEvent
+//     kKeyframeRejected) and left out of later windows.
 //   - A reader thread turns RenderedDepth into the depth callback (z-depth,
 //     keyframe frame, VO scale) and statuses into acknowledgements.
+//   - StartNewSession (the VO reset and began an unrelated map) ends the
+//     session after everything added so far: the stream is finished (all
+//     keyframes acknowledged, windows answered), the session saved on the
+//     server and left open for its viewers (the server closes it when idle),
+//     then a new session (or a resumed one) takes what is added next.
 //   - When the stream or the server goes away the client reconnects with
 //     exponential back-off, calls LoadSession to resume the same session
 //     (the server may have restarted: tokens can change, see
@@ -31,6 +53,7 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -55,6 +78,11 @@ struct ClientOptions {
   size_t max_pending_keyframes = 512;      ///< unacknowledged keyframes kept for resending; the oldest is dropped beyond
   double initial_backoff_s = 0.1;          ///< first reconnect delay; doubles up to max_backoff_s
   double max_backoff_s = 4.0;
+  /// A keyframe refused with RESOURCE_EXHAUSTED (the session's byte rate)
+  /// is written again after this delay, doubling per refusal up to
+  /// max_retry_backoff_s.
+  double retry_backoff_s = 0.05;
+  double max_retry_backoff_s = 2.0;
   double rpc_timeout_s = 5.0;              ///< OpenSession / LoadSession deadline
   int max_receive_message_bytes = 64 << 20;
   ChannelSecurity security;                ///< TLS when security.ca_file is set; else insecure
@@ -95,9 +123,14 @@ struct ClientStats {
   uint64_t keyframes_written = 0;      ///< writes, resends included
   uint64_t keyframes_resent = 0;
   uint64_t keyframes_acknowledged = 0;
-  uint64_t keyframes_rejected = 0;     ///< CODE_ERROR for the keyframe itself (not resent)
+  uint64_t keyframes_rejected = 0;     ///< CODE_ERROR for the keyframe itself, final (not resent)
+  uint64_t keyframe_refusals = 0;      ///< RESOURCE_EXHAUSTED answers (rate limit): kept and retried
+  uint64_t keyframes_retried = 0;      ///< writes after such a refusal (also in keyframes_resent)
+  double retry_delay_s_last = 0, retry_delay_s_max = 0;  ///< back-off before those writes
   uint64_t keyframes_dropped = 0;      ///< pending store full
   uint64_t windows_added = 0, windows_written = 0, windows_coalesced = 0;
+  /// Written without members still on their way (they follow in a later write).
+  uint64_t windows_written_partial = 0;
   uint64_t windows_resent = 0;         ///< written again on a new stream: no answer for its reference had come
   /// Final map statuses received (one per keyframe; "already fused" answers to resent windows included).
   uint64_t fused = 0, skipped = 0, errors = 0;
@@ -106,9 +139,39 @@ struct ClientStats {
   double depth_rtt_ms_last = 0, depth_rtt_ms_mean = 0;  ///< UpdateWindow -> RenderedDepth of its newest member
   uint64_t bytes_up = 0, bytes_down = 0;  ///< protobuf payload bytes on the Track stream
   uint64_t reconnects = 0;
+  uint64_t sessions = 1;               ///< sessions streamed to: 1 + those StartNewSession began
   bool connected = false;
   size_t pending_keyframes = 0;
   std::string last_error;
+};
+
+/// What a user should hear about once (MappingClient::SetEventCallback).
+struct ClientEvent {
+  enum class Kind {
+    kKeyframeRetry,     ///< refused for now (rate limit); written again after delay_s
+    kKeyframeRejected,  ///< refused for good (bad input); dropped, not resent
+    kSessionSaved,      ///< a finished map's session was saved (message: the server's path or the error)
+    kSessionStarted,    ///< StartNewSession's session is open (session: its credentials)
+  };
+  Kind kind = Kind::kKeyframeRetry;
+  uint64_t keyframe_id = 0;
+  int attempt = 0;       ///< kKeyframeRetry: refusals of this keyframe so far (1, 2, ...)
+  double delay_s = 0;    ///< kKeyframeRetry: the back-off before the next write
+  std::string message;   ///< the server's reason
+  SessionCredentials session;  ///< the session concerned
+};
+
+/// How StartNewSession opens the next session.
+struct NextSession {
+  /// Empty: "<ClientOptions::client_name>-N", N = 2, 3, ... the session's number.
+  std::string client_name;
+  /// Resume these (LoadSession) instead of opening a new session, e.g. a
+  /// restarted client's saved credentials for this map; when the server
+  /// no longer has them a new session is opened.
+  std::optional<SessionCredentials> resume;
+  /// Called (on the sender thread) with its credentials when it is open and
+  /// whenever a resume changes its tokens; null: the SetCredentialsCallback one.
+  std::function<void(const SessionCredentials&)> on_credentials;
 };
 
 class MappingClient {
@@ -116,6 +179,7 @@ class MappingClient {
   /// Rendered depth of a keyframe: z-depth (0 = none) in its camera, VO scale.
   using DepthCallback = std::function<void(uint64_t keyframe_id, const SE3& T_world_cam, DepthMap depth)>;
   using CredentialsCallback = std::function<void(const SessionCredentials&)>;
+  using EventCallback = std::function<void(const ClientEvent&)>;
 
   static StatusOr<std::unique_ptr<MappingClient>> Create(const ClientOptions& options, const PinholeCamera& camera);
   ~MappingClient();  ///< cancels the stream and joins the threads (no Finish)
@@ -126,7 +190,11 @@ class MappingClient {
   /// blocks for one call (rpc_timeout_s). The ids the server already holds
   /// are never sent again.
   Status Open(const SessionCredentials* resume = nullptr);
+  /// The session now streamed to (after StartNewSession: the newest open one).
   SessionCredentials credentials() const;
+  /// Every session of this client, the first one first (a session
+  /// StartNewSession asked for appears once it is open).
+  std::vector<SessionCredentials> sessions() const;
   /// Ids the server held when the session was opened or last resumed.
   std::vector<uint64_t> acknowledged_at_open() const;
 
@@ -134,6 +202,8 @@ class MappingClient {
   void SetDepthCallback(DepthCallback callback);
   /// Called (on the sender thread) when a resume got new tokens.
   void SetCredentialsCallback(CredentialsCallback callback);
+  /// Set before Start(); called on the stream threads, never under a lock.
+  void SetEventCallback(EventCallback callback);
   /// Starts the stream threads (after Open).
   void Start();
 
@@ -143,10 +213,16 @@ class MappingClient {
   /// (rejected or dropped keyframes) are left out.
   void UpdateWindow(std::vector<WindowMemberPose> members);
   void Marginalize(const std::vector<uint64_t>& keyframe_ids);
+  /// Everything added from now on belongs to a new session (a new map: the
+  /// VO reset); the current one is finished, saved and left open first (see
+  /// the top of this file). Ignored while nothing was added since the
+  /// current session (or the last StartNewSession) began.
+  void StartNewSession(NextSession next = {});
 
   /// Waits until every keyframe is acknowledged and every queued message is
-  /// written, half-closes, and waits for the server's answers and the end
-  /// of the stream (reconnecting as needed). DeadlineExceeded-like
+  /// written (in every session StartNewSession began), half-closes, and
+  /// waits for the server's answers and the end of the stream (reconnecting
+  /// as needed). DeadlineExceeded-like
   /// ResourceExhausted after `timeout_s`.
   Status Finish(double timeout_s);
 

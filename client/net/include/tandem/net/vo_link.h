@@ -4,6 +4,13 @@
 // dense depth for that keyframe (VisualOdometry::SetDenseDepth, keyframe
 // frame, VO scale). Nothing here waits for the network: the VO's threads
 // only copy into the client's bounded queues.
+//
+// A tracking reset starts a new map (KeyframeMessage::map_index): its
+// world frame and scale have nothing to do with the previous one's, so
+// fusing both into one TSDF would overlay two unrelated reconstructions.
+// The first keyframe of map N (N = 2, 3, ...) therefore goes to a new
+// session (MappingClient::StartNewSession): the previous map's session is
+// finished and saved as it was, and stays a map of its own.
 #pragma once
 
 #include <deque>
@@ -50,6 +57,10 @@ struct VoLinkOptions {
   /// Optional: called (on the VO's mapping thread) with each whole message,
   /// before it is queued (evaluation tools map keyframe ids to frames).
   std::function<void(const vo::KeyframeMessage& message)> on_keyframe_message;
+  /// Optional: how the session of map number N (2, 3, ...: after N - 1
+  /// resets) is opened; called on the VO's mapping thread before the map's
+  /// first keyframe is queued. Null: a new session "<client_name>-N".
+  std::function<NextSession(int map_number)> next_session;
 };
 
 /// Sets the VO's keyframe callback and the client's depth callback. `vo`,

@@ -86,6 +86,10 @@ struct WindowMember {
 /// Emitted after each window change (new keyframe optimized, old ones gone).
 struct KeyframeMessage {
   int keyframe_id = 0;       ///< the newest keyframe
+  /// The map it belongs to: 0 until the first tracking reset, then one more
+  /// after each. Keyframes of different maps are in unrelated world frames
+  /// and scales (a reset re-initialises from scratch); ids keep increasing.
+  int map_index = 0;
   size_t frame_index = 0;
   double timestamp = 0.0;
   ImageF image;              ///< its input grey image
