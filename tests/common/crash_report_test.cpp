@@ -15,11 +15,19 @@ namespace {
   std::abort();  // not reached: the handler re-raises with the default action
 }
 
-TEST(CrashReportTest, ASegfaultNamesTheProgramAndSignalAndPrintsTheStack) {
+// A read through a pointer the compiler cannot see is null.
+[[gnu::noinline]] int ReadThrough(volatile int* p) {
+  InstallCrashReport("crash_report_test");
+  return *p;
+}
+
+TEST(CrashReportTest, ASegfaultNamesTheProgramSignalAddressAndPrintsTheStackAndMappings) {
   GTEST_FLAG_SET(death_test_style, "threadsafe");
-  EXPECT_EXIT(CrashWith(SIGSEGV), testing::KilledBySignal(SIGSEGV),
-              "crash_report_test: fatal signal 11 \\(Segmentation fault\\); stack of the thread that got it:\n"
-              "(.*\n)+");
+  volatile int* volatile null = nullptr;
+  EXPECT_EXIT(ReadThrough(null), testing::KilledBySignal(SIGSEGV),
+              "crash_report_test: fatal signal 11 \\(Segmentation fault\\) at address 0x0; pc 0x[0-9a-f]+, "
+              "return address on top of the stack 0x[0-9a-f]+; stack of the thread that got it:\n"
+              "(.*\n)+executable mappings:\n(.*r-xp.*\n)+");
 }
 
 TEST(CrashReportTest, TheProcessStillEndsByTheSignal) {
