@@ -65,7 +65,7 @@ fi
 # (as server/mvs/tools/gpu_check.sh does; they only matter for a CUDA LibTorch).
 torch_checks="-DTANDEM_TORCH_HAS_CUDA_STREAMS=1 -DTANDEM_TORCH_HAS_MEMORY_STATS=1 -DTANDEM_TORCH_HAS_CUDA_GRAPHS=1"
 targets=(tandem_server_cli tandem_bench_server mapping_server_test server_process_test server_security_test
-         mvs_session_test scheduler_test mesh_codec_test)
+         mvs_session_test scheduler_test mesh_codec_test placement_test server_placement_test)
 note "configure + build $build (-j $jobs): ${targets[*]}"
 # shellcheck disable=SC2086
 { cmake -S . -B "$build" -G Ninja $TANDEM_DEVICE_CMAKE_ARGS -DTANDEM_BUILD_CLIENT=OFF -DTANDEM_CUDA=ON \
@@ -84,7 +84,8 @@ if [ "${TANDEM_GPU_SERVICE_BUILD_ONLY:-0}" = 1 ]; then note "done (build only)";
 # default GPU weights, server/mvs/weights/cva_mvsnet_gpu640x480_seed1_step3000.safetensors).
 log="$out/tests.log"
 : > "$log"
-for t in scheduler_test mesh_codec_test mapping_server_test server_security_test server_process_test mvs_session_test; do
+for t in scheduler_test mesh_codec_test placement_test mapping_server_test server_security_test server_process_test \
+         server_placement_test mvs_session_test; do
   exe=$(find "$build/tests" -name "$t" -type f -perm -u+x 2>/dev/null | head -1)
   if [ -z "$exe" ]; then
     note "$t: not built"

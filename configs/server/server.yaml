@@ -7,6 +7,15 @@ max_receive_message_bytes: 16777216   # larger client messages: RESOURCE_EXHAUST
 mesh_batch_bytes: 65536           # Draco bytes per MeshUpdate message (about)
 max_keyframes_in_flight: 4        # per Track stream: reading pauses beyond (flow control)
 log_events: true                  # one line per session event on stderr
+gpus: all                         # GPUs sessions are placed on: all (every visible CUDA device) or a list, e.g. [0, 1];
+                                  # each session goes to the one with the fewest sessions, then the fewest accounted bytes,
+                                  # then the lowest index, and runs its CUDA map and CVA-MVSNet there (one engine per GPU).
+                                  # No GPU in use: sessions run on the CPU (the list is then ignored, logged)
+gpu_memory_limit_mib: 0           # per GPU, 0 = no limit: MVS engine (measured after warm-up) + per session its block budget
+                                  # x 6272 B + 32 B per camera pixel + 32 MiB + the MVS features of mvs.num_views + 1 keyframes
+                                  # must fit, else OpenSession/LoadSession: RESOURCE_EXHAUSTED; with a limit a CUDA map
+                                  # allocates its block budget at open and never grows (a full map follows map.budget_policy).
+                                  # Needs session.max_blocks > 0; CPU sessions are not bound by it
 depth_source: cva_mvsnet          # what each session fuses: cva_mvsnet (CVA-MVSNet on the keyframe window; needs a
                                   # LibTorch build, else the server refuses to start and says so) or sensor (the depth
                                   # the client sends with each keyframe, tandem_client --send-depth)

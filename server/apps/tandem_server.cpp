@@ -58,6 +58,28 @@ Status ReadConfig(const std::string& path, service::ServerOptions* o, DdsConfig*
   o->mesh_batch_bytes = size_t(batch);
   TANDEM_RETURN_IF_ERROR(cfg.Get("max_keyframes_in_flight", &o->max_keyframes_in_flight, 1, 1024));
   TANDEM_RETURN_IF_ERROR(cfg.Get("log_events", &o->log_events));
+  // gpus: all | [indices]
+  if (cfg.Has("gpus")) {
+    std::vector<double> gpus;
+    std::string all;
+    if (cfg.Get("gpus", &gpus).ok()) {
+      o->gpus.clear();
+      for (double g : gpus) {
+        if (g < 0 || g > 1024 || g != double(int(g))) {
+          char text[32];
+          std::snprintf(text, sizeof text, "%g", g);
+          return InvalidArgument(cfg.Where("gpus") + ": " + text + " is not a CUDA device index");
+        }
+        o->gpus.push_back(int(g));
+      }
+      if (o->gpus.empty()) return InvalidArgument(cfg.Where("gpus") + " is empty: use all, or list device indices");
+    } else if (!cfg.Get("gpus", &all).ok() || all != "all") {
+      return InvalidArgument(cfg.Where("gpus") + " must be all or a list of CUDA device indices, e.g. [0, 1]");
+    } else {
+      o->gpus.clear();
+    }
+  }
+  TANDEM_RETURN_IF_ERROR(cfg.Get("gpu_memory_limit_mib", &o->gpu_memory_limit_mib, 0, 1 << 30));
 
   ConfigReader tls = cfg.Section("tls");
   TANDEM_RETURN_IF_ERROR(tls.Get("cert_file", &o->tls.cert_file));

@@ -20,6 +20,7 @@ tandem_library(tandem_server
     src/mapping_server.cpp
     src/mesh_cache.cpp
     src/mesh_files.cpp
+    src/placement.cpp
     src/scheduler.cpp
     src/session.cpp
     src/wire.cpp

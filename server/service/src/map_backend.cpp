@@ -60,8 +60,10 @@ Status SaveOf(const tsdf::CudaTsdfMap& map, const std::string& path) {
 template <typename Map>
 class Backend final : public MapBackend {
  public:
-  Backend(std::unique_ptr<Map> map, const char* device_name) : map_(std::move(map)), device_name_(device_name) {}
+  Backend(std::unique_ptr<Map> map, const char* device_name, int cuda_device)
+      : map_(std::move(map)), device_name_(device_name), cuda_device_(cuda_device) {}
   const char* device_name() const override { return device_name_; }
+  int cuda_device() const override { return cuda_device_; }
   const tsdf::TsdfOptions& options() const override { return map_->options(); }
   size_t num_blocks() const override { return map_->num_blocks(); }
   StatusOr<tsdf::IntegrateStats> Integrate(const DepthMap& depth, const ImageRgb* color, const PinholeCamera& camera,
@@ -80,36 +82,56 @@ class Backend final : public MapBackend {
  private:
   std::unique_ptr<Map> map_;
   const char* device_name_;
+  int cuda_device_;
 };
+
+#ifdef TANDEM_SERVICE_HAVE_CUDA_TSDF
+StatusOr<tsdf::CudaTsdfConfig> CudaConfigFor(const tsdf::TsdfOptions& options, const MapGpuOptions& gpu) {
+  tsdf::CudaTsdfConfig config;
+  config.device = gpu.device;
+  if (gpu.reserve_budget) {
+    if (options.max_blocks <= 0) {
+      return FailedPrecondition("map: a reserved GPU block budget needs max_blocks > 0 (set session.max_blocks)");
+    }
+    config.initial_block_capacity = options.max_blocks;
+    config.max_block_capacity = options.max_blocks;
+  }
+  return config;
+}
+#endif
 
 }  // namespace
 
-StatusOr<std::unique_ptr<MapBackend>> MapBackend::Create(const tsdf::TsdfOptions& options, MapDevice device) {
+StatusOr<std::unique_ptr<MapBackend>> MapBackend::Create(const tsdf::TsdfOptions& options, MapDevice device,
+                                                         const MapGpuOptions& gpu) {
   TANDEM_ASSIGN_OR_RETURN(MapDevice resolved, ResolveMapDevice(device));
 #ifdef TANDEM_SERVICE_HAVE_CUDA_TSDF
   if (resolved == MapDevice::kCuda) {
-    TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::CudaTsdfMap> map,
-                            tsdf::CudaTsdfMap::Create(options, tsdf::CudaTsdfConfig{}));
-    return std::unique_ptr<MapBackend>(new Backend<tsdf::CudaTsdfMap>(std::move(map), "cuda"));
+    TANDEM_ASSIGN_OR_RETURN(tsdf::CudaTsdfConfig config, CudaConfigFor(options, gpu));
+    TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::CudaTsdfMap> map, tsdf::CudaTsdfMap::Create(options, config));
+    return std::unique_ptr<MapBackend>(new Backend<tsdf::CudaTsdfMap>(std::move(map), "cuda", gpu.device));
   }
 #endif
   (void)resolved;
+  (void)gpu;
   TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::TsdfMap> map, tsdf::TsdfMap::Create(options));
-  return std::unique_ptr<MapBackend>(new Backend<tsdf::TsdfMap>(std::move(map), "cpu"));
+  return std::unique_ptr<MapBackend>(new Backend<tsdf::TsdfMap>(std::move(map), "cpu", -1));
 }
 
-StatusOr<std::unique_ptr<MapBackend>> MapBackend::Load(const std::string& path, MapDevice device) {
+StatusOr<std::unique_ptr<MapBackend>> MapBackend::Load(const std::string& path, MapDevice device,
+                                                       const MapGpuOptions& gpu) {
   TANDEM_ASSIGN_OR_RETURN(MapDevice resolved, ResolveMapDevice(device));
   TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::TsdfMap> map, tsdf::TsdfMap::Load(path));
 #ifdef TANDEM_SERVICE_HAVE_CUDA_TSDF
   if (resolved == MapDevice::kCuda) {
-    TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::CudaTsdfMap> cuda,
-                            tsdf::CudaTsdfMap::FromCpu(*map, tsdf::CudaTsdfConfig{}));
-    return std::unique_ptr<MapBackend>(new Backend<tsdf::CudaTsdfMap>(std::move(cuda), "cuda"));
+    TANDEM_ASSIGN_OR_RETURN(tsdf::CudaTsdfConfig config, CudaConfigFor(map->options(), gpu));
+    TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::CudaTsdfMap> cuda, tsdf::CudaTsdfMap::FromCpu(*map, config));
+    return std::unique_ptr<MapBackend>(new Backend<tsdf::CudaTsdfMap>(std::move(cuda), "cuda", gpu.device));
   }
 #endif
   (void)resolved;
-  return std::unique_ptr<MapBackend>(new Backend<tsdf::TsdfMap>(std::move(map), "cpu"));
+  (void)gpu;
+  return std::unique_ptr<MapBackend>(new Backend<tsdf::TsdfMap>(std::move(map), "cpu", -1));
 }
 
 }  // namespace tandem::service

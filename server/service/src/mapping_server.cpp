@@ -1,8 +1,10 @@
 #include "tandem/service/mapping_server.h"
 
+#include <algorithm>
 #include <chrono>
 #include <condition_variable>
 #include <cstdio>
+#include <cstdlib>
 #include <deque>
 #include <filesystem>
 #include <map>
@@ -96,6 +98,17 @@ Status ServerOptions::Validate() const {
   if (max_receive_message_bytes < 1024) return InvalidArgument("max_receive_message_bytes must be >= 1024");
   if (mesh_batch_bytes < 1024) return InvalidArgument("mesh_batch_bytes must be >= 1024");
   if (max_keyframes_in_flight < 1) return InvalidArgument("max_keyframes_in_flight must be >= 1");
+  for (size_t i = 0; i < gpus.size(); ++i) {
+    if (gpus[i] < 0) return InvalidArgument("gpus: " + std::to_string(gpus[i]) + " is not a CUDA device index (>= 0)");
+    for (size_t j = 0; j < i; ++j) {
+      if (gpus[j] == gpus[i]) return InvalidArgument("gpus: device " + std::to_string(gpus[i]) + " is listed twice");
+    }
+  }
+  if (gpu_memory_limit_mib < 0) return InvalidArgument("gpu_memory_limit_mib must be >= 0 (0 = no limit)");
+  if (gpu_memory_limit_mib > 0 && session.max_blocks <= 0) {
+    return InvalidArgument("gpu_memory_limit_mib needs session.max_blocks > 0: a session's GPU memory is accounted "
+                           "from its block budget");
+  }
   TANDEM_RETURN_IF_ERROR(tls.Validate());
   TANDEM_RETURN_IF_ERROR(scheduler.Validate());
   TANDEM_RETURN_IF_ERROR(session.Validate());
@@ -161,6 +174,13 @@ class MappingServer::Impl final : public v1::Mapping::CallbackService {
   void ObserveMesh(const std::shared_ptr<Session>& s);
   void HousekeepingLoop();
   void ScanStore();
+  // Which GPUs sessions go to, their MVS engines and the placer (at Start);
+  // returns a line for the log.
+  StatusOr<std::string> PreparePlacement();
+  // Places a session by its map options and camera (OpenSession, LoadSession).
+  SessionPlacer Placer();
+  // "cuda:0 2 sessions 812.0 MiB, ..." for logs.
+  std::string LoadsText() const;
   size_t num_open() const {
     std::lock_guard<std::mutex> lock(mutex_);
     return sessions_.size();
@@ -172,6 +192,11 @@ class MappingServer::Impl final : public v1::Mapping::CallbackService {
   int port_ = 0;
   std::string pipeline_description_;
   Scheduler::LaneId server_lane_ = 0;  // LoadSession work
+  // Placement (placement.h), fixed at Start.
+  std::unique_ptr<DevicePlacer> placer_;
+  std::map<int, std::shared_ptr<MvsEngine>> gpu_engines_;  // CVA-MVSNet per GPU (MVS on CUDA)
+  bool map_on_gpu_ = false, mvs_on_gpu_ = false;
+  uint64_t mvs_feature_bytes_ = 0;  // one keyframe's features on a GPU (MvsEngine::feature_bytes)
 
   mutable std::mutex mutex_;
   std::map<std::string, std::shared_ptr<Session>> sessions_;
@@ -688,7 +713,7 @@ grpc::ServerUnaryReactor* MappingServer::Impl::OpenSession(grpc::CallbackServerC
       return reactor;
     }
   }
-  auto created = Session::Create(ident, K, req->map(), opt_.map, opt_.session);
+  auto created = Session::Create(ident, K, req->map(), opt_.map, opt_.session, Placer());
   if (!created.ok()) {
     reactor->Finish(ToGrpc(created.status()));
     return reactor;
@@ -710,8 +735,9 @@ grpc::ServerUnaryReactor* MappingServer::Impl::OpenSession(grpc::CallbackServerC
   resp->set_token(ident.token);
   resp->set_viewer_token(ident.viewer_token);
   resp->set_protocol_version(kProtocolVersion);
-  Log("session %s: opened by \"%s\" (camera %dx%d, voxel %.4g)", ident.id.c_str(), ident.client_name.c_str(), K.width,
-      K.height, double(s->map_parameters().voxel_size()));
+  Log("session %s: opened by \"%s\" (camera %dx%d, voxel %.4g, %u blocks) on %s%s", ident.id.c_str(),
+      ident.client_name.c_str(), K.width, K.height, double(s->map_parameters().voxel_size()),
+      s->map_parameters().max_blocks(), s->device().c_str(), LoadsText().c_str());
   reactor->Finish(grpc::Status::OK);
   return reactor;
 }
@@ -750,6 +776,7 @@ StatusOr<uint64_t> MappingServer::Impl::SaveNow(const std::shared_ptr<Session>& 
   v1::SessionInfo info;
   s->FillInfo(&info);
   info.set_state(v1::SessionInfo::STATE_SAVED);
+  info.clear_device();  // placed again when loaded
   {
     std::lock_guard<std::mutex> lock(mutex_);
     saved_[s->id()] = info;
@@ -900,11 +927,15 @@ grpc::ServerUnaryReactor* MappingServer::Impl::LoadSession(grpc::CallbackServerC
               reactor->Finish(Err(grpc::StatusCode::NOT_FOUND, "no saved session " + id));
               return;
             }
-            auto loaded = Session::Load(dir, opt_.map, opt_.session);
+            auto loaded = Session::Load(dir, opt_.map, opt_.session, Placer());
             if (!loaded.ok()) {
               unbusy();
               Log("session %s: load FAILED: %s", id.c_str(), loaded.status().message().c_str());
-              reactor->Finish(Err(grpc::StatusCode::DATA_LOSS, loaded.status().message()));
+              // No room on the GPUs is the server's state, not the files'.
+              reactor->Finish(Err(loaded.status().code() == StatusCode::kResourceExhausted
+                                      ? grpc::StatusCode::RESOURCE_EXHAUSTED
+                                      : grpc::StatusCode::DATA_LOSS,
+                                  loaded.status().message()));
               return;
             }
             std::shared_ptr<Session> s = std::move(*loaded);
@@ -931,8 +962,8 @@ grpc::ServerUnaryReactor* MappingServer::Impl::LoadSession(grpc::CallbackServerC
               busy_.erase(id);
               sessions_[id] = s;
             }
-            Log("session %s: loaded from %s (%zu keyframes, %zu mesh blocks)", id.c_str(), dir.c_str(),
-                s->KeyframeIds().size(), s->mesh_cache().num_blocks());
+            Log("session %s: loaded from %s (%zu keyframes, %zu mesh blocks) on %s%s", id.c_str(), dir.c_str(),
+                s->KeyframeIds().size(), s->mesh_cache().num_blocks(), s->device().c_str(), LoadsText().c_str());
             reactor->Finish(grpc::Status::OK);
           },
           [reactor, unbusy] {
@@ -1043,8 +1074,11 @@ Status MappingServer::Impl::Start(const std::string& address) {
     return InvalidArgument("cannot create the store directory " + opt_.store_dir + ": " + ec.message());
   }
   TANDEM_ASSIGN_OR_RETURN(std::shared_ptr<grpc::ServerCredentials> credentials, MakeServerCredentials(opt_.tls));
-  // The depth source (the MVS network) and map device every session gets.
+  // The GPUs sessions are placed on (with their MVS engines), then the depth
+  // source and map device every session gets.
+  TANDEM_ASSIGN_OR_RETURN(std::string placement, PreparePlacement());
   TANDEM_ASSIGN_OR_RETURN(pipeline_description_, PrepareMapDefaults(&opt_.map));
+  pipeline_description_ += "; " + placement;
   ScanStore();
   scheduler_ = std::make_unique<Scheduler>(opt_.scheduler);
   server_lane_ = scheduler_->AddLane();
@@ -1075,6 +1109,132 @@ Status MappingServer::Impl::Start(const std::string& address) {
     Log("TLS off: the port is insecure (plain-text gRPC); set tls.cert_file and tls.key_file to encrypt");
   }
   return Status::Ok();
+}
+
+StatusOr<std::string> MappingServer::Impl::PreparePlacement() {
+  const bool cva = opt_.map.depth_source == DepthSourceKind::kCvaMvsNet;
+  TANDEM_ASSIGN_OR_RETURN(MapDevice map_device, ResolveMapDevice(opt_.map.device));
+  map_on_gpu_ = map_device == MapDevice::kCuda;
+  const std::string& configured_mvs = opt_.map.mvs.device;
+  const std::string mvs_device =
+      !cva ? "cpu" : opt_.map.mvs_engine ? opt_.map.mvs_engine->device() : ResolveMvsDevice(configured_mvs);
+  mvs_on_gpu_ = mvs_device != "cpu";
+  const uint64_t limit = uint64_t(opt_.gpu_memory_limit_mib) << 20;
+  auto list = [](const std::vector<int>& v) {
+    std::string out;
+    for (int g : v) out += (out.empty() ? "" : ", ") + std::to_string(g);
+    return "[" + out + "]";
+  };
+  std::vector<int> gpus;
+  std::string line;
+  if (map_on_gpu_ || mvs_on_gpu_) {
+    const int visible = VisibleGpuCount();
+    for (int g : opt_.gpus) {
+      if (g >= visible) {
+        return FailedPrecondition("gpus: CUDA device " + std::to_string(g) + " is not visible (this server sees " +
+                                  std::to_string(visible) + ")");
+      }
+    }
+    gpus = opt_.gpus;
+    if (gpus.empty()) {
+      for (int g = 0; g < visible; ++g) gpus.push_back(g);
+    }
+    // An MVS device named cuda:N (or an engine given on one) pins every session there.
+    if (mvs_on_gpu_ && (opt_.map.mvs_engine || configured_mvs.rfind("cuda:", 0) == 0)) {
+      const int pinned = std::atoi(mvs_device.c_str() + 5);
+      if (!opt_.gpus.empty() && opt_.gpus != std::vector<int>{pinned}) {
+        return InvalidArgument("mvs.device " + mvs_device + " pins every session to GPU " + std::to_string(pinned) +
+                               ", but gpus is " + list(opt_.gpus) +
+                               ": set mvs.device to cuda (or auto) to place sessions over those GPUs");
+      }
+      if (pinned >= visible) {
+        return FailedPrecondition("mvs.device " + mvs_device + ": this server sees " + std::to_string(visible) +
+                                  " CUDA devices");
+      }
+      gpus = {pinned};
+    }
+    if (gpus.empty()) return FailedPrecondition("gpus: no CUDA device is visible, but the map or MVS is set to cuda");
+  }
+  // CVA-MVSNet on every GPU sessions may go to (each shared by the sessions placed there).
+  std::vector<DevicePlacer::Gpu> book;
+  for (int g : gpus) {
+    std::shared_ptr<MvsEngine> engine;
+    if (mvs_on_gpu_) {
+      if (opt_.map.mvs_engine) {
+        engine = opt_.map.mvs_engine;
+      } else {
+        MvsDepthOptions o = opt_.map.mvs;
+        o.device = DeviceName(g);
+        auto created = MvsEngine::Create(o);
+        if (!created.ok()) {
+          return Status(created.status().code(), "depth_source cva_mvsnet: " + created.status().message());
+        }
+        engine = std::move(*created);
+      }
+      gpu_engines_[g] = engine;
+      mvs_feature_bytes_ = std::max(mvs_feature_bytes_, engine->feature_bytes());
+    }
+    const uint64_t base = engine ? engine->gpu_bytes() : 0;
+    if (limit > 0 && base > limit) {
+      return FailedPrecondition("gpu_memory_limit_mib " + std::to_string(opt_.gpu_memory_limit_mib) +
+                                " is below what CVA-MVSNet alone takes on " + DeviceName(g) + " (" +
+                                std::to_string(base >> 20) + " MiB, measured after its warm-up)");
+    }
+    book.push_back({g, base});
+  }
+  // PrepareMapDefaults describes the first GPU's engine (and makes none of its own).
+  if (!gpu_engines_.empty()) opt_.map.mvs_engine = gpu_engines_.begin()->second;
+  placer_ = std::make_unique<DevicePlacer>(book, limit);
+  if (gpus.empty()) {
+    std::vector<std::string> notes;
+    if (!opt_.gpus.empty()) notes.push_back("gpus " + list(opt_.gpus) + " ignored: no session work runs on CUDA");
+    if (limit > 0) notes.push_back("gpu_memory_limit_mib does not apply");
+    line = "sessions run on the CPU";
+    for (size_t i = 0; i < notes.size(); ++i) line += (i == 0 ? " (" : "; ") + notes[i];
+    return notes.empty() ? line : line + ")";
+  }
+  line = "sessions placed on the least loaded of GPUs " + list(gpus) +
+         " (fewest sessions, then fewest accounted bytes, then lowest index)";
+  line += limit > 0 ? ", at most " + std::to_string(opt_.gpu_memory_limit_mib) + " MiB accounted per GPU"
+                    : ", no GPU memory limit";
+  if (mvs_on_gpu_) {
+    line += "; CVA-MVSNet on each (" + std::to_string(book.front().base_bytes >> 20) + " MiB after warm-up, " +
+            std::to_string(mvs_feature_bytes_ >> 10) + " KiB of features per keyframe)";
+  }
+  if (opt_.scheduler.num_workers < int(gpus.size())) {
+    line += "; note: scheduler.num_workers " + std::to_string(opt_.scheduler.num_workers) +
+            " is below the number of GPUs, so not every GPU can be busy at once";
+  }
+  return line;
+}
+
+SessionPlacer MappingServer::Impl::Placer() {
+  return [this](const tsdf::TsdfOptions& map, const PinholeCamera& camera) -> StatusOr<SessionPlacement> {
+    SessionPlacement p;
+    if (!placer_ || !placer_->has_gpus()) return p;
+    const int cached_keyframes = mvs_on_gpu_ ? opt_.map.mvs.num_views + 1 : 0;
+    const uint64_t bytes = EstimateSessionGpuBytes(map.max_blocks, camera.width, camera.height, map_on_gpu_,
+                                                   cached_keyframes, mvs_feature_bytes_);
+    TANDEM_ASSIGN_OR_RETURN(std::shared_ptr<const DevicePlacer::Placement> placed, placer_->Place(bytes));
+    p.gpu = placed->device;
+    auto engine = gpu_engines_.find(p.gpu);
+    if (engine != gpu_engines_.end()) p.mvs_engine = engine->second;
+    p.reserve_budget = map_on_gpu_ && placer_->limit_bytes() > 0;
+    p.lease = std::move(placed);
+    return p;
+  };
+}
+
+std::string MappingServer::Impl::LoadsText() const {
+  if (!placer_ || !placer_->has_gpus()) return "";
+  std::string out;
+  for (const GpuLoad& g : placer_->loads()) {
+    char buf[96];
+    std::snprintf(buf, sizeof buf, "%s%s %d sessions %.1f MiB", out.empty() ? " (GPU loads: " : ", ",
+                  DeviceName(g.device).c_str(), g.sessions, double(g.accounted_bytes) / double(1 << 20));
+    out += buf;
+  }
+  return out + ")";
 }
 
 void MappingServer::Impl::HousekeepingLoop() {
@@ -1157,6 +1317,9 @@ void MappingServer::Wait() { impl_->Wait(); }
 size_t MappingServer::num_open_sessions() const {
   std::lock_guard<std::mutex> lock(impl_->mutex_);
   return impl_->sessions_.size();
+}
+std::vector<GpuLoad> MappingServer::gpu_loads() const {
+  return impl_->placer_ ? impl_->placer_->loads() : std::vector<GpuLoad>{};
 }
 Scheduler::Stats MappingServer::scheduler_stats() const {
   return impl_->scheduler_ ? impl_->scheduler_->stats() : Scheduler::Stats{};

@@ -133,9 +133,7 @@ StatusOr<std::shared_ptr<MvsEngine>> MvsEngine::Create(const MvsDepthOptions& op
   TANDEM_RETURN_IF_ERROR(options.Validate());
   std::shared_ptr<MvsEngine> e(new MvsEngine());
   e->options_ = options;
-  std::string device = options.device;
-  if (device == "auto") device = (mvs::BuiltWithCuda() && mvs::CudaDeviceCount() > 0) ? "cuda:0" : "cpu";
-  if (device == "cuda") device = "cuda:0";
+  const std::string device = ResolveMvsDevice(options.device);
   if (device != "cpu") {
     auto described = mvs::DeviceDescription(device);
     if (!described.ok()) return FailedPrecondition("mvs.device " + device + ": " + described.status().message());
@@ -157,10 +155,29 @@ StatusOr<std::shared_ptr<MvsEngine>> MvsEngine::Create(const MvsDepthOptions& op
       (device != "cpu" && options.cuda_fp16) ? mvs::MvsPrecision::kFloat16 : mvs::MvsPrecision::kFloat32;
   // Build the full-window network now so a bad file or device fails at start.
   e->impl_->file.options.num_views = options.num_views;
+  // What the engine takes on its GPU: the growth of LibTorch's reserved
+  // memory on the device from here to the end of the warm-up (after a
+  // reset, the peak starts at what is reserved now).
+  int64_t reserved_before = -1;
+  if (e->on_cuda() && mvs::ResetPeakMemory(device).ok()) {
+    if (auto m = mvs::MemoryStats(device); m.ok()) reserved_before = m->peak_reserved_bytes;
+  }
   auto net = e->impl_->Net(options.num_views);
   if (!net.ok()) return Status(net.status().code(), "mvs: " + net.status().message());
-  if (e->on_cuda()) TANDEM_RETURN_IF_ERROR(e->WarmUp());
+  if (e->on_cuda()) {
+    TANDEM_RETURN_IF_ERROR(e->WarmUp());
+    auto m = mvs::MemoryStats(device);
+    if (reserved_before >= 0 && m.ok() && m->peak_reserved_bytes > reserved_before) {
+      e->gpu_bytes_ = uint64_t(m->peak_reserved_bytes - reserved_before);
+    }
+  }
   return e;
+}
+
+std::string ResolveMvsDevice(const std::string& device) {
+  if (device == "auto") return (mvs::BuiltWithCuda() && mvs::CudaDeviceCount() > 0) ? "cuda:0" : "cpu";
+  if (device == "cuda") return "cuda:0";
+  return device;
 }
 
 // The first call of each network for an image size runs eagerly while cuDNN
@@ -193,6 +210,20 @@ Status MvsEngine::WarmUp() {
     auto out = net->PredictFromFeatures(window, std::vector<mvs::MvsFeatures>(size_t(views), *features));
     if (!out.ok()) return Status(out.status().code(), "mvs warm-up (" + std::to_string(views) + " views): " +
                                                           out.status().message());
+  }
+  // One keyframe's cached features: what the allocator holds for one more
+  // set of them, once the feature network's first-call work (cuDNN search,
+  // graph capture) is done.
+  auto allocated = [&]() -> int64_t {
+    auto m = mvs::MemoryStats(device_);
+    return m.ok() ? m->allocated_bytes : -1;
+  };
+  const int64_t allocated_before = allocated();
+  auto second = full->ComputeFeatures(image);
+  if (!second.ok()) return Status(second.status().code(), "mvs warm-up: " + second.status().message());
+  const int64_t allocated_after = allocated();
+  if (allocated_before >= 0 && allocated_after > allocated_before) {
+    feature_bytes_ = uint64_t(allocated_after - allocated_before);
   }
   std::fprintf(stderr, "tandem_server: CVA-MVSNet warmed up on %s at %dx%d for 2-%d views in %.1f s\n",
                device_.c_str(), w, h, options_.num_views,
@@ -354,6 +385,11 @@ StatusOr<std::shared_ptr<MvsEngine>> MvsEngine::Create(const MvsDepthOptions& op
       "available; install LibTorch (Debian: libtorch-dev) and rebuild, or use depth_source: sensor");
 }
 std::string MvsEngine::Describe() const { return "CVA-MVSNet unavailable"; }
+std::string ResolveMvsDevice(const std::string& device) {
+  if (device == "auto") return "cpu";
+  if (device == "cuda") return "cuda:0";
+  return device;
+}
 Status MvsEngine::WarmUp() { return FailedPrecondition("CVA-MVSNet unavailable"); }
 StatusOr<MvsResampling> MvsEngine::ResamplingFor(const PinholeCamera&) const {
   return FailedPrecondition("CVA-MVSNet unavailable");

@@ -105,6 +105,10 @@ std::string Sanitize(const std::string& s) {
   }
   return out;
 }
+
+MapGpuOptions PlacedMapGpu(const SessionPlacement& p) {
+  return MapGpuOptions{p.gpu == kCpuDevice ? 0 : p.gpu, p.reserve_budget};
+}
 }  // namespace
 
 int ResolveRaycastDownsample(int configured, const PinholeCamera& camera, int fused_width, int fused_height) {
@@ -209,6 +213,7 @@ Status Session::InitDepthSource() {
     depth_filter_ = DepthConsistencyFilter(DepthConsistencyOptions{0, 1, 0.02});  // measured depth: fused as is
     return Status::Ok();
   }
+  if (placement_.mvs_engine) defaults_.mvs_engine = placement_.mvs_engine;
   if (!defaults_.mvs_engine) {
     return FailedPrecondition("depth_source cva_mvsnet: the server has no MVS engine (PrepareMapDefaults not run)");
   }
@@ -219,6 +224,17 @@ Status Session::InitDepthSource() {
   return Status::Ok();
 }
 
+void Session::ResolveDevice() {
+  if (map_->cuda_device() != kCpuDevice) {
+    device_ = DeviceName(map_->cuda_device());
+  } else if (defaults_.depth_source == DepthSourceKind::kCvaMvsNet && defaults_.mvs_engine &&
+             defaults_.mvs_engine->on_cuda()) {
+    device_ = defaults_.mvs_engine->device();
+  } else {
+    device_ = "cpu";
+  }
+}
+
 StageTotals Session::stage_totals() const {
   std::lock_guard<std::mutex> lock(totals_mutex_);
   return totals_;
@@ -226,7 +242,7 @@ StageTotals Session::stage_totals() const {
 
 StatusOr<std::unique_ptr<Session>> Session::Create(Identity identity, const PinholeCamera& camera,
                                                    const v1::MapParameters& req, const MapDefaults& defaults,
-                                                   const SessionLimits& limits) {
+                                                   const SessionLimits& limits, const SessionPlacer& place) {
   tsdf::TsdfOptions o = defaults.tsdf;
   auto take = [](float requested, float* field, const char* name) -> Status {
     if (requested == 0) return Status::Ok();
@@ -247,11 +263,17 @@ StatusOr<std::unique_ptr<Session>> Session::Create(Identity identity, const Pinh
   if (Status s = o.Validate(); !s.ok()) return InvalidArgument("map parameters: " + s.message());
   if (o.voxel_size_m < 1e-4f || o.voxel_size_m > 1.0f) return InvalidArgument("map.voxel_size must be in [1e-4, 1]");
   if (Status v = o.Validate(); !v.ok()) return InvalidArgument("map parameters: " + v.message());
-  auto map = MapBackend::Create(o, defaults.device);
+  SessionPlacement placement;
+  if (place) {
+    TANDEM_ASSIGN_OR_RETURN(placement, place(o, camera));
+  }
+  auto map = MapBackend::Create(o, defaults.device, PlacedMapGpu(placement));
   if (!map.ok()) return Status(map.status().code(), "map: " + map.status().message());
   std::unique_ptr<Session> s(new Session(std::move(identity), camera, defaults, limits));
+  s->placement_ = std::move(placement);
   TANDEM_RETURN_IF_ERROR(s->InitDepthSource());
   s->map_ = std::move(*map);
+  s->ResolveDevice();
   s->max_depth_ = o.max_depth_m;
   s->codec_ = mesh::CodecOptionsForVoxel(o.voxel_size_m, defaults.mesh_steps_per_voxel);
   int fused_height = 0;
@@ -292,6 +314,7 @@ void Session::FillInfo(v1::SessionInfo* info) const {
   info->set_created_unix_s(identity_.created_unix_s);
   info->set_last_activity_unix_s(last_activity_.load());
   info->set_mesh_lattice_step(codec_.step);
+  info->set_device(device_);
 }
 
 grpc::Status Session::DecodeRecord(KeyframeRecord* r) const {
@@ -830,7 +853,7 @@ StatusOr<uint64_t> Session::Save(const std::string& dir) {
 }
 
 StatusOr<std::unique_ptr<Session>> Session::Load(const std::string& dir, const MapDefaults& defaults,
-                                                 const SessionLimits& limits) {
+                                                 const SessionLimits& limits, const SessionPlacer& place) {
   TANDEM_ASSIGN_OR_RETURN(std::string meta, ReadFile(dir + "/session.txt"));
   std::istringstream in(meta);
   std::string line;
@@ -863,10 +886,19 @@ StatusOr<std::unique_ptr<Session>> Session::Load(const std::string& dir, const M
     return DataLoss(dir + "/session.txt: missing session_id, token, camera or map");
   }
   if (Status s = K.Validate(); !s.ok()) return DataLoss(dir + "/session.txt: camera: " + s.message());
-  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<MapBackend> map, MapBackend::Load(dir + "/map.tsdf", defaults.device));
+  // Placed by the budget session.txt records (the map file's own options
+  // are the same; they are read with its voxels).
+  SessionPlacement placement;
+  if (place) {
+    TANDEM_ASSIGN_OR_RETURN(placement, place(o, K));
+  }
+  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<MapBackend> map,
+                          MapBackend::Load(dir + "/map.tsdf", defaults.device, PlacedMapGpu(placement)));
   std::unique_ptr<Session> s(new Session(identity, K, defaults, limits));
+  s->placement_ = std::move(placement);
   TANDEM_RETURN_IF_ERROR(s->InitDepthSource());
   s->map_ = std::move(map);
+  s->ResolveDevice();
   s->max_depth_ = s->map_->options().max_depth_m;
   s->codec_ = mesh::CodecOptionsForVoxel(s->map_->options().voxel_size_m, defaults.mesh_steps_per_voxel);
   int fused_height = 0;

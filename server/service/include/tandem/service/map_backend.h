@@ -27,11 +27,24 @@ bool CudaMapAvailable();
 /// kAuto resolved (kCpu or kCuda); FailedPrecondition for kCuda when unavailable.
 StatusOr<MapDevice> ResolveMapDevice(MapDevice device);
 
+/// Where a CUDA map lives and how it allocates (the server's placement,
+/// placement.h). Ignored for CPU maps.
+struct MapGpuOptions {
+  int device = 0;  ///< CUDA device index
+  /// Allocate the whole block budget (TsdfOptions::max_blocks, > 0) when
+  /// the map is made and never more (CudaTsdfConfig initial and max block
+  /// capacity): the server's GPU memory limit counts on it. Otherwise the
+  /// block pool starts small and doubles as needed.
+  bool reserve_budget = false;
+};
+
 class MapBackend {
  public:
   virtual ~MapBackend() = default;
   /// "cpu" or "cuda".
   virtual const char* device_name() const = 0;
+  /// The CUDA device of a CUDA map; kCpuDevice (-1) for the CPU map.
+  virtual int cuda_device() const = 0;
   virtual const tsdf::TsdfOptions& options() const = 0;
   virtual size_t num_blocks() const = 0;
   virtual StatusOr<tsdf::IntegrateStats> Integrate(const DepthMap& depth, const ImageRgb* color,
@@ -45,10 +58,13 @@ class MapBackend {
   /// TsdfMap's file format (see tsdf_map.h).
   virtual Status Save(const std::string& path) const = 0;
 
-  /// A new map on `device` (kAuto resolved as ResolveMapDevice does).
-  static StatusOr<std::unique_ptr<MapBackend>> Create(const tsdf::TsdfOptions& options, MapDevice device);
-  /// A map file (TsdfMap::Save), placed on `device`.
-  static StatusOr<std::unique_ptr<MapBackend>> Load(const std::string& path, MapDevice device);
+  /// A new map on `device` (kAuto resolved as ResolveMapDevice does); a
+  /// CUDA map as `gpu` says.
+  static StatusOr<std::unique_ptr<MapBackend>> Create(const tsdf::TsdfOptions& options, MapDevice device,
+                                                      const MapGpuOptions& gpu = {});
+  /// A map file (TsdfMap::Save), placed on `device` (and `gpu`).
+  static StatusOr<std::unique_ptr<MapBackend>> Load(const std::string& path, MapDevice device,
+                                                    const MapGpuOptions& gpu = {});
 };
 
 }  // namespace tandem::service

@@ -19,6 +19,7 @@
 #include <vector>
 
 #include "tandem/common/status.h"
+#include "tandem/service/placement.h"
 #include "tandem/service/scheduler.h"
 #include "tandem/service/session.h"
 
@@ -60,6 +61,16 @@ struct ServerOptions {
   int max_receive_message_bytes = 16 << 20;  ///< larger messages are refused (RESOURCE_EXHAUSTED)
   size_t mesh_batch_bytes = 64 << 10;        ///< Draco bytes per MeshUpdate (about)
   int max_keyframes_in_flight = 4;  ///< per Track stream; reading pauses beyond (flow control)
+  /// CUDA devices sessions are placed on (placement.h: the least loaded
+  /// one); empty = every visible device. Ignored (logged) when no session
+  /// work runs on CUDA (map and MVS on the CPU, or no GPU). An MVS device
+  /// named cuda:N (map.mvs.device) pins every session to N.
+  std::vector<int> gpus;
+  /// Per GPU: the most memory the server accounts there (its MVS engine
+  /// plus every session's estimate, placement.h), MiB; 0 = no limit. A
+  /// session that fits on no GPU is refused with RESOURCE_EXHAUSTED. Needs
+  /// session.max_blocks > 0 (every session then has a block budget).
+  int gpu_memory_limit_mib = 0;
   SchedulerOptions scheduler;
   SessionLimits session;
   MapDefaults map;
@@ -89,6 +100,8 @@ class MappingServer {
   void Wait();
 
   size_t num_open_sessions() const;
+  /// What the placement has on each GPU now (empty: sessions run on the CPU).
+  std::vector<GpuLoad> gpu_loads() const;
   Scheduler::Stats scheduler_stats() const;
   /// A channel to this server inside the process (no socket; after Start):
   /// the one-process pipeline (tandem_run) connects its client through it.

@@ -79,6 +79,10 @@ struct MvsDepthOptions {
 
 /// Whether this build has CVA-MVSNet (LibTorch).
 bool CvaMvsNetAvailable();
+/// The device MvsDepthOptions::device names: "auto" -> "cuda:0" when
+/// LibTorch has CUDA and a GPU is present, else "cpu"; "cuda" -> "cuda:0";
+/// "cpu" and "cuda:N" as they are.
+std::string ResolveMvsDevice(const std::string& device);
 /// The default weight file for a device ("cpu" or "cuda[:N]"):
 /// $TANDEM_MVS_WEIGHTS if set, else the committed file for that device under
 /// the build's source directory, else its relative path.
@@ -106,6 +110,14 @@ class MvsEngine {
   bool on_cuda() const { return device_ != "cpu"; }
   /// A line for logs: device, precision, weights, sizes.
   std::string Describe() const;
+  /// On CUDA: the GPU memory the engine made LibTorch's caching allocator
+  /// take from the driver on its device while it was built and warmed up
+  /// (weights, workspaces, CUDA-graph pools), measured at Create; 0 on the
+  /// CPU or where the allocator does not report it.
+  uint64_t gpu_bytes() const { return gpu_bytes_; }
+  /// On CUDA: the bytes of one keyframe's cached features at the warm-up
+  /// size (measured at Create); 0 on the CPU or where not reported.
+  uint64_t feature_bytes() const { return feature_bytes_; }
   /// The network input for a camera (as configured for this device).
   StatusOr<MvsResampling> ResamplingFor(const PinholeCamera& camera) const;
 
@@ -120,6 +132,7 @@ class MvsEngine {
   Status WarmUp();
   MvsDepthOptions options_;
   std::string device_;
+  uint64_t gpu_bytes_ = 0, feature_bytes_ = 0;
   std::unique_ptr<Impl> impl_;
 };
 

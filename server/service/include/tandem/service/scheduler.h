@@ -9,7 +9,8 @@
 // Jobs of a lane never run concurrently (so a session's map needs no lock
 // against itself); ordered jobs go before the latest-wins slot. Worker
 // threads take lanes round-robin, so a busy session cannot starve the others.
-// A GPU server will run one worker per device.
+// Sessions are placed on GPUs by the server (placement.h); the workers are
+// shared by all devices (each GPU's MVS engine serialises its own use).
 #pragma once
 
 #include <condition_variable>

@@ -24,6 +24,7 @@
 #include "tandem/service/map_backend.h"
 #include "tandem/service/mesh_cache.h"
 #include "tandem/service/mvs_depth_source.h"
+#include "tandem/service/placement.h"
 #include "tandem/service/scheduler.h"
 #include "tandem/tsdf/tsdf_map.h"
 #include "tandem/v1/mapping.pb.h"
@@ -90,6 +91,20 @@ struct MapDefaults {
 /// weight file, no CUDA for device cuda).
 StatusOr<std::string> PrepareMapDefaults(MapDefaults* defaults);
 
+/// Where the server placed a session (placement.h).
+struct SessionPlacement {
+  /// CUDA device of the session's map (when it is on CUDA) and MVS engine;
+  /// kCpuDevice: the CPU (a CUDA map then goes to device 0).
+  int gpu = kCpuDevice;
+  std::shared_ptr<MvsEngine> mvs_engine;  ///< the engine of that device; null: MapDefaults::mvs_engine
+  bool reserve_budget = false;            ///< MapGpuOptions::reserve_budget (a GPU memory limit)
+  std::shared_ptr<const void> lease;      ///< the placer's accounting, held as long as the session
+};
+/// Chooses a session's placement once its map options (block budget) and
+/// camera are known; an error refuses the session with that status.
+using SessionPlacer =
+    std::function<StatusOr<SessionPlacement>(const tsdf::TsdfOptions& map, const PinholeCamera& camera)>;
+
 /// Time spent per stage of a session, summed (milliseconds), and counts.
 struct StageTotals {
   uint64_t keyframes = 0;       ///< stored
@@ -152,13 +167,16 @@ class Session {
     double created_unix_s = 0;
   };
 
-  /// Validates the requested map parameters against defaults and limits.
+  /// Validates the requested map parameters against defaults and limits;
+  /// `place` (empty: the CPU, or CUDA device 0 and MapDefaults::mvs_engine)
+  /// then says where the session runs.
   static StatusOr<std::unique_ptr<Session>> Create(Identity identity, const PinholeCamera& camera,
                                                    const v1::MapParameters& requested, const MapDefaults& defaults,
-                                                   const SessionLimits& limits);
-  /// Reads a session saved by Save (its id is the directory's name).
+                                                   const SessionLimits& limits, const SessionPlacer& place = {});
+  /// Reads a session saved by Save (its id is the directory's name), placed
+  /// by `place` with the saved map's options.
   static StatusOr<std::unique_ptr<Session>> Load(const std::string& dir, const MapDefaults& defaults,
-                                                 const SessionLimits& limits);
+                                                 const SessionLimits& limits, const SessionPlacer& place = {});
 
   const Identity& identity() const { return identity_; }
   const std::string& id() const { return identity_.id; }
@@ -171,6 +189,9 @@ class Session {
   /// "sensor" or "cva_mvsnet"; "cpu" or "cuda".
   const char* depth_source_name() const { return depth_source_->name(); }
   const char* map_device_name() const { return map_->device_name(); }
+  /// Where the session's GPU work runs: "cuda:K" (its CUDA map's device, or
+  /// its MVS engine's when the map is on the CPU), else "cpu".
+  const std::string& device() const { return device_; }
 
   Scheduler::LaneId lane = 0;  ///< set by the owner
 
@@ -215,6 +236,8 @@ class Session {
  private:
   Session(Identity identity, const PinholeCamera& camera, const MapDefaults& defaults, const SessionLimits& limits);
   Status InitDepthSource();
+  /// Sets device_ from the map and the MVS engine.
+  void ResolveDevice();
   /// Size of the depth the depth source fuses (the MVS network's, or the camera's).
   int FusedDepthWidth(int* height) const;
   grpc::Status DecodeRecord(KeyframeRecord* r) const;
@@ -228,6 +251,8 @@ class Session {
   float max_depth_ = 10.0f;
   int raycast_downsample_ = 1;  ///< resolved MapDefaults::raycast_downsample
   mesh::MeshCodecOptions codec_;
+  SessionPlacement placement_;
+  std::string device_ = "cpu";
   std::unique_ptr<MapBackend> map_;
   std::unique_ptr<DepthSource> depth_source_;
   DepthConsistencyFilter depth_filter_;  ///< cva_mvsnet only (disabled for sensor depth)
