@@ -46,6 +46,10 @@ map:                              # defaults for MapParameters fields the client
   budget_policy: evict_farthest   # or: refuse (when a session reaches max_blocks)
   map_threads: 1                  # CPU threads per map job
   encode_threads: 0               # threads Draco-coding a window's changed blocks (0 = all hardware threads)
+  mesh_interval_s: 1.0            # seconds between a session's mesh updates to viewers (meshing + Draco of the blocks changed
+                                  # since the last one; a block changed by several windows is coded once); 0 = every window.
+                                  # A keyframe's fusion changes ~7400 blocks, ~950k triangles at 1 cm: Draco ~0.56 s of one
+                                  # core (tandem_bench_mesh_codec), so coding every window does not keep 8 sessions in real time
   mesh_steps_per_voxel: 256       # Draco lattice: step = voxel / this
   min_confidence: 0.5             # predicted depth below this confidence is not fused (TANDEM's confidence mask; with the
                                   # committed weights the stage-3 confidence is >= 0.95 almost everywhere, so it drops little)

@@ -19,6 +19,7 @@ Status ReadMapConfig(ConfigReader& cfg, service::MapDefaults* m) {
   t.budget_policy = policy == "refuse" ? tsdf::BudgetPolicy::kRefuse : tsdf::BudgetPolicy::kEvictFarthest;
   TANDEM_RETURN_IF_ERROR(map.Get("map_threads", &m->map_threads, 1, 256));
   TANDEM_RETURN_IF_ERROR(map.Get("encode_threads", &m->encode_threads, 0, 256));
+  TANDEM_RETURN_IF_ERROR(map.Get("mesh_interval_s", &m->mesh_interval_s, 0.0, 3600.0));
   TANDEM_RETURN_IF_ERROR(map.Get("mesh_steps_per_voxel", &m->mesh_steps_per_voxel, 1, 4096));
   TANDEM_RETURN_IF_ERROR(map.Get("min_confidence", &m->min_confidence, 0.0, 1.0));
   TANDEM_RETURN_IF_ERROR(map.Get("consistency_views", &m->consistency.num_views, 0, 16));

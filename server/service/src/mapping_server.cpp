@@ -475,6 +475,9 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
         ++ingest_in_flight_;
         Status posted = impl_->scheduler_->PostOrdered(
             s->lane, Job{[s, link] {
+                           // The client is done: its last windows' mesh goes to viewers
+                           // now, not after map.mesh_interval_s.
+                           s->FlushMesh();
                            for (v1::KeyframeStatus& st : s->SkipUnfinished(
                                     UINT64_MAX, "the stream ended before a window made it the reference")) {
                              v1::ServerMessage m;
@@ -790,6 +793,7 @@ StatusOr<std::string> MappingServer::Impl::SaveAndRetire(const std::shared_ptr<S
                                                          const char* why) {
   std::string path;
   Status result;
+  s->FlushMesh();  // viewers get the last windows' mesh before their streams end
   if (save) {
     auto saved = SaveNow(s);
     if (saved.ok()) {
@@ -989,6 +993,7 @@ grpc::ServerUnaryReactor* MappingServer::Impl::DownloadMesh(grpc::CallbackServer
   }
   const auto format = req->format();
   return OnLane(ctx, s, [s, resp, format] {
+    s->FlushMesh();  // the generation below is then the stream's too
     const TriangleMesh mesh = s->ExtractMesh();
     resp->set_format(format);
     resp->set_generation(s->mesh_cache().generation());
@@ -1238,7 +1243,9 @@ std::string MappingServer::Impl::LoadsText() const {
 }
 
 void MappingServer::Impl::HousekeepingLoop() {
-  const auto period = std::chrono::duration<double>(std::min(1.0, std::max(0.02, opt_.idle_timeout_s / 4)));
+  double seconds = std::min(1.0, std::max(0.02, opt_.idle_timeout_s / 4));
+  if (opt_.map.mesh_interval_s > 0) seconds = std::min(seconds, std::max(0.02, opt_.map.mesh_interval_s / 4));
+  const auto period = std::chrono::duration<double>(seconds);
   std::unique_lock<std::mutex> lock(mutex_);
   while (!stopping_) {
     housekeeping_cv_.wait_for(lock, period);
@@ -1256,7 +1263,17 @@ void MappingServer::Impl::HousekeepingLoop() {
         ++it;
       }
     }
+    // Meshes that waited map.mesh_interval_s with no window to publish them.
+    std::vector<std::shared_ptr<Session>> flush;
+    for (const auto& [id, s] : sessions_) {
+      if (s->ClaimMeshFlush()) flush.push_back(s);
+    }
     lock.unlock();
+    for (const auto& s : flush) {
+      Status posted =
+          scheduler_->PostOrdered(s->lane, Job{[s] { s->FlushMesh(); }, [s] { s->ReleaseMeshFlushClaim(); }});
+      if (!posted.ok()) s->ReleaseMeshFlushClaim();  // queue full: a later pass tries again
+    }
     for (const auto& s : expired) {
       Status posted = scheduler_->PostOrdered(
           s->lane, Job{[this, s] { (void)SaveAndRetire(s, true, "expired (idle)"); },

@@ -151,6 +151,9 @@ Status MapDefaults::Validate() const {
   if (!s.ok()) return InvalidArgument("map: " + s.message());
   if (map_threads < 1) return InvalidArgument("map.map_threads must be >= 1");
   if (encode_threads < 0) return InvalidArgument("map.encode_threads must be >= 0 (0: all hardware threads)");
+  if (!(mesh_interval_s >= 0 && mesh_interval_s <= 3600)) {
+    return InvalidArgument("map.mesh_interval_s must be in [0, 3600] seconds (0: after every window)");
+  }
   if (mesh_steps_per_voxel < 1 || mesh_steps_per_voxel > 4096) {
     return InvalidArgument("map.mesh_steps_per_voxel must be in [1, 4096]");
   }
@@ -495,7 +498,31 @@ grpc::Status Session::ApplyMarginalized(const v1::Marginalized& m, uint64_t* fir
   return grpc::Status::OK;
 }
 
+namespace {
+double SteadySeconds() { return std::chrono::duration<double>(Clock::now().time_since_epoch()).count(); }
+}  // namespace
+
+void Session::PublishMeshIfDue(MapResult* timing) {
+  if (SteadySeconds() - last_mesh_publish_s_.load() >= defaults_.mesh_interval_s) {
+    PublishMesh(timing);
+  } else {
+    mesh_pending_.store(true);
+  }
+}
+
+void Session::FlushMesh() {
+  mesh_flush_claimed_.store(false);
+  if (mesh_pending_.load()) PublishMesh();
+}
+
+bool Session::ClaimMeshFlush() {
+  if (!mesh_pending_.load() || SteadySeconds() - last_mesh_publish_s_.load() < defaults_.mesh_interval_s) return false;
+  return !mesh_flush_claimed_.exchange(true);
+}
+
 void Session::PublishMesh(MapResult* timing) {
+  mesh_pending_.store(false);
+  last_mesh_publish_s_.store(SteadySeconds());
   auto t0 = Clock::now();
   auto meshed = map_->UpdateMesh();
   if (!meshed.ok()) {
@@ -691,7 +718,7 @@ MapResult Session::RunMapJob(const KeyframeWindow& window) {
     }
   }
   const uint64_t before = published_generation_;
-  PublishMesh(&result);
+  PublishMeshIfDue(&result);
   result.blocks_changed = published_generation_ != before ? 1 : 0;
 
   // Depth for the client's tracker at its newest keyframe.

@@ -35,9 +35,12 @@ struct MeshCodecOptions {
   /// Lattice step in world units (metres or VO scale), > 0.
   double step = 0.01 / kDefaultStepsPerVoxel;
   /// Draco speed settings, 0 (smallest) .. 10 (fastest); 10 disables the
-  /// Edgebreaker connectivity coder.
-  int encoding_speed = 5;
-  int decoding_speed = 5;
+  /// Edgebreaker connectivity coder. 7/7: on the service's block meshes
+  /// (tandem_bench_mesh_codec, 8 keyframes at 1 cm) faster to encode (0.87x)
+  /// and decode (0.74x) than Draco's default 5/5 and smaller too (3.29 vs
+  /// 3.36 bytes per triangle); 10/10 encodes in 0.77x but takes 6.2 bytes.
+  int encoding_speed = 7;
+  int decoding_speed = 7;
 
   Status Validate() const;
 };

@@ -60,6 +60,12 @@ struct MapDefaults {
   tsdf::TsdfOptions tsdf;              ///< voxel, truncation, max weight, depth range, policy
   int map_threads = 1;                 ///< CPU threads per map job (scheduler workers run in parallel)
   int encode_threads = 0;              ///< threads Draco-coding a window's changed blocks (0 = all hardware threads)
+  /// Seconds between mesh publications of a session (meshing + Draco of the
+  /// blocks changed since the last one); windows in between only mark the
+  /// mesh pending, and the server publishes it once the interval has passed
+  /// (after the next window, or from its housekeeping when none comes).
+  /// 0 = after every window.
+  double mesh_interval_s = 1.0;
   int mesh_steps_per_voxel = mesh::kDefaultStepsPerVoxel;
   float min_confidence = 0.5f;         ///< depth pixels below this confidence are not fused
   /// Multi-view consistency of predicted (cva_mvsnet) depth before fusion
@@ -222,12 +228,21 @@ class Session {
   std::vector<v1::KeyframeStatus> SkipUnfinished(uint64_t below_id, const std::string& reason);
   /// The whole mesh (joined block meshes).
   TriangleMesh ExtractMesh();
+  /// Publishes the mesh if windows changed it since the last publication
+  /// (before a save, close or expiry, and when MeshFlushDue said so).
+  void FlushMesh();
 
   // ---- thread-safe ----
   void Touch();
   double last_activity_unix_s() const { return last_activity_.load(); }
   void FillInfo(v1::SessionInfo* info) const;
   StageTotals stage_totals() const;
+  /// True once when a pending mesh has waited MapDefaults::mesh_interval_s
+  /// since the last publication: the caller then posts FlushMesh on the
+  /// session's lane (later calls say false until that flush ran).
+  bool ClaimMeshFlush();
+  /// Gives a claim back when its flush could not be posted or was cancelled.
+  void ReleaseMeshFlushClaim() { mesh_flush_claimed_.store(false); }
   std::atomic<int> track_streams{0};
   std::atomic<int> viewer_streams{0};
   /// Set when the session is closed or expired (its streams then end).
@@ -242,6 +257,9 @@ class Session {
   int FusedDepthWidth(int* height) const;
   grpc::Status DecodeRecord(KeyframeRecord* r) const;
   void PublishMesh(MapResult* timing = nullptr);
+  /// PublishMesh when mesh_interval_s has passed since the last
+  /// publication, else marks the mesh pending.
+  void PublishMeshIfDue(MapResult* timing);
 
   Identity identity_;
   mutable std::mutex identity_mutex_;
@@ -271,6 +289,11 @@ class Session {
   std::map<uint64_t, v1::KeyframeStatus> map_states_;  ///< SKIPPED / ERROR of keyframes not fused (saved)
   uint64_t published_generation_ = 0;
   MeshCache mesh_cache_;
+  // Mesh publication pacing (MapDefaults::mesh_interval_s): steady-clock
+  // seconds of the last publication, windows not yet published, a flush
+  // claimed by the server's housekeeping and not yet run.
+  std::atomic<double> last_mesh_publish_s_{-1e300};
+  std::atomic<bool> mesh_pending_{false}, mesh_flush_claimed_{false};
   // Byte-rate token bucket.
   double bucket_bytes_ = 0, bucket_time_s_ = 0;
   // Counters read by FillInfo.
