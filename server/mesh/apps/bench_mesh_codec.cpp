@@ -42,6 +42,22 @@ struct Tally {
   size_t bytes = 0, triangles = 0, blocks = 0;
 };
 
+// Codes `mesh` and decodes it back, adding the times and sizes to `t`.
+Status CodeOnce(const TriangleMesh& mesh, const mesh::MeshCodecOptions& o, Tally* t) {
+  auto t0 = Clock::now();
+  auto bytes = mesh::EncodeMesh(mesh, o);
+  t->encode_ms += MsSince(t0);
+  if (!bytes.ok()) return bytes.status();
+  t0 = Clock::now();
+  auto back = mesh::DecodeMesh(*bytes, o);
+  t->decode_ms += MsSince(t0);
+  if (!back.ok()) return back.status();
+  t->bytes += bytes->size();
+  if (!bytes->empty()) t->triangles += mesh.triangles.size();
+  ++t->blocks;
+  return Status::Ok();
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -120,17 +136,7 @@ int main(int argc, char** argv) {
     Tally t;
     for (const auto& c : changed) {
       for (const auto& b : c) {
-        auto t0 = Clock::now();
-        auto bytes = mesh::EncodeMesh(b.mesh, o);
-        t.encode_ms += MsSince(t0);
-        if (!bytes.ok()) return Fail(bytes.status().ToString());
-        t0 = Clock::now();
-        auto back = mesh::DecodeMesh(*bytes, o);
-        t.decode_ms += MsSince(t0);
-        if (!back.ok()) return Fail(back.status().ToString());
-        t.bytes += bytes->size();
-        if (!bytes->empty()) t.triangles += b.mesh.triangles.size();
-        ++t.blocks;
+        if (Status st = CodeOnce(b.mesh, o, &t); !st.ok()) return Fail(st.ToString());
       }
     }
     if (s.encode == 5 && s.decode == 5) base_encode = t.encode_ms;
@@ -150,16 +156,7 @@ int main(int argc, char** argv) {
     for (const auto& c : changed) {
       TriangleMesh joined;
       for (const auto& b : c) joined.Append(b.mesh);
-      auto t0 = Clock::now();
-      auto bytes = mesh::EncodeMesh(joined, o);
-      t.encode_ms += MsSince(t0);
-      if (!bytes.ok()) return Fail(bytes.status().ToString());
-      t0 = Clock::now();
-      auto back = mesh::DecodeMesh(*bytes, o);
-      t.decode_ms += MsSince(t0);
-      if (!back.ok()) return Fail(back.status().ToString());
-      t.bytes += bytes->size();
-      t.triangles += joined.triangles.size();
+      if (Status st = CodeOnce(joined, o, &t); !st.ok()) return Fail(st.ToString());
     }
     char label[32];
     std::snprintf(label, sizeof(label), "%d/%d one mesh per kf", s.encode, s.decode);
