@@ -356,6 +356,12 @@ int main(int argc, char** argv) {
                        e.message.c_str(), e.delay_s);
         }
         break;
+      case Kind::kWindowRetry:
+        if (!retry_reported.exchange(true)) {
+          std::fprintf(stderr, "tandem_client: window (reference keyframe %llu) refused for now: %s; resent after %.2f s\n",
+                       static_cast<unsigned long long>(e.keyframe_id), e.message.c_str(), e.delay_s);
+        }
+        break;
       case Kind::kSessionSaved:
         std::printf("session %s finished and saved: %s\n", e.session.session_id.c_str(), e.message.c_str());
         std::fflush(stdout);

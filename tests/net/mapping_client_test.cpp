@@ -1,8 +1,11 @@
 // MappingClient and the gRPC mesh follower against the real server on
 // loopback: a session streamed through the client, a server restart in the
 // middle (reconnect, resume, resend), keyframes over the server's byte-rate
-// limit (kept and retried with back-off), a keyframe rejected as bad input,
-// a new session for a new map (StartNewSession), and the mesh lattice a
+// limit (kept and retried after the server's retry_after_s; with an older
+// server that sends none, after a growing back-off), refusals for good (bad
+// input, a keyframe larger than the rate limit lets through, a full
+// session), a window refused for a full server queue (resent), a new
+// session for a new map (StartNewSession), and the mesh lattice a
 // follower takes from the server. Late viewers over gRPC and DDS are tested as processes
 // (tests/system/viewer_processes_test.cpp).
 #include "tandem/net/mapping_client.h"
@@ -13,6 +16,7 @@
 #include <condition_variable>
 #include <cstdio>
 #include <filesystem>
+#include <functional>
 #include <map>
 #include <mutex>
 #include <set>
@@ -56,6 +60,7 @@ class MappingClientTest : public ::testing::Test {
     o.log_events = false;
     o.mesh_observer = observer_;
     if (steps_per_voxel_ > 0) o.map.mesh_steps_per_voxel = steps_per_voxel_;
+    if (configure_) configure_(&o);
     server_ = std::make_unique<service::MappingServer>(o);
     ASSERT_TRUE(server_->Start(address).ok());
     port_ = server_->port();
@@ -71,14 +76,17 @@ class MappingClientTest : public ::testing::Test {
   }
   // Keyframe i (id i + 1) with its window (up to 7 members) and the
   // marginalisation of the member that left, as the VO link sends them.
-  static void Feed(MappingClient* c, size_t i) {
+  static KeyframeUpload Upload(size_t i) {
     KeyframeUpload kf;
     kf.id = i + 1;
     kf.timestamp = double(i);
     kf.image = std::make_shared<const ImageRgb>(seq_->frames[i].rgb);
     kf.sensor_depth = std::make_shared<const DepthMap>(seq_->frames[i].depth);
     kf.T_world_cam = seq_->poses[i];
-    c->AddKeyframe(kf);
+    return kf;
+  }
+  static void Feed(MappingClient* c, size_t i) {
+    c->AddKeyframe(Upload(i));
     if (i >= 7) c->Marginalize({i - 7 + 1});
     std::vector<WindowMemberPose> w;
     for (size_t k = i >= 6 ? i - 6 : 0; k <= i; ++k) w.push_back({k + 1, seq_->poses[k], 0, 0});
@@ -102,6 +110,7 @@ class MappingClientTest : public ::testing::Test {
   int port_ = 0;
   int steps_per_voxel_ = 0;  // 0: the server default
   double max_bytes_per_s_ = 0, burst_s_ = 1;  // 0: the server's default rate limit
+  std::function<void(service::ServerOptions*)> configure_;  // last word on the server's options
 };
 
 // What a client's event callback saw, with arrival times.
@@ -256,10 +265,11 @@ TEST_F(MappingClientTest, ReconnectsAfterServerRestartAndResendsWhatWasNotStored
 
 // The server's byte-rate limit (a token bucket of max_bytes_per_s, burst_s
 // seconds deep) refuses keyframes that come faster: RESOURCE_EXHAUSTED for
-// the keyframe. The client keeps each one and writes it again after a
-// growing back-off until it is stored; none is lost, the windows stay
-// consistent (no NOT_FOUND) and the ids reach the server in order.
-TEST_F(MappingClientTest, RateLimitedKeyframesAreResentWithGrowingBackoffAndNoneIsLost) {
+// the keyframe with retry_after_s, the time until the bucket holds it. The
+// client keeps each one and writes it again no sooner than that, so each is
+// refused once and then stored; none is lost, the windows stay consistent
+// (no NOT_FOUND) and the ids reach the server in order.
+TEST_F(MappingClientTest, RateLimitedKeyframesWaitTheServersRetryAfterAndNoneIsLost) {
   // The largest keyframe message (320x240 JPEG + 16-bit depth PNG): 40 kB.
   double kf_bytes = 0;
   for (size_t i = 0; i < seq_->frames.size(); ++i) {
@@ -271,7 +281,7 @@ TEST_F(MappingClientTest, RateLimitedKeyframesAreResentWithGrowingBackoffAndNone
   max_bytes_per_s_ = kf_bytes;
   burst_s_ = 1.25;
   StartServer();
-  auto client = MakeClient();  // retry back-off 0.05 s doubling, up to 2 s
+  auto client = MakeClient();  // retry back-off floor 0.05 s
   ASSERT_TRUE(client);
   ASSERT_TRUE(client->Open().ok());
   EventLog log;
@@ -284,7 +294,7 @@ TEST_F(MappingClientTest, RateLimitedKeyframesAreResentWithGrowingBackoffAndNone
   ASSERT_TRUE(client->Finish(60).ok()) << client->stats().last_error;
   const double wall = Seconds(t0);
   const ClientStats s = client->stats();
-  std::printf("%.0f B a keyframe at %.0f B/s: 6 keyframes in %.2f s, %llu refusals, %llu retries, back-off up to "
+  std::printf("%.0f B a keyframe at %.0f B/s: 6 keyframes in %.2f s, %llu refusals, %llu retries, waits up to "
               "%.2f s, fused %llu, skipped %llu\n",
               kf_bytes, max_bytes_per_s_, wall, static_cast<unsigned long long>(s.keyframe_refusals),
               static_cast<unsigned long long>(s.keyframes_retried), s.retry_delay_s_max,
@@ -297,10 +307,8 @@ TEST_F(MappingClientTest, RateLimitedKeyframesAreResentWithGrowingBackoffAndNone
   EXPECT_EQ(s.errors, 0u) << s.last_error;  // no window named a keyframe the server lacked
   EXPECT_EQ(Describe(client->credentials()).keyframes(), kKeyframes);
   // The limit bit: the 5 keyframes after the first need 3.75 s at the rate
-  // (a fifth off for the differing sizes), and each was refused before it
-  // got in.
+  // (a fifth off for the differing sizes).
   EXPECT_GE(wall, 3.0);
-  EXPECT_GE(s.keyframe_refusals, kKeyframes - 1);
   EXPECT_EQ(s.keyframes_retried, s.keyframe_refusals);  // every refusal was followed by one resend
   // Each keyframe got a final status, and every reference was fused or
   // skipped by latest wins; no map error.
@@ -309,33 +317,276 @@ TEST_F(MappingClientTest, RateLimitedKeyframesAreResentWithGrowingBackoffAndNone
   EXPECT_EQ(states.size(), kKeyframes);
   for (const auto& [id, code] : states) EXPECT_NE(code, v1::KeyframeStatus::CODE_ERROR) << "keyframe " << id;
   EXPECT_GE(s.fused, 2u);
-  // Growing delay: within one keyframe's refusals each back-off doubles,
-  // and the next write came no sooner than it said (measured from the
-  // refusal to the next refusal of the same keyframe).
+  // Each of keyframes 2..6 was refused exactly once: the resend after the
+  // server's retry_after_s found the bucket full enough (an earlier one
+  // would have been refused again). The wait was max(retry_after_s, 0.05),
+  // and the next refusal (of the next keyframe, written once this one was
+  // stored) came no sooner than that after it.
   const auto retries = log.Of(ClientEvent::Kind::kKeyframeRetry);
   ASSERT_EQ(retries.size(), s.keyframe_refusals);
-  for (const auto& [e, t] : retries) {
-    std::printf("  %5.2f s: keyframe %llu refused (%d), next write after %.2f s\n",
+  ASSERT_EQ(retries.size(), kKeyframes - 1);
+  for (size_t k = 0; k < retries.size(); ++k) {
+    const auto& [e, t] = retries[k];
+    std::printf("  %5.2f s: keyframe %llu refused (%d), retry_after_s %.3f, next write after %.3f s\n",
                 std::chrono::duration<double>(t - t0).count(), static_cast<unsigned long long>(e.keyframe_id),
-                e.attempt, e.delay_s);
-  }
-  size_t doubled = 0;
-  for (size_t k = 1; k < retries.size(); ++k) {
-    const ClientEvent& a = retries[k - 1].first;
-    const ClientEvent& b = retries[k].first;
-    EXPECT_NE(b.message.find("rate limit"), std::string::npos) << b.message;
-    if (a.keyframe_id != b.keyframe_id) {
-      EXPECT_GT(b.keyframe_id, a.keyframe_id);  // in id order: one keyframe at a time
-      continue;
+                e.attempt, e.retry_after_s, e.delay_s);
+    EXPECT_EQ(e.keyframe_id, k + 2);
+    EXPECT_EQ(e.attempt, 1);
+    EXPECT_GT(e.retry_after_s, 0.0);
+    EXPECT_DOUBLE_EQ(e.delay_s, std::max(e.retry_after_s, 0.05));
+    EXPECT_NE(e.message.find("rate limit"), std::string::npos) << e.message;
+    if (k + 1 < retries.size()) {
+      const double gap = std::chrono::duration<double>(retries[k + 1].second - t).count();
+      EXPECT_GE(gap, e.delay_s - 0.01) << "keyframe " << e.keyframe_id;
     }
-    EXPECT_EQ(b.attempt, a.attempt + 1);
-    EXPECT_NEAR(b.delay_s, std::min(2.0, 2 * a.delay_s), 1e-9);
-    const double gap = std::chrono::duration<double>(retries[k].second - retries[k - 1].second).count();
-    EXPECT_GE(gap, a.delay_s) << "keyframe " << a.keyframe_id << " attempt " << a.attempt;
-    ++doubled;
   }
-  EXPECT_GE(doubled, 1u) << "no keyframe was refused twice in a row";
-  EXPECT_GT(s.retry_delay_s_max, 0.05);
+  EXPECT_GT(s.retry_delay_s_max, 0.3);
+}
+
+// A minimal server older than KeyframeStatus.retry_after_s: it refuses each
+// keyframe's first `refusals` writes with RESOURCE_EXHAUSTED and no hint
+// (as servers did for their byte-rate limit), then stores it; windows are
+// answered CODE_FUSED for their reference.
+class OlderServer final : public v1::Mapping::Service {
+ public:
+  explicit OlderServer(int refusals) : refusals_(refusals) {}
+  grpc::Status OpenSession(grpc::ServerContext*, const v1::OpenSessionRequest*, v1::OpenSessionResponse* resp) override {
+    resp->set_session_id("0123456789abcdef0123456789abcdef");
+    resp->set_token(std::string(32, 'a'));
+    resp->set_viewer_token(std::string(32, 'b'));
+    resp->set_protocol_version(1);
+    return grpc::Status::OK;
+  }
+  grpc::Status Track(grpc::ServerContext*,
+                     grpc::ServerReaderWriter<v1::ServerMessage, v1::ClientMessage>* stream) override {
+    v1::ClientMessage in;
+    std::map<uint64_t, int> refused;
+    while (stream->Read(&in)) {
+      v1::ServerMessage out;
+      v1::KeyframeStatus* st = out.mutable_status();
+      if (in.has_keyframe()) {
+        st->set_keyframe_id(in.keyframe().id());
+        if (refused[in.keyframe().id()]++ < refusals_) {
+          st->set_code(v1::KeyframeStatus::CODE_ERROR);
+          st->set_error_code(int(grpc::StatusCode::RESOURCE_EXHAUSTED));
+          st->set_message("over the session's rate limit; resend later");
+        } else {
+          st->set_code(v1::KeyframeStatus::CODE_RECEIVED);
+        }
+      } else if (in.has_window() && in.window().members_size() > 0) {
+        const int n = in.window().members_size();
+        st->set_keyframe_id(in.window().members(n >= 2 ? n - 2 : 0).keyframe_id());
+        st->set_code(v1::KeyframeStatus::CODE_FUSED);
+      } else {
+        continue;
+      }
+      stream->Write(out);
+    }
+    return grpc::Status::OK;
+  }
+
+ private:
+  const int refusals_;
+};
+
+// With a server that sends no retry_after_s, a RESOURCE_EXHAUSTED refusal
+// of a keyframe still passes: the client's own back-off (retry_backoff_s,
+// doubling per refusal of the same keyframe; the next keyframe's chain
+// starts from half the last delay that got through).
+TEST_F(MappingClientTest, AnOlderServersRefusalsWithoutRetryAfterGetTheGrowingBackoff) {
+  OlderServer older(3);
+  grpc::ServerBuilder builder;
+  builder.AddListeningPort("127.0.0.1:0", grpc::InsecureServerCredentials(), &port_);
+  builder.RegisterService(&older);
+  std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
+  ASSERT_TRUE(server && port_ > 0);
+  auto client = MakeClient();
+  ASSERT_TRUE(client);
+  ASSERT_TRUE(client->Open().ok());
+  EventLog log;
+  log.Attach(client.get());
+  client->Start();
+  for (size_t i = 0; i < 2; ++i) Feed(client.get(), i);
+  ASSERT_TRUE(client->Finish(30).ok()) << client->stats().last_error;
+  const ClientStats s = client->stats();
+  EXPECT_EQ(s.keyframes_acknowledged, 2u);
+  EXPECT_EQ(s.keyframes_rejected, 0u);
+  EXPECT_EQ(s.keyframe_refusals, 6u);
+  const auto retries = log.Of(ClientEvent::Kind::kKeyframeRetry);
+  ASSERT_EQ(retries.size(), 6u);
+  const double want[6] = {0.05, 0.1, 0.2, 0.1, 0.2, 0.4};
+  for (size_t k = 0; k < retries.size(); ++k) {
+    const ClientEvent& e = retries[k].first;
+    EXPECT_EQ(e.keyframe_id, k / 3 + 1);
+    EXPECT_EQ(e.attempt, int(k % 3) + 1);
+    EXPECT_EQ(e.retry_after_s, 0.0);
+    EXPECT_NEAR(e.delay_s, want[k], 1e-9) << "refusal " << k;
+    if (k % 3 != 2) {  // the next refusal of the same keyframe came no sooner than the delay
+      const double gap = std::chrono::duration<double>(retries[k + 1].second - retries[k].second).count();
+      EXPECT_GE(gap, e.delay_s - 0.01) << "refusal " << k;
+    }
+  }
+  client.reset();
+  server->Shutdown();
+}
+
+// A keyframe larger than the session's byte-rate limit ever lets through
+// (max_bytes_per_s x burst_s) is refused for good: reported once with its
+// size and the limit, never written again; the keyframes around it go on.
+TEST_F(MappingClientTest, AnOversizedKeyframeIsRefusedOnceForGood) {
+  double kf_bytes = 0;
+  for (size_t i = 0; i < 3; ++i) {
+    kf_bytes = std::max(kf_bytes, double(service::testing::KeyframeMessage(*seq_, i, i + 1).ByteSizeLong()));
+  }
+  max_bytes_per_s_ = 1.5 * kf_bytes;
+  burst_s_ = 1;
+  StartServer();
+  auto client = MakeClient();
+  ASSERT_TRUE(client);
+  ASSERT_TRUE(client->Open().ok());
+  EventLog log;
+  log.Attach(client.get());
+  client->Start();
+  // Keyframe 2's image is noise: its JPEG is several times a scene's.
+  ImageRgb noise(seq_->camera.width, seq_->camera.height);
+  uint32_t x = 12345;
+  for (int v = 0; v < noise.height(); ++v) {
+    for (int u = 0; u < noise.width(); ++u) {
+      uint8_t* rgb[3] = {&noise(u, v).r, &noise(u, v).g, &noise(u, v).b};
+      for (uint8_t* c : rgb) {
+        x = x * 1664525u + 1013904223u;
+        *c = uint8_t(x >> 24);
+      }
+    }
+  }
+  Feed(client.get(), 0);
+  KeyframeUpload big = Upload(1);
+  big.image = std::make_shared<const ImageRgb>(noise);
+  client->AddKeyframe(big);
+  Feed(client.get(), 2);
+  ASSERT_TRUE(client->Finish(30).ok()) << client->stats().last_error;
+  const ClientStats s = client->stats();
+  EXPECT_EQ(s.keyframes_rejected, 1u);
+  EXPECT_EQ(s.keyframes_acknowledged, 2u);
+  const auto rejected = log.Of(ClientEvent::Kind::kKeyframeRejected);
+  ASSERT_EQ(rejected.size(), 1u);
+  EXPECT_EQ(rejected[0].first.keyframe_id, 2u);
+  char cap_text[48];
+  std::snprintf(cap_text, sizeof cap_text, "%.0f bytes", max_bytes_per_s_ * burst_s_);
+  EXPECT_NE(rejected[0].first.message.find(cap_text), std::string::npos) << rejected[0].first.message;
+  EXPECT_NE(rejected[0].first.message.find("bytes, more than"), std::string::npos) << rejected[0].first.message;
+  for (const auto& [e, t] : log.Of(ClientEvent::Kind::kKeyframeRetry)) EXPECT_NE(e.keyframe_id, 2u) << e.message;
+  std::vector<uint64_t> held;
+  KeyframeStates(port_, client->credentials(), &held);
+  EXPECT_EQ(held, (std::vector<uint64_t>{1, 3}));
+}
+
+// A session at its keyframe limit stores no more: each keyframe after it is
+// refused for good (FAILED_PRECONDITION), once, and Finish returns instead
+// of retrying until its timeout.
+TEST_F(MappingClientTest, AFullSessionRefusesFurtherKeyframesOnceForGood) {
+  configure_ = [](service::ServerOptions* o) { o->session.max_keyframes = 2; };
+  StartServer();
+  auto client = MakeClient();
+  ASSERT_TRUE(client);
+  ASSERT_TRUE(client->Open().ok());
+  EventLog log;
+  log.Attach(client.get());
+  client->Start();
+  for (size_t i = 0; i < 4; ++i) Feed(client.get(), i);
+  const auto t0 = std::chrono::steady_clock::now();
+  ASSERT_TRUE(client->Finish(30).ok()) << client->stats().last_error;
+  EXPECT_LT(Seconds(t0), 20.0);
+  const ClientStats s = client->stats();
+  EXPECT_EQ(s.keyframes_acknowledged, 2u);
+  EXPECT_EQ(s.keyframes_rejected, 2u);
+  EXPECT_EQ(s.keyframes_written, 4u);  // each once
+  EXPECT_EQ(s.keyframe_refusals, 0u);
+  EXPECT_EQ(s.errors, 0u) << s.last_error;  // no window named a refused keyframe
+  const auto rejected = log.Of(ClientEvent::Kind::kKeyframeRejected);
+  ASSERT_EQ(rejected.size(), 2u);
+  for (size_t k = 0; k < 2; ++k) {
+    EXPECT_EQ(rejected[k].first.keyframe_id, k + 3);
+    EXPECT_NE(rejected[k].first.message.find("limit of 2 keyframes"), std::string::npos) << rejected[k].first.message;
+  }
+}
+
+// A window that finds the server's work queue for the session full (one
+// place, taken by keyframe 4 while the map job of the previous window is
+// held) is refused for now, named by its reference; the client writes it
+// again after max(retry_after_s, 0.05 s) (again while the queue stays
+// full) and its reference is fused. Without the resend it would end
+// CODE_SKIPPED ("the stream ended before ...").
+TEST_F(MappingClientTest, AWindowRefusedForAFullQueueIsResentAndFused) {
+  service::testing::MapJobGate gate;
+  configure_ = [&gate](service::ServerOptions* o) {
+    o->scheduler.max_ordered_per_lane = 1;
+    o->map.mesh_interval_s = 0;  // no housekeeping flush jobs in the queue
+    o->map.depth_observer = gate.Observer();
+  };
+  StartServer();
+  auto client = MakeClient();
+  ASSERT_TRUE(client);
+  ASSERT_TRUE(client->Open().ok());
+  EventLog log;
+  log.Attach(client.get());
+  client->Start();
+  auto window = [](std::vector<size_t> indices) {
+    std::vector<WindowMemberPose> w;
+    for (size_t i : indices) w.push_back({i + 1, seq_->poses[i], 0, 0});
+    return w;
+  };
+  for (size_t i = 0; i < 3; ++i) client->AddKeyframe(Upload(i));
+  // All three stored first (else keyframe 3 could hold the queue's place
+  // when this window comes).
+  const auto t0 = std::chrono::steady_clock::now();
+  while (client->stats().keyframes_acknowledged < 3 && Seconds(t0) < 30) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  ASSERT_EQ(client->stats().keyframes_acknowledged, 3u);
+  client->UpdateWindow(window({0, 1}));  // reference 1: its map job is held
+  ASSERT_TRUE(gate.WaitHeld(30));
+  // Keyframes go before windows, so keyframe 4 takes the queue's place.
+  client->AddKeyframe(Upload(3));
+  client->UpdateWindow(window({1, 2}));  // reference 2
+  std::chrono::steady_clock::time_point refused_at;
+  ClientEvent refused;
+  {
+    std::unique_lock<std::mutex> lock(log.mutex);
+    ASSERT_TRUE(log.cv.wait_for(lock, std::chrono::seconds(30), [&] {
+      for (const auto& [e, t] : log.events) {
+        if (e.kind != ClientEvent::Kind::kWindowRetry) continue;
+        refused = e;
+        refused_at = t;
+        return true;
+      }
+      return false;
+    }));
+  }
+  gate.Open();
+  EXPECT_EQ(refused.keyframe_id, 2u);
+  EXPECT_GT(refused.retry_after_s, 0.0);
+  EXPECT_DOUBLE_EQ(refused.delay_s, std::max(refused.retry_after_s, 0.05));
+  EXPECT_NE(refused.message.find("work queue is full"), std::string::npos) << refused.message;
+  ASSERT_TRUE(client->Finish(60).ok()) << client->stats().last_error;
+  const ClientStats s = client->stats();
+  // Refused again while the held job still meshes (each time resent after
+  // the wait); every refusal named reference 2.
+  EXPECT_GE(s.window_refusals, 1u);
+  EXPECT_EQ(s.windows_retried, s.window_refusals);
+  const auto window_retries = log.Of(ClientEvent::Kind::kWindowRetry);
+  EXPECT_EQ(window_retries.size(), s.window_refusals);
+  for (const auto& [e, t] : window_retries) EXPECT_EQ(e.keyframe_id, 2u) << e.message;
+  EXPECT_EQ(s.errors, 0u) << s.last_error;
+  EXPECT_EQ(s.keyframes_acknowledged, 4u);
+  // Fused after the resend, which waited for the delay.
+  const auto fused_at = gate.FusedAt(2);
+  ASSERT_TRUE(fused_at.has_value());
+  EXPECT_GE(std::chrono::duration<double>(*fused_at - refused_at).count(), refused.delay_s - 0.01);
+  const auto states = KeyframeStates(port_, client->credentials());
+  ASSERT_TRUE(states.count(2));
+  EXPECT_EQ(states.at(2), v1::KeyframeStatus::CODE_FUSED);
+  EXPECT_EQ(Describe(client->credentials()).keyframes_fused(), 2u);
 }
 
 // A refusal that waiting cannot fix (bad input: here a timestamp that is

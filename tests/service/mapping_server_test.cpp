@@ -2,6 +2,8 @@
 // sessions at once, viewers, and every kind of bad input.
 #include <algorithm>
 #include <atomic>
+#include <cstdio>
+#include <map>
 #include <filesystem>
 #include <iostream>
 #include <mutex>
@@ -440,7 +442,11 @@ TEST_F(MappingServerTest, BadMessagesAreRejectedAndTheSessionGoesOn) {
   EXPECT_EQ(info.keyframes_fused(), 1u);
 }
 
-TEST_F(MappingServerTest, LimitsGiveResourceExhausted) {
+// Limits that waiting cannot lift refuse for good (no retry_after_s): too
+// many sessions and a message over the size limit with RESOURCE_EXHAUSTED
+// from the call, a session at its keyframe limit with FAILED_PRECONDITION
+// for the keyframe (stored keyframes are never removed).
+TEST_F(MappingServerTest, LimitsRefuseWithTheirCodes) {
   ServerOptions o;
   o.max_sessions = 2;
   o.session.max_keyframes = 2;
@@ -462,7 +468,9 @@ TEST_F(MappingServerTest, LimitsGiveResourceExhausted) {
   ASSERT_TRUE(r.status.ok());
   const v1::KeyframeStatus* third = r.Last(3, Code::KeyframeStatus_Code_CODE_ERROR);
   ASSERT_NE(third, nullptr);
-  EXPECT_EQ(third->error_code(), int(grpc::StatusCode::RESOURCE_EXHAUSTED));
+  EXPECT_EQ(third->error_code(), int(grpc::StatusCode::FAILED_PRECONDITION)) << third->message();
+  EXPECT_EQ(third->retry_after_s(), 0.0);
+  EXPECT_NE(third->message().find("limit of 2 keyframes"), std::string::npos) << third->message();
   // An oversized message ends the stream; the session stays usable.
   v1::ClientMessage big = KeyframeMessage(seq, 2, 3);
   big.mutable_keyframe()->mutable_image()->set_data(std::string(300 << 10, 'x'));
@@ -471,6 +479,121 @@ TEST_F(MappingServerTest, LimitsGiveResourceExhausted) {
   r = RunTrack(stub_.get(), s.session_id(), s.token(), {WindowMessage(seq, 0, 1)});
   EXPECT_TRUE(r.status.ok());
   EXPECT_NE(r.Last(1, Code::KeyframeStatus_Code_CODE_FUSED), nullptr);
+}
+
+// The byte-rate limit (a token bucket of max_bytes_per_s, burst_s deep):
+// a keyframe that finds too few bytes in the bucket is refused for now with
+// RESOURCE_EXHAUSTED and retry_after_s, the time until the bucket holds it;
+// one larger than the full bucket can never pass: INVALID_ARGUMENT, final,
+// with its size and the limit in the message.
+TEST_F(MappingServerTest, ByteRateRefusalSaysWhenToRetryAndAnOversizedKeyframeIsFinal) {
+  const Sequence seq = MakeSequence(63, 2);
+  const v1::ClientMessage kf1 = KeyframeMessage(seq, 0, 1);
+  const v1::ClientMessage kf2 = KeyframeMessage(seq, 1, 2);
+  const double b1 = double(kf1.ByteSizeLong()), b2 = double(kf2.ByteSizeLong());
+  ServerOptions o;
+  o.session.max_bytes_per_s = b1;  // a keyframe a second
+  o.session.burst_s = 1.5;
+  StartServer(o);
+  const double cap = 1.5 * b1;
+  const v1::OpenSessionResponse s = Open(seq.camera);
+  v1::ClientMessage big = KeyframeMessage(seq, 1, 3);
+  big.mutable_keyframe()->mutable_image()->set_data(std::string(size_t(cap), 'x'));
+  const size_t big_bytes = big.ByteSizeLong();
+  const TrackResult r = RunTrack(stub_.get(), s.session_id(), s.token(), {kf1, kf2, big});
+  ASSERT_TRUE(r.status.ok()) << r.status.error_message();
+  EXPECT_NE(r.Last(1, Code::KeyframeStatus_Code_CODE_RECEIVED), nullptr);
+  // Keyframe 2 found cap - b1 (plus what trickled in meanwhile) in the bucket.
+  const v1::KeyframeStatus* second = r.Last(2, Code::KeyframeStatus_Code_CODE_ERROR);
+  ASSERT_NE(second, nullptr);
+  EXPECT_EQ(second->error_code(), int(grpc::StatusCode::RESOURCE_EXHAUSTED)) << second->message();
+  const double need_s = (b2 - (cap - b1)) / b1;
+  EXPECT_GT(second->retry_after_s(), 0.0);
+  EXPECT_LE(second->retry_after_s(), need_s + 0.0011);  // rounded up to the millisecond
+  EXPECT_GE(second->retry_after_s(), need_s - 0.3);     // the bucket refills while the stream runs
+  EXPECT_NE(second->message().find("rate limit"), std::string::npos) << second->message();
+  // The oversized one: final, and the message says both numbers.
+  const v1::KeyframeStatus* third = r.Last(3, Code::KeyframeStatus_Code_CODE_ERROR);
+  ASSERT_NE(third, nullptr);
+  EXPECT_EQ(third->error_code(), int(grpc::StatusCode::INVALID_ARGUMENT)) << third->message();
+  EXPECT_EQ(third->retry_after_s(), 0.0);
+  char cap_text[48];
+  std::snprintf(cap_text, sizeof cap_text, "%.0f bytes", cap);
+  EXPECT_NE(third->message().find(std::to_string(big_bytes) + " bytes"), std::string::npos) << third->message();
+  EXPECT_NE(third->message().find(cap_text), std::string::npos) << third->message();
+  EXPECT_EQ(Describe(s).keyframes(), 1u);
+}
+
+// A message that finds the session's work queue full (one ordered job here,
+// taken by a keyframe while a map job holds the lane) is dropped with
+// RESOURCE_EXHAUSTED and retry_after_s, named by what it concerns: a window
+// by its reference keyframe, a marginalisation notice by its first id. The
+// window written again once the queue drains is fused.
+TEST_F(MappingServerTest, MessagesRefusedForAFullQueueNameTheirKeyframeAndPass) {
+  MapJobGate gate;
+  ServerOptions o;
+  o.scheduler.max_ordered_per_lane = 1;
+  o.map.mesh_interval_s = 0;  // no housekeeping flush jobs in the queue
+  o.map.depth_observer = gate.Observer();
+  StartServer(o);
+  const Sequence seq = MakeSequence(65, 3);
+  const v1::OpenSessionResponse s = Open(seq.camera);
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+  bool written = false;
+  auto stream = OpenTrack(stub_.get(), &ctx, s.session_id(), s.token(), &written);
+  ASSERT_TRUE(written);
+  v1::ServerMessage m;
+  auto next_status = [&]() -> v1::KeyframeStatus {
+    while (stream->Read(&m)) {
+      if (m.has_status()) return m.status();
+    }
+    ADD_FAILURE() << "the stream ended";
+    return {};
+  };
+  ASSERT_TRUE(stream->Write(KeyframeMessage(seq, 0, 1)));
+  ASSERT_TRUE(stream->Write(KeyframeMessage(seq, 1, 2)));
+  EXPECT_EQ(next_status().code(), Code::KeyframeStatus_Code_CODE_RECEIVED);
+  EXPECT_EQ(next_status().code(), Code::KeyframeStatus_Code_CODE_RECEIVED);
+  ASSERT_TRUE(stream->Write(WindowMessage(seq, 0, 1)));  // reference 1: its map job is held
+  ASSERT_TRUE(gate.WaitHeld(30));
+  ASSERT_TRUE(stream->Write(KeyframeMessage(seq, 2, 3)));  // takes the queue's one place
+  ASSERT_TRUE(stream->Write(WindowMessage(seq, 1, 2)));    // members 2, 3: reference 2
+  v1::ClientMessage marg;
+  marg.mutable_marginalized()->add_keyframe_ids(1);
+  ASSERT_TRUE(stream->Write(marg));
+  for (uint64_t id : {2u, 1u}) {
+    const v1::KeyframeStatus refused = next_status();
+    EXPECT_EQ(refused.keyframe_id(), id) << refused.message();
+    EXPECT_EQ(refused.code(), Code::KeyframeStatus_Code_CODE_ERROR);
+    EXPECT_EQ(refused.error_code(), int(grpc::StatusCode::RESOURCE_EXHAUSTED));
+    EXPECT_GT(refused.retry_after_s(), 0.0);
+    EXPECT_NE(refused.message().find("work queue is full"), std::string::npos) << refused.message();
+    EXPECT_NE(refused.message().find(id == 2 ? "window" : "marginalisation"), std::string::npos) << refused.message();
+  }
+  gate.Open();
+  // The held job answers for 1, then keyframe 3 is stored.
+  std::map<uint64_t, Code> got;
+  while (!(got.count(1) && got.count(3))) {
+    const v1::KeyframeStatus st = next_status();
+    if (st.code() == Code::KeyframeStatus_Code_CODE_UNSPECIFIED) break;
+    got[st.keyframe_id()] = st.code();
+  }
+  EXPECT_EQ(got[1], Code::KeyframeStatus_Code_CODE_FUSED);
+  EXPECT_EQ(got[3], Code::KeyframeStatus_Code_CODE_RECEIVED);
+  ASSERT_TRUE(stream->Write(WindowMessage(seq, 1, 2)));  // the refused window again
+  const v1::KeyframeStatus again = next_status();
+  EXPECT_EQ(again.keyframe_id(), 2u) << again.message();
+  EXPECT_EQ(again.code(), Code::KeyframeStatus_Code_CODE_FUSED) << again.message();
+  ASSERT_TRUE(stream->Write(marg));  // (after the answer: the queue has one place)
+  stream->WritesDone();
+  while (stream->Read(&m)) {
+    if (m.has_status()) {
+      EXPECT_NE(m.status().code(), Code::KeyframeStatus_Code_CODE_ERROR) << m.status().message();
+    }
+  }
+  EXPECT_TRUE(stream->Finish().ok());
+  EXPECT_EQ(Describe(s).keyframes_fused(), 2u);
 }
 
 TEST_F(MappingServerTest, ClientDisconnectingMidStreamLeavesTheSessionUsable) {

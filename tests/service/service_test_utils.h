@@ -2,7 +2,12 @@
 // built from it, and a small synchronous client of the real server.
 #pragma once
 
+#include <chrono>
+#include <condition_variable>
+#include <map>
 #include <memory>
+#include <mutex>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -10,6 +15,7 @@
 
 #include "tandem/render/renderer.h"
 #include "tandem/render/scene.h"
+#include "tandem/service/session.h"
 #include "tandem/v1/mapping.grpc.pb.h"
 
 namespace tandem::service::testing {
@@ -57,6 +63,55 @@ std::unique_ptr<TrackStream> OpenTrack(v1::Mapping::Stub* stub, grpc::ClientCont
 /// slower than the server, so that no window is skipped).
 TrackResult RunTrack(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token,
                      const std::vector<v1::ClientMessage>& messages, bool paced = false);
+
+/// Holds the first map job of a server's sessions inside
+/// MapDefaults::depth_observer (after its fusion, on the scheduler worker)
+/// until Open(): the session's lane stays busy, so its ordered queue fills
+/// deterministically (SchedulerOptions::max_ordered_per_lane). Records when
+/// each keyframe's depth was fused. Opens when destroyed; the observer may
+/// outlive it.
+class MapJobGate {
+ public:
+  using Clock = std::chrono::steady_clock;
+  DepthObserver Observer() const {
+    return [state = state_](const std::string&, uint64_t keyframe_id, const DepthMap&, const PinholeCamera&,
+                            const SE3&) {
+      std::unique_lock<std::mutex> lock(state->mutex);
+      state->fused_at[keyframe_id] = Clock::now();
+      if (state->held_once) return;
+      state->held_once = state->holding = true;
+      state->cv.notify_all();
+      state->cv.wait(lock, [&] { return state->open; });
+      state->holding = false;
+    };
+  }
+  /// True once a map job is held (false after timeout_s).
+  bool WaitHeld(double timeout_s) {
+    std::unique_lock<std::mutex> lock(state_->mutex);
+    return state_->cv.wait_for(lock, std::chrono::duration<double>(timeout_s), [&] { return state_->holding; });
+  }
+  void Open() {
+    std::lock_guard<std::mutex> lock(state_->mutex);
+    state_->open = true;
+    state_->cv.notify_all();
+  }
+  std::optional<Clock::time_point> FusedAt(uint64_t keyframe_id) const {
+    std::lock_guard<std::mutex> lock(state_->mutex);
+    auto it = state_->fused_at.find(keyframe_id);
+    if (it == state_->fused_at.end()) return std::nullopt;
+    return it->second;
+  }
+  ~MapJobGate() { Open(); }
+
+ private:
+  struct State {
+    std::mutex mutex;
+    std::condition_variable cv;
+    bool held_once = false, holding = false, open = false;
+    std::map<uint64_t, Clock::time_point> fused_at;
+  };
+  std::shared_ptr<State> state_ = std::make_shared<State>();
+};
 
 /// The full mesh as a viewer gets it: SubscribeMesh snapshot, block index ->
 /// Draco bytes, plus the generation reached.

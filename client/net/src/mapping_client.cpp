@@ -100,8 +100,15 @@ struct MappingClient::Impl {
     std::shared_ptr<const v1::ClientMessage> window;
     int resends = 0;
     bool queued = false;
+    // Set when the server refused it for now (its work queue was full):
+    // queued for a write no sooner than this, unless a newer window went out.
+    std::optional<Clock::time_point> retry_at;
   };
   std::map<uint64_t, Unanswered> unanswered;
+  // Marginalisation notices written on this stream, by first id (what a
+  // refusal for now names): their ids go out again after it.
+  std::map<uint64_t, std::vector<uint64_t>> marginalized_written;
+  Clock::time_point marginalized_retry_at{};  // refused notices wait until then
   std::set<uint64_t> final_status;  // ids with a FUSED / SKIPPED / map ERROR status
   uint64_t newest_added = 0;
   bool any_added = false;
@@ -248,9 +255,13 @@ void MappingClient::Impl::OnMessage(const v1::ServerMessage& m) {
   if (m.has_status()) {
     const v1::KeyframeStatus& s = m.status();
     const uint64_t id = s.keyframe_id();
-    if (s.code() != v1::KeyframeStatus::CODE_RECEIVED) unanswered.erase(id);
+    // A refusal that passes (retry_after_s > 0) of a window or marginalisation
+    // notice: the message was dropped, nothing about its keyframe is final.
+    const bool refused_for_now = s.code() == v1::KeyframeStatus::CODE_ERROR && s.retry_after_s() > 0 &&
+                                 !(pending.count(id) && pending.at(id).sent_on_stream);
+    if (s.code() != v1::KeyframeStatus::CODE_RECEIVED && !refused_for_now) unanswered.erase(id);
     const bool map_status = s.code() == v1::KeyframeStatus::CODE_FUSED || s.code() == v1::KeyframeStatus::CODE_SKIPPED ||
-                            (s.code() == v1::KeyframeStatus::CODE_ERROR && !pending.count(id));
+                            (s.code() == v1::KeyframeStatus::CODE_ERROR && !pending.count(id) && !refused_for_now);
     if (map_status && final_status.insert(id).second) st.keyframes_with_final_status = final_status.size();
     std::optional<ClientEvent> event;
     switch (s.code()) {
@@ -272,12 +283,16 @@ void MappingClient::Impl::OnMessage(const v1::ServerMessage& m) {
           p.sent_on_stream = false;
           if (code == int(grpc::StatusCode::ALREADY_EXISTS)) {
             Acknowledge(id);
-          } else if (code == int(grpc::StatusCode::RESOURCE_EXHAUSTED)) {
-            // Over the session's byte rate (or a full server queue): it
-            // passes. Kept, and written again after a back-off; later
+          } else if (s.retry_after_s() > 0 || code == int(grpc::StatusCode::RESOURCE_EXHAUSTED)) {
+            // It passes (over the session's byte rate, a full server queue).
+            // Kept, and written again after the server's retry_after_s (at
+            // least retry_backoff_s); from a server older than the field
+            // (RESOURCE_EXHAUSTED without it) after our own back-off. Later
             // keyframes wait (ids must reach the server in order).
             const double delay =
-                p.refusals == 0 ? retry_first_s : std::min(opt.max_retry_backoff_s, 2 * p.last_delay_s);
+                s.retry_after_s() > 0 ? std::max(s.retry_after_s(), opt.retry_backoff_s)
+                : p.refusals == 0     ? retry_first_s
+                                      : std::min(opt.max_retry_backoff_s, 2 * p.last_delay_s);
             ++p.refusals;
             p.last_delay_s = delay;
             p.retry_at = Clock::now() + std::chrono::duration_cast<Clock::duration>(
@@ -285,13 +300,37 @@ void MappingClient::Impl::OnMessage(const v1::ServerMessage& m) {
             ++st.keyframe_refusals;
             st.retry_delay_s_last = delay;
             st.retry_delay_s_max = std::max(st.retry_delay_s_max, delay);
-            event = ClientEvent{ClientEvent::Kind::kKeyframeRetry, id, p.refusals, delay, s.message(), creds};
+            event = ClientEvent{ClientEvent::Kind::kKeyframeRetry, id, p.refusals, delay, s.message(), creds,
+                                s.retry_after_s()};
           } else {
             // Bad input: resending the same bytes cannot help.
             ++st.keyframes_rejected;
             st.last_error = "keyframe " + std::to_string(id) + ": " + s.message();
             pending.erase(it);
-            event = ClientEvent{ClientEvent::Kind::kKeyframeRejected, id, 0, 0, s.message(), creds};
+            event = ClientEvent{ClientEvent::Kind::kKeyframeRejected, id, 0, 0, s.message(), creds, 0};
+          }
+        } else if (refused_for_now) {
+          // A window (named by its reference) or a marginalisation notice
+          // (by its first id) found the server's queue full. Windows are
+          // latest wins: the newest written goes again unless a newer one
+          // did meanwhile. The id may name both kinds; both resends are
+          // harmless on the server (an "already fused" answer, ids
+          // marginalised twice).
+          const double delay = std::max(s.retry_after_s(), opt.retry_backoff_s);
+          const auto at = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(delay));
+          auto u = unanswered.find(id);
+          if (u != unanswered.end()) ++st.window_refusals;
+          if (u != unanswered.end() && std::next(u) == unanswered.end()) {
+            u->second.queued = true;
+            u->second.retry_at = at;
+            event = ClientEvent{ClientEvent::Kind::kWindowRetry, id, 0, delay, s.message(), creds, s.retry_after_s()};
+          }
+          auto mw = marginalized_written.find(id);
+          if (mw != marginalized_written.end()) {
+            marginalized.insert(mw->second.begin(), mw->second.end());
+            marginalized_retry_at = std::max(marginalized_retry_at, at);
+            marginalized_written.erase(mw);
+            ++st.marginalized_refusals;
           }
         } else {
           ++st.errors;
@@ -394,7 +433,12 @@ bool MappingClient::Impl::RunStream(bool* clean_end) {
     ctx.AddMetadata(kTokenKey, creds.token);
     session_id = creds.session_id;
     for (auto& [id, p] : pending) p.sent_on_stream = false;
-    for (auto& [id, u] : unanswered) u.queued = u.resends < 3;
+    for (auto& [id, u] : unanswered) {
+      u.queued = u.resends < 3;
+      u.retry_at.reset();
+    }
+    marginalized_written.clear();
+    marginalized_retry_at = {};
     window_written_newest = 0;  // the window may not have reached the server
     live_ctx = &ctx;
   }
@@ -455,7 +499,7 @@ bool MappingClient::Impl::RunStream(bool* clean_end) {
           ++st.keyframes_rejected;
           st.last_error = error;
           pending.erase(it);
-          std::vector<ClientEvent> events{ClientEvent{ClientEvent::Kind::kKeyframeRejected, id, 0, 0, error, creds}};
+          std::vector<ClientEvent> events{ClientEvent{ClientEvent::Kind::kKeyframeRejected, id, 0, 0, error, creds, 0}};
           lock.unlock();
           Emit(&events);
           continue;
@@ -467,7 +511,26 @@ bool MappingClient::Impl::RunStream(bool* clean_end) {
       }
       bool window_complete = true;
       std::shared_ptr<v1::ClientMessage> w;
-      auto u = std::find_if(unanswered.begin(), unanswered.end(), [](const auto& e) { return e.second.queued; });
+      auto u = unanswered.end();
+      for (auto it = unanswered.begin(); it != unanswered.end(); ++it) {
+        Unanswered& e = it->second;
+        if (!e.queued) continue;
+        if (e.retry_at && std::next(it) != unanswered.end()) {
+          e.queued = false;  // refused for now, and a newer window went out since: that one wins
+          e.retry_at.reset();
+          continue;
+        }
+        if (e.retry_at && now < *e.retry_at) {
+          wake = wake ? std::min(*wake, *e.retry_at) : *e.retry_at;
+          continue;
+        }
+        u = it;
+        break;
+      }
+      const bool marginalized_due = now >= marginalized_retry_at;
+      if (!marginalized_due && !marginalized.empty()) {
+        wake = wake ? std::min(*wake, marginalized_retry_at) : marginalized_retry_at;
+      }
       if (next != nullptr) {
         next->sent_on_stream = true;
         if (next->writes > 0) ++st.keyframes_resent;
@@ -477,10 +540,16 @@ bool MappingClient::Impl::RunStream(bool* clean_end) {
         ++st.keyframes_written;
       } else if (u != unanswered.end()) {
         u->second.queued = false;
-        ++u->second.resends;
-        ++st.windows_resent;
+        if (u->second.retry_at) {
+          u->second.retry_at.reset();
+          ++st.windows_retried;
+        } else {
+          ++u->second.resends;
+          ++st.windows_resent;
+        }
         msg = u->second.window;
-      } else if (std::any_of(marginalized.begin(), marginalized.end(),
+      } else if (marginalized_due &&
+                 std::any_of(marginalized.begin(), marginalized.end(),
                              [&](uint64_t id) { return acknowledged.count(id) || !pending.count(id); })) {
         // Ids the server holds go out; pending ones wait for their
         // acknowledgement; ids it will never hold are dropped.
@@ -496,6 +565,9 @@ bool MappingClient::Impl::RunStream(bool* clean_end) {
           }
         }
         if (m->marginalized().keyframe_ids_size() == 0) continue;
+        const auto& ids = m->marginalized().keyframe_ids();
+        marginalized_written[ids[0]].assign(ids.begin(), ids.end());
+        while (marginalized_written.size() > 64) marginalized_written.erase(marginalized_written.begin());
         msg = m;
       } else if ((w = WindowToWriteLocked(&window_complete))) {
         const int n = w->window().members_size();
@@ -506,7 +578,7 @@ bool MappingClient::Impl::RunStream(bool* clean_end) {
         } else {
           ++st.windows_written_partial;
         }
-        unanswered[w->window().members(n >= 2 ? n - 2 : 0).keyframe_id()] = Unanswered{w, 0, false};
+        unanswered[w->window().members(n >= 2 ? n - 2 : 0).keyframe_id()] = Unanswered{w, 0, false, std::nullopt};
         while (unanswered.size() > 64) unanswered.erase(unanswered.begin());
         msg = w;
       } else if ((finishing || !upcoming.empty()) && !half_closed && SessionDrainedLocked()) {
@@ -569,7 +641,7 @@ bool MappingClient::Impl::SwitchSession() {
     v1::SaveSessionResponse resp;
     grpc::Status s = stub->SaveSession(&ctx, ref, &resp);
     events.push_back(ClientEvent{ClientEvent::Kind::kSessionSaved, 0, 0, 0,
-                                 s.ok() ? resp.saved_path() : GrpcError("SaveSession", s), done});
+                                 s.ok() ? resp.saved_path() : GrpcError("SaveSession", s), done, 0});
   }
   Emit(&events);
   const std::string name = next.client_name.empty() ? opt.client_name + "-" + std::to_string(number) : next.client_name;
@@ -621,7 +693,7 @@ bool MappingClient::Impl::SwitchSession() {
     cv.notify_all();
     lock.unlock();
     if (cb) cb(c);
-    events.push_back(ClientEvent{ClientEvent::Kind::kSessionStarted, 0, 0, 0, name, c});
+    events.push_back(ClientEvent{ClientEvent::Kind::kSessionStarted, 0, 0, 0, name, c, 0});
     Emit(&events);
     return true;
   }

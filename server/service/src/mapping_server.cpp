@@ -42,19 +42,42 @@ bool ConstantTimeEquals(const std::string& a, const std::string& b) {
 bool ValidSessionId(const std::string& id) { return IsValidSessionId(id); }
 
 v1::ServerMessage StatusMessage(uint64_t id, v1::KeyframeStatus::Code code, const grpc::Status& error = grpc::Status::OK,
-                                const std::string& message = "") {
+                                const std::string& message = "", double retry_after_s = 0) {
   v1::ServerMessage m;
   v1::KeyframeStatus* s = m.mutable_status();
   s->set_keyframe_id(id);
   s->set_code(code);
   if (!error.ok()) {
     s->set_error_code(int(error.error_code()));
+    s->set_retry_after_s(retry_after_s);
     s->set_message(error.error_message());
   } else {
     s->set_message(message);
   }
   return m;
 }
+// The id a refusal of a whole message names (mapping.proto's Track rules):
+// a keyframe's id, a window's reference (second-newest member; a single
+// member is its own), a marginalisation notice's first id; 0 when empty.
+uint64_t RefusedMessageId(const v1::ClientMessage& m) {
+  if (m.has_keyframe()) return m.keyframe().id();
+  if (m.has_window()) {
+    const int n = m.window().members_size();
+    return n == 0 ? 0 : m.window().members(n >= 2 ? n - 2 : 0).keyframe_id();
+  }
+  if (m.has_marginalized() && m.marginalized().keyframe_ids_size() > 0) return m.marginalized().keyframe_ids(0);
+  return 0;
+}
+
+// retry_after_s for a message that found its session's work queue full:
+// what usually holds the queue is a map job, so about one map job of this
+// session (its mean so far), within [0.05, 5] s; 0.1 s before any ran.
+double QueueFullRetryAfterS(const Session& s) {
+  const StageTotals t = s.stage_totals();
+  if (t.map_jobs == 0) return 0.1;
+  return std::clamp(t.map_job_ms / double(t.map_jobs) / 1e3, 0.05, 5.0);
+}
+
 
 }  // namespace
 
@@ -297,9 +320,19 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
         FinishLocked(Err(grpc::StatusCode::NOT_FOUND, "session " + session_->id() + " was closed"));
         return;
       }
-      const uint64_t id = msg->has_keyframe() ? msg->keyframe().id() : 0;
-      out_.push_back(StatusMessage(id, v1::KeyframeStatus::CODE_ERROR,
-                                   Err(grpc::StatusCode::RESOURCE_EXHAUSTED, posted.message())));
+      // Dropped, and it passes: the client writes it again (a window: its
+      // newest, latest wins) after retry_after_s.
+      const double retry_after_s = QueueFullRetryAfterS(*session_);
+      const char* what = msg->has_keyframe() ? "keyframe"
+                         : msg->has_window() ? "window (named by its reference keyframe)"
+                         : msg->has_marginalized() ? "marginalisation notice (named by its first id)"
+                                                   : "message";
+      char after[32];
+      std::snprintf(after, sizeof after, "%.3f s", retry_after_s);
+      out_.push_back(StatusMessage(RefusedMessageId(*msg), v1::KeyframeStatus::CODE_ERROR,
+                                   Err(grpc::StatusCode::RESOURCE_EXHAUSTED,
+                                       std::string(what) + " refused: " + posted.message() + "; resend after " + after),
+                                   "", retry_after_s));
       PumpLocked();
     }
     if (ingest_in_flight_ < impl_->opt_.max_keyframes_in_flight) {
@@ -350,9 +383,10 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
                             const std::shared_ptr<Link>& link, const v1::ClientMessage& msg, size_t bytes) {
     switch (msg.payload_case()) {
       case v1::ClientMessage::kKeyframe: {
-        grpc::Status st = s->AddKeyframe(msg.keyframe(), bytes);
+        double retry_after_s = 0;
+        grpc::Status st = s->AddKeyframe(msg.keyframe(), bytes, &retry_after_s);
         Send(link, st.ok() ? StatusMessage(msg.keyframe().id(), v1::KeyframeStatus::CODE_RECEIVED)
-                           : StatusMessage(msg.keyframe().id(), v1::KeyframeStatus::CODE_ERROR, st));
+                           : StatusMessage(msg.keyframe().id(), v1::KeyframeStatus::CODE_ERROR, st, "", retry_after_s));
         return;
       }
       case v1::ClientMessage::kWindow: {

@@ -24,8 +24,20 @@ constexpr int kFileFormatVersion = 1;
 grpc::Status Error(grpc::StatusCode code, std::string message) { return grpc::Status(code, std::move(message)); }
 
 using Clock = std::chrono::steady_clock;
+double SteadySeconds() { return std::chrono::duration<double>(Clock::now().time_since_epoch()).count(); }
 double MsSince(Clock::time_point t) { return std::chrono::duration<double, std::milli>(Clock::now() - t).count(); }
 
+// Limits in messages: exact bytes ("64000000 bytes"), seconds with 3 decimals.
+std::string FormatBytes(double bytes) {
+  char buf[48];
+  std::snprintf(buf, sizeof buf, "%.0f bytes", bytes);
+  return buf;
+}
+std::string FormatSeconds(double s) {
+  char buf[48];
+  std::snprintf(buf, sizeof buf, "%.3f s", s);
+  return buf;
+}
 std::string KfName(uint64_t id) { return "kf " + std::to_string(id); }
 
 // <dir>/map_states.txt: "id code message" per keyframe skipped or in error.
@@ -206,7 +218,7 @@ Session::Session(Identity identity, const PinholeCamera& camera, const MapDefaul
                  const SessionLimits& limits)
     : identity_(std::move(identity)), camera_(camera), defaults_(defaults), limits_(limits) {
   bucket_bytes_ = limits_.max_bytes_per_s * limits_.burst_s;
-  bucket_time_s_ = NowUnixSeconds();
+  bucket_time_s_ = SteadySeconds();  // a wall-clock step must not fill or drain the bucket
   Touch();
 }
 
@@ -348,7 +360,8 @@ grpc::Status Session::DecodeRecord(KeyframeRecord* r) const {
   return grpc::Status::OK;
 }
 
-grpc::Status Session::AddKeyframe(const v1::Keyframe& kf, size_t message_bytes) {
+grpc::Status Session::AddKeyframe(const v1::Keyframe& kf, size_t message_bytes, double* retry_after_s) {
+  if (retry_after_s) *retry_after_s = 0;
   Touch();
   const uint64_t id = kf.id();
   if (keyframes_.count(id)) {
@@ -358,20 +371,34 @@ grpc::Status Session::AddKeyframe(const v1::Keyframe& kf, size_t message_bytes) 
     return Error(grpc::StatusCode::FAILED_PRECONDITION,
                  KfName(id) + " is out of order: ids must increase (newest stored is " +
                      std::to_string(keyframes_.rbegin()->first) + ")");
+  // Stored keyframes are never removed, so waiting cannot make room: final
+  // (FAILED_PRECONDITION, mapping.proto's Track rules), not "try again".
   }
   if (int(keyframes_.size()) >= limits_.max_keyframes) {
-    return Error(grpc::StatusCode::RESOURCE_EXHAUSTED,
-                 KfName(id) + ": the session holds its limit of " + std::to_string(limits_.max_keyframes) + " keyframes");
+    return Error(grpc::StatusCode::FAILED_PRECONDITION,
+                 KfName(id) + ": the session holds its limit of " + std::to_string(limits_.max_keyframes) +
+                     " keyframes (session.max_keyframes) and stores no more; a new session takes further keyframes");
   }
   if (limits_.max_bytes_per_s > 0) {
-    const double now = NowUnixSeconds();
     const double cap = limits_.max_bytes_per_s * limits_.burst_s;
-    bucket_bytes_ = std::min(cap, bucket_bytes_ + (now - bucket_time_s_) * limits_.max_bytes_per_s);
+    if (double(message_bytes) > cap) {
+      // Even a full bucket never holds it: resending cannot help.
+      return Error(grpc::StatusCode::INVALID_ARGUMENT,
+                   KfName(id) + ": the keyframe is " + std::to_string(message_bytes) +
+                       " bytes, more than the session's byte-rate limit ever lets through at once (" + FormatBytes(cap) +
+                       " = session.max_bytes_per_s " + FormatBytes(limits_.max_bytes_per_s) + "/s x session.burst_s " +
+                       FormatSeconds(limits_.burst_s) + "); send smaller keyframes");
+    }
+    const double now = SteadySeconds();
+    bucket_bytes_ = std::min(cap, bucket_bytes_ + std::max(0.0, now - bucket_time_s_) * limits_.max_bytes_per_s);
     bucket_time_s_ = now;
+      // Rounded up to the millisecond, so that a resend after it finds the bytes.
+      const double wait_s = std::ceil(1e3 * (double(message_bytes) - bucket_bytes_) / limits_.max_bytes_per_s) / 1e3;
+      if (retry_after_s) *retry_after_s = wait_s;
     if (double(message_bytes) > bucket_bytes_) {
       return Error(grpc::StatusCode::RESOURCE_EXHAUSTED,
-                   KfName(id) + ": over the session's rate limit of " + std::to_string(limits_.max_bytes_per_s) +
-                       " bytes/s; resend later");
+                   KfName(id) + ": over the session's rate limit of " + FormatBytes(limits_.max_bytes_per_s) +
+                       "/s (" + std::to_string(message_bytes) + " bytes); resend after " + FormatSeconds(wait_s));
     }
     bucket_bytes_ -= double(message_bytes);
   }
@@ -497,10 +524,6 @@ grpc::Status Session::ApplyMarginalized(const v1::Marginalized& m, uint64_t* fir
   }
   return grpc::Status::OK;
 }
-
-namespace {
-double SteadySeconds() { return std::chrono::duration<double>(Clock::now().time_since_epoch()).count(); }
-}  // namespace
 
 void Session::PublishMeshIfDue(MapResult* timing) {
   if (SteadySeconds() - last_mesh_publish_s_.load() >= defaults_.mesh_interval_s) {

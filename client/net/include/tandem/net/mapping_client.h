@@ -20,14 +20,24 @@
 //     goes out without the missing ones and again when they are held).
 //     Marginalisation notices wait for their keyframes likewise.
 //   - A keyframe the server refuses for a reason that passes (its byte-rate
-//     limit or a full queue: RESOURCE_EXHAUSTED) is kept and written again
-//     after a back-off: retry_backoff_s, doubling on each refusal of the same
-//     keyframe up to max_retry_backoff_s; a chain that succeeds leaves half
-//     its last delay as the next chain's first (the rate is learnt, not
-//     hammered). It is never dropped while the session lives. Any other
-//     refusal (bad image, pose, order: the client's input is wrong) is final:
-//     the keyframe is dropped from the store, reported once (ClientEvent
-//     kKeyframeRejected) and left out of later windows.
+//     limit or a full queue: KeyframeStatus.retry_after_s > 0) is kept and
+//     written again after max(retry_after_s, retry_backoff_s). It is never
+//     dropped while the session lives. A server older than retry_after_s
+//     sends RESOURCE_EXHAUSTED without it for such refusals (and, alas,
+//     also for a session at its keyframe limit); those are retried after a
+//     back-off of our own: retry_backoff_s, doubling on each refusal of the
+//     same keyframe up to max_retry_backoff_s; a chain that succeeds leaves
+//     half its last delay as the next chain's first (the rate is learnt, not
+//     hammered). Any other refusal is final (bad image, pose or order; a
+//     keyframe larger than the session's byte-rate limit lets through; a
+//     session at its keyframe limit): the keyframe is dropped from the
+//     store, reported once (ClientEvent kKeyframeRejected) and left out of
+//     later windows.
+//   - A window or marginalisation notice the server refuses for now (its
+//     work queue for the session was full; named by the window's reference
+//     or the notice's first id, with retry_after_s > 0) is written again
+//     after max(retry_after_s, retry_backoff_s): the window only if no newer
+//     one went out meanwhile (latest wins), the notice's ids always.
 //   - A reader thread turns RenderedDepth into the depth callback (z-depth,
 //     keyframe frame, VO scale) and statuses into acknowledgements.
 //   - StartNewSession (the VO reset and began an unrelated map) ends the
@@ -78,9 +88,10 @@ struct ClientOptions {
   size_t max_pending_keyframes = 512;      ///< unacknowledged keyframes kept for resending; the oldest is dropped beyond
   double initial_backoff_s = 0.1;          ///< first reconnect delay; doubles up to max_backoff_s
   double max_backoff_s = 4.0;
-  /// A keyframe refused with RESOURCE_EXHAUSTED (the session's byte rate)
-  /// is written again after this delay, doubling per refusal up to
-  /// max_retry_backoff_s.
+  /// The least delay before a message refused for now is written again
+  /// (the server's retry_after_s when longer). From a server that sends no
+  /// retry_after_s, a keyframe refused with RESOURCE_EXHAUSTED waits this
+  /// long, doubling per refusal up to max_retry_backoff_s.
   double retry_backoff_s = 0.05;
   double max_retry_backoff_s = 2.0;
   double rpc_timeout_s = 5.0;              ///< OpenSession / LoadSession deadline
@@ -124,7 +135,7 @@ struct ClientStats {
   uint64_t keyframes_resent = 0;
   uint64_t keyframes_acknowledged = 0;
   uint64_t keyframes_rejected = 0;     ///< CODE_ERROR for the keyframe itself, final (not resent)
-  uint64_t keyframe_refusals = 0;      ///< RESOURCE_EXHAUSTED answers (rate limit): kept and retried
+  uint64_t keyframe_refusals = 0;      ///< refusals that pass (rate limit, full queue): kept and retried
   uint64_t keyframes_retried = 0;      ///< writes after such a refusal (also in keyframes_resent)
   double retry_delay_s_last = 0, retry_delay_s_max = 0;  ///< back-off before those writes
   uint64_t keyframes_dropped = 0;      ///< pending store full
@@ -132,6 +143,10 @@ struct ClientStats {
   /// Written without members still on their way (they follow in a later write).
   uint64_t windows_written_partial = 0;
   uint64_t windows_resent = 0;         ///< written again on a new stream: no answer for its reference had come
+  /// Windows refused for now (the server's queue full), and those written
+  /// again after it (a newer window written meanwhile replaces the resend).
+  uint64_t window_refusals = 0, windows_retried = 0;
+  uint64_t marginalized_refusals = 0;  ///< marginalisation notices refused for now (their ids go again)
   /// Final map statuses received (one per keyframe; "already fused" answers to resent windows included).
   uint64_t fused = 0, skipped = 0, errors = 0;
   uint64_t keyframes_with_final_status = 0;  ///< distinct ids that got FUSED, SKIPPED or a map ERROR
@@ -148,17 +163,21 @@ struct ClientStats {
 /// What a user should hear about once (MappingClient::SetEventCallback).
 struct ClientEvent {
   enum class Kind {
-    kKeyframeRetry,     ///< refused for now (rate limit); written again after delay_s
+    kKeyframeRetry,     ///< refused for now (rate limit, full queue); written again after delay_s
+    kWindowRetry,       ///< the newest window refused for now (full queue); written again after delay_s
     kKeyframeRejected,  ///< refused for good (bad input); dropped, not resent
     kSessionSaved,      ///< a finished map's session was saved (message: the server's path or the error)
     kSessionStarted,    ///< StartNewSession's session is open (session: its credentials)
   };
   Kind kind = Kind::kKeyframeRetry;
-  uint64_t keyframe_id = 0;
+  uint64_t keyframe_id = 0;  ///< kWindowRetry: the window's reference
   int attempt = 0;       ///< kKeyframeRetry: refusals of this keyframe so far (1, 2, ...)
-  double delay_s = 0;    ///< kKeyframeRetry: the back-off before the next write
+  double delay_s = 0;    ///< kKeyframeRetry, kWindowRetry: the wait before the next write
   std::string message;   ///< the server's reason
   SessionCredentials session;  ///< the session concerned
+  /// kKeyframeRetry, kWindowRetry: the server's KeyframeStatus.retry_after_s
+  /// (0 from a server older than the field: delay_s is then our back-off).
+  double retry_after_s = 0;
 };
 
 /// How StartNewSession opens the next session.

@@ -33,10 +33,12 @@ namespace tandem::service {
 
 /// Limits of one session (0 = unlimited where noted).
 struct SessionLimits {
-  int max_keyframes = 10000;           ///< stored keyframes
+  int max_keyframes = 10000;           ///< stored keyframes; further ones are refused for good
   int max_blocks = 200000;             ///< TSDF blocks (6 KiB each); caps MapParameters.max_blocks
   double max_bytes_per_s = 64e6;       ///< received keyframe bytes per second (token bucket), 0 = unlimited
-  double burst_s = 2.0;                ///< bucket size in seconds of max_bytes_per_s
+  /// Bucket size in seconds of max_bytes_per_s: also the largest keyframe
+  /// message accepted (max_bytes_per_s x burst_s bytes).
+  double burst_s = 2.0;
   int max_window = 32;                 ///< members of a WindowUpdate
   Status Validate() const;
 };
@@ -205,7 +207,13 @@ class Session {
   void ReplaceTokens(std::string token, std::string viewer_token);
 
   // ---- lane methods; a non-OK grpc::Status rejects that message only ----
-  grpc::Status AddKeyframe(const v1::Keyframe& keyframe, size_t message_bytes);
+  /// Stores a keyframe of `message_bytes` wire bytes. Over the byte rate:
+  /// RESOURCE_EXHAUSTED and *retry_after_s (when given) set to the seconds
+  /// until the token bucket holds those bytes (the only refusal that
+  /// passes; left 0 otherwise). Larger than the full bucket
+  /// (max_bytes_per_s x burst_s): INVALID_ARGUMENT, it can never pass; the
+  /// session at max_keyframes: FAILED_PRECONDITION.
+  grpc::Status AddKeyframe(const v1::Keyframe& keyframe, size_t message_bytes, double* retry_after_s = nullptr);
   /// Applies the members' poses and builds the window to fuse.
   grpc::Status ApplyWindow(const v1::WindowUpdate& window, KeyframeWindow* out, uint64_t* first_bad_id);
   grpc::Status ApplyMarginalized(const v1::Marginalized& m, uint64_t* first_bad_id);
@@ -294,7 +302,7 @@ class Session {
   // claimed by the server's housekeeping and not yet run.
   std::atomic<double> last_mesh_publish_s_{-1e300};
   std::atomic<bool> mesh_pending_{false}, mesh_flush_claimed_{false};
-  // Byte-rate token bucket.
+  // Byte-rate token bucket (bytes; steady-clock seconds of its last refill).
   double bucket_bytes_ = 0, bucket_time_s_ = 0;
   // Counters read by FillInfo.
   std::atomic<uint64_t> num_keyframes_{0}, num_fused_{0}, num_map_blocks_{0};
