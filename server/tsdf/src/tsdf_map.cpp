@@ -10,6 +10,9 @@
 #include <limits>
 
 #include <zlib.h>
+#if defined(__x86_64__)
+#include <immintrin.h>
+#endif
 
 #include "tandem/common/io.h"
 #include "tandem/common/parallel.h"
@@ -38,6 +41,29 @@ inline BlockIndex UnpackBlock(uint64_t k) {
 constexpr int kSuperblockShift = 2;
 constexpr int kSuperblockSize = 1 << kSuperblockShift;
 static_assert(kBlockSize == 8, "voxel <-> block shifts below assume 8^3 blocks");
+
+// The ray-cast's copy of a block's distances covers its 8^3 voxels and the
+// first voxel layer of its +x, +y, +z neighbours (9^3): a trilinear cell
+// whose lowest corner lies in the block reads one array, never a neighbour.
+constexpr int kMarchSide = kBlockSize + 1;
+constexpr int kMarchPerBlock = kMarchSide * kMarchSide * kMarchSide;
+inline int MarchIndex(int x, int y, int z) { return x + kMarchSide * (y + kMarchSide * z); }
+constexpr float kUnobserved = std::numeric_limits<float>::quiet_NaN();
+inline float MarchValue(const Voxel& v) { return v.weight > 0 ? v.sdf : kUnobserved; }
+// The first voxel layer of block b + d (d in {0, 1}^3, not 0: 1 on the axes
+// where it lies ahead) into the halo of block b: the entries at 8 on those
+// axes; src null: b + d is not allocated (NaN). Both are march arrays.
+inline void CopyMarchLayer(const float* src, float* dst, int dx, int dy, int dz) {
+  const int nx = dx ? 1 : kBlockSize, ny = dy ? 1 : kBlockSize, nz = dz ? 1 : kBlockSize;
+  for (int z = 0; z < nz; ++z) {
+    for (int y = 0; y < ny; ++y) {
+      for (int x = 0; x < nx; ++x) {
+        dst[MarchIndex(dx ? kBlockSize : x, dy ? kBlockSize : y, dz ? kBlockSize : z)] =
+            src ? src[MarchIndex(x, y, z)] : kUnobserved;
+      }
+    }
+  }
+}
 
 // (Arithmetic right shifts: floor division of negative indices too.)
 inline BlockIndex SuperblockOf(const BlockIndex& b) {
@@ -87,25 +113,69 @@ size_t ParallelChunks(size_t n, int num_threads, size_t grain, Fn&& fn) {
   return workers;
 }
 
-// The ray-cast's step rules, in metres along the ray (raycast.cu repeats
-// them). t advances by the sampled distance to the surface: the voxels hold
-// projective distances truncated at `trunc`, so a positive sample s says
-// the surface is at least about min(s, trunc) ahead; a step of that size
-// lands before it or just behind it (inside the band, where the zero
-// crossing is then found). At least half a voxel, so the march ends.
-inline float SampleStep(float sdf, float vs, float trunc) {
-  return sdf > 0 ? std::max(std::min(sdf, trunc), 0.5f * vs) : 0.5f * vs;
-}
-// Where the trilinear sample failed (one of its 8 voxels unallocated or
-// unobserved), the voxel holding the point, if observed and in front of the
-// surface, bounds the distance the same way less its centre's offset (at
-// most 0.87 voxel); else half a voxel.
-inline float FailedSampleStep(const Voxel* v, float vs, float trunc) {
-  if (v && v->weight > 0 && v->sdf > 0) return std::max(std::min(v->sdf, trunc) - vs, 0.5f * vs);
-  return 0.5f * vs;
-}
 // The ray start before a tile's nearest block corner, in blocks.
 constexpr float kRayStartMargin = 0.05f;
+
+// Packets of lanes (voxels in integrate, rays in the ray-cast): GCC/Clang
+// vector types (SSE on x86-64; plain scalar code where a target has no
+// vector unit). Element-wise IEEE arithmetic, the same as scalar code; no
+// FMA contraction, as elsewhere. 8-lane packets (F8) are only used in code
+// compiled for AVX2 (the second inclusion of lane_ops.h and
+// raycast_march.h), so they never cross between ABIs.
+constexpr int kLanes = 4;
+typedef float F4 __attribute__((vector_size(16)));
+typedef int32_t I4 __attribute__((vector_size(16)));  // lane masks: 0 or -1
+typedef float F8 __attribute__((vector_size(32)));
+typedef int32_t I8 __attribute__((vector_size(32)));
+template <typename F>
+struct MaskOf;
+template <>
+struct MaskOf<F4> {
+  using type = I4;
+};
+template <>
+struct MaskOf<F8> {
+  using type = I8;
+};
+template <typename F>
+using Mask = typename MaskOf<F>::type;
+inline F4 Splat(float v) { return F4{} + v; }
+#include "lane_ops.h"  // (in the default target; again for AVX2 below)
+
+// What one frame's voxel update needs (integrate, step 3).
+struct FrameView {
+  Eigen::Matrix3f R_cw;  // world -> camera
+  Vec3f t_cw;
+  float fx, fy, cx, cy;
+  int width, height;
+  float voxel_size, block_size, min_depth, max_depth, truncation, max_weight;
+  const float* depth;
+  const Rgb8* color;  // null: no colour
+};
+
+#include "integrate_block.h"  // IntegrateBlock, in the default target
+
+#if defined(__x86_64__)
+// The lane code again for AVX2 where the CPU has it (here and for the
+// ray-cast below). No FMA (not part of the avx2 target): the results are
+// bit-identical.
+#pragma GCC push_options
+#pragma GCC target("avx2")
+namespace avx2 {
+#include "lane_ops.h"
+#include "integrate_block.h"
+}  // namespace avx2
+#pragma GCC pop_options
+__attribute__((target("avx2"))) bool IntegrateBlockAvx2(const FrameView& f, const BlockIndex& b, Voxel* vox,
+                                                        float* march, float* const halo[8]) {
+  return avx2::IntegrateBlock(f, b, vox, march, halo);
+}
+// Whether the CPU runs the AVX2 code.
+bool UseAvx2() {
+  static const bool avx2 = __builtin_cpu_supports("avx2");
+  return avx2;
+}
+#endif
 
 bool FinitePose(const SE3& T) {
   return T.translation().allFinite() && T.quaternion().coeffs().allFinite();
@@ -164,10 +234,14 @@ int TsdfMap::AllocateBlock(const BlockIndex& index) {
   } else {
     slot = static_cast<int>(pool_.size() / kVoxelsPerBlock);
     pool_.resize(pool_.size() + kVoxelsPerBlock);
+    march_sdf_.resize(march_sdf_.size() + kMarchPerBlock);
     slot_block_.emplace_back();
     slot_state_.push_back(kSlotFree);
   }
   std::fill(Slot(slot), Slot(slot) + kVoxelsPerBlock, Voxel{});
+  float* march = MarchSlot(slot);
+  std::fill(march, march + kMarchPerBlock, kUnobserved);
+  PullMarchHalo(index, march);
   slot_block_[slot] = index;
   slot_state_[slot] = kSlotClean;
   blocks_.Insert(index, slot);
@@ -185,7 +259,50 @@ Voxel* TsdfMap::AddBlockForFill(const BlockIndex& index) {
   if (blocks_.Find(index) >= 0) return nullptr;
   const int slot = AllocateBlock(index);
   slot_state_[slot] = kSlotMeshDirty;
+  fill_slots_.push_back(slot);
+  fill_pending_.store(true, std::memory_order_release);
   return Slot(slot);
+}
+
+void TsdfMap::SyncMarchSdf() const {
+  if (!fill_pending_.load(std::memory_order_acquire)) return;
+  std::lock_guard<std::mutex> lock(fill_mutex_);
+  if (!fill_pending_.load(std::memory_order_relaxed)) return;
+  // Own voxels first, then the halos both ways (a filled block's
+  // neighbours may be filled blocks too).
+  for (const int slot : fill_slots_) {
+    if (slot_state_[size_t(slot)] == kSlotFree) continue;  // removed since
+    const Voxel* v = Slot(slot);
+    float* march = MarchSlot(slot);
+    for (int z = 0; z < kBlockSize; ++z) {
+      for (int y = 0; y < kBlockSize; ++y) {
+        for (int x = 0; x < kBlockSize; ++x) march[MarchIndex(x, y, z)] = MarchValue(v[VoxelLinearIndex(x, y, z)]);
+      }
+    }
+  }
+  for (const int slot : fill_slots_) {
+    if (slot_state_[size_t(slot)] == kSlotFree) continue;
+    PullMarchHalo(slot_block_[size_t(slot)], MarchSlot(slot));
+    PushMarchHalo(slot_block_[size_t(slot)], MarchSlot(slot));
+  }
+  fill_slots_.clear();
+  fill_pending_.store(false, std::memory_order_release);
+}
+
+void TsdfMap::PullMarchHalo(const BlockIndex& b, float* march) const {
+  for (int d = 1; d < 8; ++d) {
+    const int dx = d & 1, dy = (d >> 1) & 1, dz = (d >> 2) & 1;
+    const int32_t slot = blocks_.Find({b.x + dx, b.y + dy, b.z + dz});
+    CopyMarchLayer(slot < 0 ? nullptr : MarchSlot(slot), march, dx, dy, dz);
+  }
+}
+
+void TsdfMap::PushMarchHalo(const BlockIndex& b, const float* march) const {
+  for (int d = 1; d < 8; ++d) {
+    const int dx = d & 1, dy = (d >> 1) & 1, dz = (d >> 2) & 1;
+    const int32_t slot = blocks_.Find({b.x - dx, b.y - dy, b.z - dz});
+    if (slot >= 0) CopyMarchLayer(march, MarchSlot(slot), dx, dy, dz);
+  }
 }
 
 void TsdfMap::MarkMeshDirty(const BlockIndex& b) {
@@ -206,6 +323,7 @@ void TsdfMap::RemoveBlock(const BlockIndex& index) {
   free_slots_.push_back(slot);
   slot_state_[slot] = kSlotFree;
   blocks_.Erase(index);
+  PushMarchHalo(index, nullptr);  // the neighbours' halos: unallocated
   const BlockIndex super = SuperblockOf(index);
   int32_t* count = superblocks_.FindMutable(super);
   if (count && --*count == 0) superblocks_.Erase(super);
@@ -334,163 +452,126 @@ StatusOr<IntegrateStats> TsdfMap::Integrate(const DepthMap& depth, const ImageRg
   std::sort(work.begin(), work.end());
   const Eigen::Matrix3f R_cw = R_wc.transpose();
   const Vec3f t_cw = -(R_cw * t_wc);
-  const float max_w = options_.max_weight;
-  // 1 / (w + 1) for the integral weights up to the cap (every weight is one
-  // when max_weight is integral): IEEE division is correctly rounded, so
-  // the table holds exactly what the division gives.
-  std::vector<float> inv_weight(size_t(std::min(max_w, 4096.0f)) + 1);
-  for (size_t k = 0; k < inv_weight.size(); ++k) inv_weight[k] = 1.0f / (float(k) + 1.0f);
-  const float* depth_data = depth.data();
-  const Rgb8* color_data = color ? color->data() : nullptr;
-  std::vector<uint8_t> updated(work.size(), 0);
+  FrameView frame;
+  frame.R_cw = R_cw;
+  frame.t_cw = t_cw;
+  frame.fx = fx;
+  frame.fy = fy;
+  frame.cx = cx;
+  frame.cy = cy;
+  frame.width = W;
+  frame.height = H;
+  frame.voxel_size = vs;
+  frame.block_size = bs;
+  frame.min_depth = dmin;
+  frame.max_depth = dmax;
+  frame.truncation = trunc;
+  frame.max_weight = options_.max_weight;
+  frame.depth = depth.data();
+  frame.color = color ? color->data() : nullptr;
+  // Each block also updates the halos that hold its first voxel layers
+  // (no other block writes those entries) and marks the blocks whose
+  // meshes read its voxels (MarkMeshDirty's; flags are only ever set).
   ParallelChunks(work.size(), threads, 16, [&](size_t, size_t i0, size_t i1) {
-    // Locals, not captured references: the voxel stores below could alias
-    // captured floats and force a reload of each per voxel.
-    const float l_fx = fx, l_fy = fy, l_cx = cx, l_cy = cy, l_vs = vs, l_bs = bs, l_dmin = dmin, l_dmax = dmax;
-    const float l_trunc = trunc, l_max_w = max_w;
-    const int l_w = W, l_h = H;
-    const Eigen::Matrix3f l_R = R_cw;
-    const Vec3f l_t = t_cw;
-    const Vec3f step = l_R.col(0) * l_vs;
-    const float* const depth_px = depth_data;
-    const Rgb8* const color_px = color_data;
-    const float* const inv_table = inv_weight.data();
-    const unsigned inv_table_size = unsigned(inv_weight.size());
     for (size_t i = i0; i < i1; ++i) {
       const BlockIndex b = UnpackBlock(work[i].first);
-      Voxel* vox = Slot(work[i].second);
-      const Vec3f origin(b.x * l_bs + 0.5f * l_vs, b.y * l_bs + 0.5f * l_vs, b.z * l_bs + 0.5f * l_vs);
-      bool any = false;
-      for (int z = 0; z < kBlockSize; ++z) {
-        for (int y = 0; y < kBlockSize; ++y) {
-          const Vec3f row_w = origin + Vec3f(0, y * l_vs, z * l_vs);
-          Vec3f pc = l_R * row_w + l_t;
-          Voxel* row = vox + VoxelLinearIndex(0, y, z);
-          for (int x = 0; x < kBlockSize; ++x, pc += step) {
-            if (pc.z() < l_dmin) continue;
-            const float inv_z = 1.0f / pc.z();
-            const int u = PixelIndex(l_fx * pc.x() * inv_z + l_cx, l_w);
-            if (u < 0) continue;
-            const int v = PixelIndex(l_fy * pc.y() * inv_z + l_cy, l_h);
-            if (v < 0) continue;
-            const size_t pixel = size_t(v) * size_t(l_w) + size_t(u);
-            const float d = depth_px[pixel];
-            if (!IsValidDepth(d) || d < l_dmin || d > l_dmax) continue;
-            const float sdf = d - pc.z();
-            if (sdf < -l_trunc) continue;
-            const float tsdf = std::min(sdf, l_trunc);
-            Voxel& vx = row[x];
-            const float w = vx.weight;
-            const unsigned wi = unsigned(int(w));
-            const float inv = (float(wi) == w && wi < inv_table_size) ? inv_table[wi] : 1.0f / (w + 1.0f);
-            vx.sdf = (w * vx.sdf + tsdf) * inv;
-            if (color_px) {
-              const Rgb8 c = color_px[pixel];
-              vx.r = uint8_t(RoundNonNegative((w * vx.r + c.r) * inv));
-              vx.g = uint8_t(RoundNonNegative((w * vx.g + c.g) * inv));
-              vx.b = uint8_t(RoundNonNegative((w * vx.b + c.b) * inv));
-            }
-            vx.weight = std::min(w + 1.0f, l_max_w);
-            any = true;
-          }
-        }
+      int32_t before[8];
+      float* halo[8] = {};
+      for (int d = 1; d < 8; ++d) {
+        before[d] = blocks_.Find({b.x - (d & 1), b.y - ((d >> 1) & 1), b.z - ((d >> 2) & 1)});
+        if (before[d] >= 0) halo[d] = MarchSlot(before[d]);
       }
-      updated[i] = any;
+#if defined(__x86_64__)
+      const bool changed = UseAvx2()
+                               ? IntegrateBlockAvx2(frame, b, Slot(work[i].second), MarchSlot(work[i].second), halo)
+                               : IntegrateBlock(frame, b, Slot(work[i].second), MarchSlot(work[i].second), halo);
+#else
+      const bool changed = IntegrateBlock(frame, b, Slot(work[i].second), MarchSlot(work[i].second), halo);
+#endif
+      if (!changed) continue;
+      __atomic_store_n(&slot_state_[size_t(work[i].second)], uint8_t(kSlotMeshDirty), __ATOMIC_RELAXED);
+      for (int d = 1; d < 8; ++d) {
+        if (before[d] >= 0)
+          __atomic_store_n(&slot_state_[size_t(before[d])], uint8_t(kSlotMeshDirty), __ATOMIC_RELAXED);
+      }
     }
   });
-  for (size_t i = 0; i < work.size(); ++i) {
-    if (updated[i]) MarkMeshDirty(UnpackBlock(work[i].first));
-  }
   return stats;
 }
 
 namespace {
 
-// Packets of ray-cast lanes: GCC/Clang vector types (SSE on x86-64; plain
-// scalar code where a target has no vector unit). Element-wise IEEE
-// arithmetic, the same as scalar code; no FMA contraction, as elsewhere.
-constexpr int kLanes = 4;
-typedef float F4 __attribute__((vector_size(16)));
-typedef int32_t I4 __attribute__((vector_size(16)));  // lane masks: 0 or -1
-inline F4 Splat(float v) { return F4{v, v, v, v}; }
-// mask ? a : b, lane by lane.
-inline F4 Select(I4 mask, F4 a, F4 b) { return F4((I4(a) & mask) | (I4(b) & ~mask)); }
-// std::min / std::max, lane by lane (the same operand returned on ties).
-inline F4 Min(F4 a, F4 b) { return Select(b < a, b, a); }
-inline F4 Max(F4 a, F4 b) { return Select(a < b, b, a); }
-inline F4 Abs(F4 v) { return F4(I4(v) & I4{0x7fffffff, 0x7fffffff, 0x7fffffff, 0x7fffffff}); }
-// FloorToInt, lane by lane.
-inline I4 Floor4(F4 v) {
-  const I4 i = __builtin_convertvector(v, I4);
-  return i + I4(__builtin_convertvector(i, F4) > v);
-}
 // The ray-cast's per-ray state, one ray per lane.
-struct Packet {
-  F4 dx, dy, dz;  // world direction per unit of z-depth
-  F4 len, skip_past;
-  F4 t, prev_t, prev_sdf;  // t: z-depth of the next sample
-  I4 has_prev, guard;
-};
 // Voxel lookups for ray-casting and sampling, with small caches of blocks
 // and superblocks looked up (neighbouring rays cross the same blocks). The
 // caches are direct-mapped by the low two bits of the index on each axis, so
 // the 2x2x2 blocks a trilinear sample can touch never evict each other.
+// The march reads the map's ray-cast copy of the distances (march_sdf_:
+// NaN = unobserved); colour and normals read the voxels.
 class VoxelReader {
  public:
-  VoxelReader(const internal::BlockHashMap& blocks, const internal::BlockHashMap& superblocks, const Voxel* pool)
-      : blocks_(blocks), superblocks_(superblocks), pool_(pool) {}
+  VoxelReader(const internal::BlockHashMap& blocks, const internal::BlockHashMap& superblocks, const Voxel* pool,
+              const float* march)
+      : blocks_(blocks), superblocks_(superblocks), pool_(pool), march_(march) {}
 
-  const Voxel* Block(const BlockIndex& b) {
+  // Pool slot of block b, or -1 when it is not allocated.
+  int32_t SlotOf(const BlockIndex& b) {
     Entry& e = block_cache_[CacheSlot(b)];
     if (!(e.index == b)) {
-      const int32_t slot = blocks_.Find(b);
-      e.voxels = slot < 0 ? nullptr : pool_ + size_t(slot) * kVoxelsPerBlock;
+      e.slot = blocks_.Find(b);
       e.index = b;
     }
-    return e.voxels;
+    return e.slot;
+  }
+  const Voxel* Block(const BlockIndex& b) {
+    const int32_t slot = SlotOf(b);
+    return slot < 0 ? nullptr : pool_ + size_t(slot) * kVoxelsPerBlock;
+  }
+  // The block's ray-cast distances, or nullptr when it is not allocated.
+  const float* MarchBlock(const BlockIndex& b) {
+    const int32_t slot = SlotOf(b);
+    return slot < 0 ? nullptr : march_ + size_t(slot) * kMarchPerBlock;
   }
   bool SuperblockEmpty(const BlockIndex& s) {
     Entry& e = super_cache_[CacheSlot(s)];
     if (!(e.index == s)) {
-      e.voxels = superblocks_.Find(s) < 0 ? nullptr : pool_;  // non-null: not empty
+      e.slot = superblocks_.Find(s);
       e.index = s;
     }
-    return e.voxels == nullptr;
+    return e.slot < 0;
   }
-  // Global voxel coordinates.
-  const Voxel* At(int gx, int gy, int gz) {
-    const Voxel* blk = Block({gx >> 3, gy >> 3, gz >> 3});
-    return blk ? &blk[VoxelLinearIndex(gx & 7, gy & 7, gz & 7)] : nullptr;
+  // The ray-cast distance of a voxel (global voxel coordinates): NaN where
+  // it is unobserved or its block unallocated.
+  float MarchAt(int gx, int gy, int gz) {
+    const float* blk = MarchBlock({gx >> 3, gy >> 3, gz >> 3});
+    return blk ? blk[MarchIndex(gx & 7, gy & 7, gz & 7)] : kUnobserved;
   }
-  // The 8 voxels of the trilinear cell with lowest corner (x0, y0, z0)
-  // (global voxel coordinates), given a block the caller holds (its index
-  // and voxels, null when unallocated): in the usual case, all 8 voxels in
-  // that block, no cache lookup is needed. False where one is unallocated
-  // or unobserved.
-  bool Corners(int x0, int y0, int z0, const BlockIndex& held, const Voxel* held_voxels, const Voxel* corner[8]) {
+  // The 8 ray-cast distances of the trilinear cell with lowest corner
+  // (x0, y0, z0) (global voxel coordinates), from the array of the block
+  // holding that corner (with its halo, the whole cell); the caller's held
+  // block (its index and array, null when unallocated) saves the lookup in
+  // the usual case. False where that block is unallocated; NaN where a
+  // corner is unobserved or in an unallocated block.
+  bool MarchCorners(int x0, int y0, int z0, const BlockIndex& held, const float* held_sdf, float sdf[8]) {
+    const BlockIndex b0{x0 >> 3, y0 >> 3, z0 >> 3};
+    const float* blk0 = (held_sdf && b0 == held) ? held_sdf : MarchBlock(b0);
+    if (!blk0) return false;
+    const float* base = blk0 + MarchIndex(x0 & 7, y0 & 7, z0 & 7);
+    for (int k = 0; k < 8; ++k) sdf[k] = base[MarchIndex(k & 1, (k >> 1) & 1, (k >> 2) & 1)];
+    return true;
+  }
+  // The same cell's voxels; false where one is unallocated or unobserved.
+  bool Corners(int x0, int y0, int z0, const Voxel* corner[8]) {
     const int lx = x0 & 7, ly = y0 & 7, lz = z0 & 7;
     const BlockIndex b0{x0 >> 3, y0 >> 3, z0 >> 3};
-    const Voxel* blk0 = (held_voxels && b0 == held) ? held_voxels : Block(b0);
+    const Voxel* blk0 = Block(b0);
     if (!blk0) return false;
-    if (lx < 7 && ly < 7 && lz < 7) {  // all 8 voxels in one block
+    if (lx < 7 && ly < 7 && lz < 7) {
       const Voxel* base = blk0 + VoxelLinearIndex(lx, ly, lz);
       for (int k = 0; k < 8; ++k) corner[k] = base + VoxelLinearIndex(k & 1, (k >> 1) & 1, (k >> 2) & 1);
     } else {
-      // The cell reaches into the next block along each axis at index 7:
-      // blk[k] is the block of corner k; corners whose offsets stay inside
-      // share a block already looked up (k & reach < k).
-      const int reach = (lx == 7) | ((ly == 7) << 1) | ((lz == 7) << 2);
       const Voxel* blk[8];
-      blk[0] = blk0;
-      for (int k = 1; k < 8; ++k) {
-        const int inside = k & reach;
-        if (inside != k) {
-          blk[k] = blk[inside];
-        } else {
-          blk[k] = Block({b0.x + (k & 1), b0.y + ((k >> 1) & 1), b0.z + ((k >> 2) & 1)});
-          if (!blk[k]) return false;
-        }
-      }
+      if (!CellBlocks(b0, lx, ly, lz, blk0, blk, [this](const BlockIndex& b) { return Block(b); })) return false;
       for (int k = 0; k < 8; ++k) {
         corner[k] = blk[k] + VoxelLinearIndex((lx + (k & 1)) & 7, (ly + ((k >> 1) & 1)) & 7, (lz + ((k >> 2) & 1)) & 7);
       }
@@ -499,6 +580,36 @@ class VoxelReader {
     for (int k = 0; k < 8; ++k) observed &= !(corner[k]->weight <= 0);
     return observed;
   }
+  // Starts fetching the voxels Sample(g) reads (those in its first block).
+  void PrefetchCell(const Vec3f& g) {
+    const int x0 = FloorToInt(g.x()), y0 = FloorToInt(g.y()), z0 = FloorToInt(g.z());
+    const Voxel* blk = Block({x0 >> 3, y0 >> 3, z0 >> 3});
+    if (!blk) return;
+    const int lx = x0 & 7, ly = std::min(y0 & 7, 6), lz = std::min(z0 & 7, 6);
+    for (int k = 0; k < 4; ++k) {
+      const Voxel* row = blk + VoxelLinearIndex(lx, ly + (k & 1), lz + (k >> 1));
+      __builtin_prefetch(row);
+      __builtin_prefetch(reinterpret_cast<const char*>(row) + 2 * sizeof(Voxel) - 1);
+    }
+  }
+  // Sample's colour, as a packet of (r, g, b, -): each lane sums the same
+  // products in the same order as Sample's scalar sums.
+  bool SampleColor(const Vec3f& g, F4* rgb) {
+    const int x0 = FloorToInt(g.x()), y0 = FloorToInt(g.y()), z0 = FloorToInt(g.z());
+    const float ax = g.x() - x0, ay = g.y() - y0, az = g.z() - z0;
+    const Voxel* corner[8];
+    if (!Corners(x0, y0, z0, corner)) return false;
+    const float wx[2] = {1 - ax, ax}, wy[2] = {1 - ay, ay}, wz[2] = {1 - az, az};
+    F4 sum = Splat(0.0f);
+    for (int k = 0; k < 8; ++k) {
+      const Voxel* v = corner[k];
+      const float w = wx[k & 1] * wy[(k >> 1) & 1] * wz[(k >> 2) & 1];
+      const I4 c = {v->r, v->g, v->b, 0};
+      sum += Splat(w) * __builtin_convertvector(c, F4);
+    }
+    *rgb = sum;
+    return true;
+  }
   // Trilinear sdf (and colour, where rgb is given) at grid coordinates
   // g = p / voxel - 0.5; false where one of the 8 voxels is unallocated or
   // unobserved.
@@ -506,7 +617,7 @@ class VoxelReader {
     const int x0 = FloorToInt(g.x()), y0 = FloorToInt(g.y()), z0 = FloorToInt(g.z());
     const float ax = g.x() - x0, ay = g.y() - y0, az = g.z() - z0;
     const Voxel* corner[8];
-    if (!Corners(x0, y0, z0, {}, nullptr, corner)) return false;
+    if (!Corners(x0, y0, z0, corner)) return false;
     // Weights and sums in the same order as ever: (wx * wy) * wz, k = 0..7.
     const float wx[2] = {1 - ax, ax}, wy[2] = {1 - ay, ay}, wz[2] = {1 - az, az};
     float s = 0, cr = 0, cg = 0, cb = 0;
@@ -531,20 +642,80 @@ class VoxelReader {
   static constexpr int32_t kNoIndex = INT32_MIN;
   struct Entry {
     BlockIndex index{kNoIndex, kNoIndex, kNoIndex};
-    const Voxel* voxels = nullptr;
+    int32_t slot = -1;
   };
   static int CacheSlot(const BlockIndex& b) { return (b.x & 3) | ((b.y & 3) << 2) | ((b.z & 3) << 4); }
+  // The blocks of the 8 corners of a cell that straddles blocks (local
+  // corner (lx, ly, lz) at index 7 on some axis): the cell reaches into the
+  // next block along each such axis; corners whose offsets stay inside
+  // share a block already looked up (k & reach < k). False where one is
+  // unallocated.
+  template <typename T, typename Lookup>
+  static bool CellBlocks(const BlockIndex& b0, int lx, int ly, int lz, const T* blk0, const T* blk[8],
+                         Lookup&& lookup) {
+    const int reach = (lx == 7) | ((ly == 7) << 1) | ((lz == 7) << 2);
+    blk[0] = blk0;
+    for (int k = 1; k < 8; ++k) {
+      const int inside = k & reach;
+      if (inside != k) {
+        blk[k] = blk[inside];
+      } else {
+        blk[k] = lookup(BlockIndex{b0.x + (k & 1), b0.y + ((k >> 1) & 1), b0.z + ((k >> 2) & 1)});
+        if (!blk[k]) return false;
+      }
+    }
+    return true;
+  }
 
   const internal::BlockHashMap& blocks_;
   const internal::BlockHashMap& superblocks_;
   const Voxel* pool_;
+  const float* march_;
   Entry block_cache_[64], super_cache_[64];
 };
 
 }  // namespace
 
+namespace {
+
+// What the march of one ray-cast needs (TsdfMap::Raycast).
+struct MarchView {
+  Vec3f o;  // camera centre (world)
+  Eigen::Matrix3f R;
+  float fy, cy, voxel_size, block_size, truncation, max_depth;
+  bool color, normals;
+  const float* ray_x;       // per pixel column: (x - cx) / fx
+  const float* tile_start;  // per tile: where its rays start (kNone: no block covers it)
+  int width, height, tiles_x, tile;
+  float none;
+  RaycastResult* out;
+};
+
+#include "raycast_march.h"  // MarchTileRows, in the default target
+
+#if defined(__x86_64__)
+#pragma GCC push_options
+#pragma GCC target("avx2")
+namespace avx2 {
+#include "raycast_march.h"
+}  // namespace avx2
+#pragma GCC pop_options
+#endif
+
+void MarchTileRowsSse(const MarchView& m, VoxelReader& reader, size_t ty0, size_t ty1) {
+  MarchTileRows<F4>(m, reader, ty0, ty1);
+}
+#if defined(__x86_64__)
+__attribute__((target("avx2"))) void MarchTileRowsAvx2(const MarchView& m, VoxelReader& reader, size_t ty0,
+                                                       size_t ty1) {
+  avx2::MarchTileRows<F8>(m, reader, ty0, ty1);
+}
+#endif
+
+}  // namespace
+
 bool TsdfMap::InterpolateSdf(const Eigen::Vector3f& p, float* sdf) const {
-  VoxelReader reader(blocks_, superblocks_, pool_.data());
+  VoxelReader reader(blocks_, superblocks_, pool_.data(), march_sdf_.data());
   return reader.Sample(p / options_.voxel_size_m - Vec3f::Constant(0.5f), sdf, nullptr);
 }
 
@@ -561,7 +732,7 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
   if (ro.compute_color) out.color = ImageRgb(W, H);
   if (ro.compute_normals) out.normals_world = Image<Vec3f>(W, H, Vec3f::Zero());
   if (blocks_.empty()) return out;
-  const float vs = options_.voxel_size_m, inv_vs = 1.0f / vs, bs = options_.block_size_m();
+  const float vs = options_.voxel_size_m, bs = options_.block_size_m();
   const float trunc = options_.truncation_m;
   const Eigen::Matrix3f R = T_world_cam.rotation().cast<float>();
   const Vec3f o = T_world_cam.translation().cast<float>();
@@ -628,203 +799,37 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
   // float rounding at any depth the march reaches).
   for (float& t : tile_start) t = t == kNone ? kNone : std::max(ro.min_depth_m, t - kRayStartMargin * bs);
 
-  // Rays go in packets of kLanes, one SIMD lane each (GCC/Clang vector
-  // types: SSE on x86-64): a ray's march is one long chain of dependent
-  // steps (position -> block -> voxels -> sdf -> next position), and
-  // separate rays' chains interleaved in scalar code hardly overlap (every
-  // mispredicted branch of one ray stalls the others). A packet's arithmetic
-  // is one instruction stream for all its rays; block lookups and voxel loads
-  // are per lane. Every lane performs exactly the IEEE operations the scalar
-  // march does, in the same order, so each ray's steps and result are the
-  // ones it would get alone. Rays come tile by tile (neighbouring rays read
-  // the same voxels, which then stay in the nearest cache); a lane whose ray
-  // ends takes the next ray of the stream.
+  // The march (MarchTileRows, raycast_march.h) per tile row: 8-lane
+  // packets where the CPU has AVX2, else 4 (SSE).
+  SyncMarchSdf();
+  MarchView view;
+  view.o = o;
+  view.R = R;
+  view.fy = fy;
+  view.cy = cy;
+  view.voxel_size = vs;
+  view.block_size = bs;
+  view.truncation = trunc;
+  view.max_depth = ro.max_depth_m;
+  view.color = ro.compute_color;
+  view.normals = ro.compute_normals;
+  view.ray_x = ray_x.data();
+  view.tile_start = tile_start.data();
+  view.width = W;
+  view.height = H;
+  view.tiles_x = tiles_x;
+  view.tile = kTile;
+  view.none = kNone;
+  view.out = &out;
   ParallelChunks(size_t(tiles_y), threads, 1, [&](size_t, size_t ty0, size_t ty1) {
-    VoxelReader reader(blocks_, superblocks_, pool_.data());
-    const float l_vs = vs, l_inv_vs = inv_vs, l_bs = bs, l_trunc = trunc, l_fy = fy, l_cy = cy;
-    const float max_depth = ro.max_depth_m;
-    const Eigen::Matrix3f l_R = R;
-    const Vec3f l_o = o;
-    const bool want_color = ro.compute_color, want_normals = ro.compute_normals;
-
-    auto finish_ray = [&](int x, int y, const Vec3f& dir, float hit) {
-      if (hit <= 0) return;
-      out.depth(x, y) = hit;
-      const Vec3f p = l_o + dir * hit;
-      const Vec3f g = p * l_inv_vs - Vec3f::Constant(0.5f);
-      if (want_color) {
-        float s;
-        Vec3f rgb;
-        if (reader.Sample(g, &s, &rgb)) {
-          out.color(x, y) = Rgb8{uint8_t(std::lround(std::clamp(rgb.x(), 0.f, 255.f))),
-                                 uint8_t(std::lround(std::clamp(rgb.y(), 0.f, 255.f))),
-                                 uint8_t(std::lround(std::clamp(rgb.z(), 0.f, 255.f)))};
-        }
-      }
-      if (want_normals) {
-        Vec3f n;
-        bool ok = true;
-        for (int a = 0; a < 3 && ok; ++a) {
-          Vec3f e = Vec3f::Zero();
-          e[a] = 0.5f;
-          float sp = 0, sm = 0;
-          ok = reader.Sample(g + e, &sp, nullptr) && reader.Sample(g - e, &sm, nullptr);
-          n[a] = sp - sm;
-        }
-        if (ok && n.norm() > 0) out.normals_world(x, y) = n.normalized();
-      }
-    };
-
-    // The stream of rays: tiles of [ty0, ty1) row by row, each tile's
-    // pixels row by row, skipping tiles that no block covers.
-    size_t stream_ty = ty0;
-    int stream_tx = 0, stream_i = 0;
-    auto next_ray = [&](int* x, int* y, float* t_start) -> bool {
-      for (; stream_ty < ty1; ++stream_ty, stream_tx = 0) {
-        const float* start_row = tile_start.data() + stream_ty * size_t(tiles_x);
-        const int y0 = int(stream_ty) * kTile, tile_h = std::min(H, y0 + kTile) - y0;
-        for (; stream_tx < tiles_x; ++stream_tx, stream_i = 0) {
-          if (start_row[stream_tx] == kNone) continue;
-          const int x0 = stream_tx * kTile, tile_w = std::min(W, x0 + kTile) - x0;
-          if (stream_i < tile_w * tile_h) {
-            *x = x0 + stream_i % tile_w;
-            *y = y0 + stream_i / tile_w;
-            *t_start = start_row[stream_tx];
-            ++stream_i;
-            return true;
-          }
-        }
-      }
-      return false;
-    };
-
-    Packet k;  // lanes' ray state
-    bool live[kLanes];
-    int px[kLanes], py[kLanes];
-    Vec3f dir[kLanes];
-    BlockIndex held[kLanes];            // the block holding the lane's last position
-    const Voxel* held_voxels[kLanes];  // its voxels (null: unallocated)
-    auto start_lane = [&](int l) {
-      float t_start;
-      live[l] = next_ray(&px[l], &py[l], &t_start);
-      if (!live[l]) return;
-      const Vec3f ray_c(ray_x[size_t(px[l])], (float(py[l]) - l_cy) / l_fy, 1.0f);
-      const float len = ray_c.norm();
-      dir[l] = l_R * ray_c;
-      k.dx[l] = dir[l].x();
-      k.dy[l] = dir[l].y();
-      k.dz[l] = dir[l].z();
-      k.len[l] = len;
-      k.skip_past[l] = 1e-4f / len;
-      k.t[l] = t_start;
-      k.prev_t[l] = 0;
-      k.prev_sdf[l] = 0;
-      k.has_prev[l] = 0;
-      k.guard[l] = 0;
-      held[l] = BlockIndex{INT32_MIN, INT32_MIN, INT32_MIN};  // no block has it
-      held_voxels[l] = nullptr;
-    };
-    int num_live = 0;
-    for (int l = 0; l < kLanes; ++l) {
-      start_lane(l);
-      num_live += live[l];
+    VoxelReader reader(blocks_, superblocks_, pool_.data(), march_sdf_.data());
+#if defined(__x86_64__)
+    if (UseAvx2()) {
+      MarchTileRowsAvx2(view, reader, ty0, ty1);
+      return;
     }
-
-    const F4 o_x = Splat(l_o.x()), o_y = Splat(l_o.y()), o_z = Splat(l_o.z());
-    const F4 v_bs = Splat(l_bs), v_inv_vs = Splat(l_inv_vs), v_half = Splat(0.5f), v_one = Splat(1.0f);
-    const F4 v_trunc = Splat(l_trunc), v_half_vs = Splat(0.5f * l_vs), v_max = Splat(max_depth);
-    while (num_live > 0) {
-      // The march ends past max_depth (or after a guard's worth of steps).
-      for (int l = 0; l < kLanes; ++l) {
-        while (live[l] && !(k.t[l] < max_depth && ++k.guard[l] < 100000)) {
-          start_lane(l);  // a ray that ends here hit nothing
-          num_live -= !live[l];
-        }
-      }
-      if (num_live == 0) break;
-      // Position, its block, the trilinear cell, the voxel holding it.
-      const F4 p_x = o_x + k.dx * k.t, p_y = o_y + k.dy * k.t, p_z = o_z + k.dz * k.t;
-      const I4 b_x = Floor4(p_x / v_bs), b_y = Floor4(p_y / v_bs), b_z = Floor4(p_z / v_bs);
-      const F4 q_x = p_x * v_inv_vs, q_y = p_y * v_inv_vs, q_z = p_z * v_inv_vs;
-      const F4 g_x = q_x - v_half, g_y = q_y - v_half, g_z = q_z - v_half;
-      const I4 c_x = Floor4(g_x), c_y = Floor4(g_y), c_z = Floor4(g_z);
-
-      // Per lane: what this step is (jump over an empty block, a trilinear
-      // sample, or a failed one) and the voxels it reads.
-      I4 jump = {}, failed = {}, jump_scale = {}, lo_x = {}, lo_y = {}, lo_z = {};
-      F4 failed_step = v_half_vs;
-      F4 sdf[8] = {};
-      for (int l = 0; l < kLanes; ++l) {
-        if (!live[l]) continue;
-        const BlockIndex blk{b_x[l], b_y[l], b_z[l]};
-        if (!(blk == held[l])) {  // a new block on this ray: look it up once
-          held[l] = blk;
-          held_voxels[l] = reader.Block(blk);
-        }
-        if (!held_voxels[l]) {
-          // Jump to where the ray leaves this empty block (or its
-          // superblock, when that is empty too: an allocated block's never is).
-          const BlockIndex super = SuperblockOf(blk);
-          const bool super_empty = reader.SuperblockEmpty(super);
-          const int scale = super_empty ? kSuperblockSize : 1;
-          const BlockIndex lo = super_empty ? BlockIndex{super.x * scale, super.y * scale, super.z * scale} : blk;
-          jump[l] = -1;
-          jump_scale[l] = scale;
-          lo_x[l] = lo.x;
-          lo_y[l] = lo.y;
-          lo_z[l] = lo.z;
-          continue;
-        }
-        const Voxel* corner[8];
-        if (!reader.Corners(c_x[l], c_y[l], c_z[l], held[l], held_voxels[l], corner)) {
-          // Typically just inside a block entered from an empty one (the
-          // sample reaches back into it): the voxel holding p says how far.
-          failed[l] = -1;
-          failed_step[l] = FailedSampleStep(reader.At(FloorToInt(q_x[l]), FloorToInt(q_y[l]), FloorToInt(q_z[l])),
-                                            l_vs, l_trunc);
-          continue;
-        }
-        for (int c = 0; c < 8; ++c) sdf[c][l] = corner[c]->sdf;
-      }
-
-      // Jumps: the nearest exit face of the empty block or superblock.
-      F4 t_exit = v_max;
-      {
-        const F4* d[3] = {&k.dx, &k.dy, &k.dz};
-        const F4* oo[3] = {&o_x, &o_y, &o_z};
-        const I4* lo[3] = {&lo_x, &lo_y, &lo_z};
-        for (int a = 0; a < 3; ++a) {
-          const I4 usable = ~(Abs(*d[a]) < Splat(1e-12f));
-          const I4 face_i = *lo[a] + (jump_scale & (*d[a] > Splat(0.0f)));
-          const F4 face = __builtin_convertvector(face_i, F4) * v_bs;
-          t_exit = Select(usable, Min(t_exit, (face - *oo[a]) / *d[a]), t_exit);
-        }
-      }
-      const F4 t_jump = Max(t_exit, k.t) + k.skip_past;
-      const F4 t_failed = k.t + failed_step / k.len;
-      // Samples: trilinear weights and sums in the scalar order,
-      // (wx * wy) * wz and k = 0..7.
-      const F4 a_x = g_x - __builtin_convertvector(c_x, F4), a_y = g_y - __builtin_convertvector(c_y, F4),
-               a_z = g_z - __builtin_convertvector(c_z, F4);
-      const F4 wx[2] = {v_one - a_x, a_x}, wy[2] = {v_one - a_y, a_y}, wz[2] = {v_one - a_z, a_z};
-      F4 s = Splat(0.0f);
-      for (int c = 0; c < 8; ++c) s += wx[c & 1] * wy[(c >> 1) & 1] * wz[(c >> 2) & 1] * sdf[c];
-      const I4 sampled = ~(jump | failed);
-      const I4 hit = sampled & k.has_prev & (k.prev_sdf > Splat(0.0f)) & (s <= Splat(0.0f));
-      const F4 t_hit = k.prev_t + (k.t - k.prev_t) * k.prev_sdf / (k.prev_sdf - s);
-      const F4 step = Select(s > Splat(0.0f), Max(Min(s, v_trunc), v_half_vs), v_half_vs);
-      const F4 t_sampled = k.t + step / k.len;
-      k.prev_t = Select(sampled, k.t, k.prev_t);
-      k.prev_sdf = Select(sampled, s, k.prev_sdf);
-      k.has_prev = sampled;
-      k.t = Select(jump, t_jump, Select(failed, t_failed, t_sampled));
-      for (int l = 0; l < kLanes; ++l) {
-        if (!(live[l] && hit[l])) continue;
-        finish_ray(px[l], py[l], dir[l], t_hit[l]);
-        start_lane(l);
-        num_live -= !live[l];
-      }
-    }
+#endif
+    MarchTileRowsSse(view, reader, ty0, ty1);
   });
   return out;
 }
@@ -844,8 +849,9 @@ TriangleMesh TsdfMap::MeshBlock(const BlockIndex& b) const {
     for (int y = 0; y < kE; ++y) {
       for (int x = 0; x < kE; ++x, ++i) {
         const int k = (x >= kBlockSize) | ((y >= kBlockSize) << 1) | ((z >= kBlockSize) << 2);
-        const Voxel* v = nb[k] ? &nb[k][VoxelLinearIndex(x & (kBlockSize - 1), y & (kBlockSize - 1), z & (kBlockSize - 1))]
-                               : nullptr;
+        const Voxel* v =
+            nb[k] ? &nb[k][VoxelLinearIndex(x & (kBlockSize - 1), y & (kBlockSize - 1), z & (kBlockSize - 1))]
+                  : nullptr;
         if (v && !(v->weight > 0)) v = nullptr;
         if (v) (v->sdf < 0 ? any_inside : any_outside) = true;
         corner_voxel[i] = v;
@@ -953,7 +959,8 @@ TriangleMesh StoredMesh::Materialize() const {
   if (num_vertices > 0) {
     std::memcpy(m.vertices.data()->data(), chunk->vertices + 3 * size_t(first_vertex),
                 3 * size_t(num_vertices) * sizeof(float));
-    std::memcpy(static_cast<void*>(m.colors.data()), chunk->colors + 3 * size_t(first_vertex), 3 * size_t(num_vertices));
+    std::memcpy(static_cast<void*>(m.colors.data()), chunk->colors + 3 * size_t(first_vertex),
+                3 * size_t(num_vertices));
   }
   if (num_triangles > 0) {
     std::memcpy(m.triangles.data()->data(), chunk->triangles + 3 * size_t(first_triangle),
@@ -1193,6 +1200,7 @@ StatusOr<std::unique_ptr<TsdfMap>> TsdfMap::Load(const std::string& path) {
       std::memcpy(voxels, buf.data() + pos, kVoxelsPerBlock * sizeof(Voxel));
       pos += kVoxelsPerBlock * sizeof(Voxel);
     }
+    map->SyncMarchSdf();
     return map;
   }
 
@@ -1226,6 +1234,7 @@ StatusOr<std::unique_ptr<TsdfMap>> TsdfMap::Load(const std::string& path) {
     }
   }
   if (at != payload.size()) return DataLoss(where + " has bytes after its last block");
+  map->SyncMarchSdf();
   return map;
 }
 

@@ -7,7 +7,9 @@
 #pragma once
 
 #include <cstdint>
+#include <atomic>
 #include <memory>
+#include <mutex>
 #include <string>
 #include <unordered_map>
 #include <vector>
@@ -67,7 +69,8 @@ class TsdfMap {
 
   const TsdfOptions& options() const { return options_; }
   size_t num_blocks() const { return blocks_.size(); }
-  /// Voxel memory in use (the pool), in bytes.
+  /// Voxel memory in use (the pool), in bytes. The CPU map also keeps a
+  /// ray-cast copy of the signed distances (4 bytes per voxel), not counted.
   size_t voxel_bytes() const { return pool_.size() * sizeof(Voxel); }
 
   /// Fuses a depth map (and optionally a colour image of the same size).
@@ -117,11 +120,31 @@ class TsdfMap {
   void RemoveBlock(const BlockIndex& index);
   void MarkMeshDirty(const BlockIndex& index);
   TriangleMesh MeshBlock(const BlockIndex& index) const;
+  /// Brings march_sdf_ up to date for blocks filled through AddBlockForFill
+  /// (their voxels are written after it returns). Safe in const calls.
+  void SyncMarchSdf() const;
+  float* MarchSlot(int slot) const { return march_sdf_.data() + size_t(slot) * kMarchPerBlock; }
+  /// The halo of block b's march array (march) from its allocated +x/+y/+z
+  /// neighbours; NaN where one is not allocated.
+  void PullMarchHalo(const BlockIndex& b, float* march) const;
+  /// Block b's first voxel layers (march; null: b is gone) into the halos of
+  /// the blocks before it.
+  void PushMarchHalo(const BlockIndex& b, const float* march) const;
 
   TsdfOptions options_;
   internal::BlockHashMap blocks_;       // block -> pool slot
   internal::BlockHashMap superblocks_;  // superblock (4^3 blocks) -> how many of its blocks are allocated
   std::vector<Voxel> pool_;
+  // The ray-cast's copy of the pool's distances, slot by slot, 9^3 per
+  // block (its voxels and the first layer of its +x/+y/+z neighbours'):
+  // sdf where the voxel is observed, NaN where not (or not allocated).
+  // Marching reads 4 bytes per voxel instead of 12, so far more of the map
+  // stays in cache, and every trilinear cell lies in one block's array.
+  static constexpr int kMarchPerBlock = (kBlockSize + 1) * (kBlockSize + 1) * (kBlockSize + 1);
+  mutable std::vector<float> march_sdf_;
+  mutable std::vector<int> fill_slots_;  // filled from outside, not yet copied into march_sdf_
+  mutable std::atomic<bool> fill_pending_{false};
+  mutable std::mutex fill_mutex_;
   std::vector<BlockIndex> slot_block_;  // pool slot -> its block
   std::vector<uint8_t> slot_state_;     // pool slot -> SlotState
   std::vector<int> free_slots_;
