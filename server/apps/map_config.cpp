@@ -20,6 +20,7 @@ Status ReadMapConfig(ConfigReader& cfg, service::MapDefaults* m) {
   TANDEM_RETURN_IF_ERROR(map.Get("map_threads", &m->map_threads, 1, 256));
   TANDEM_RETURN_IF_ERROR(map.Get("encode_threads", &m->encode_threads, 0, 256));
   TANDEM_RETURN_IF_ERROR(map.Get("mesh_interval_s", &m->mesh_interval_s, 0.0, 3600.0));
+  TANDEM_RETURN_IF_ERROR(map.Get("mesh_min_change_voxels", &m->mesh_min_change_voxels, 0.0, 8.0));
   TANDEM_RETURN_IF_ERROR(map.Get("mesh_steps_per_voxel", &m->mesh_steps_per_voxel, 1, 4096));
   TANDEM_RETURN_IF_ERROR(map.Get("min_confidence", &m->min_confidence, 0.0, 1.0));
   TANDEM_RETURN_IF_ERROR(map.Get("consistency_views", &m->consistency.num_views, 0, 16));

@@ -14,6 +14,7 @@ endif()
 find_package(gRPC CONFIG REQUIRED)
 tandem_library(tandem_server
   SOURCES
+    src/block_send_filter.cpp
     src/depth_filter.cpp
     src/depth_source.cpp
     src/map_backend.cpp

@@ -12,6 +12,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <string>
+#include <unordered_map>
 #include <vector>
 
 #include "tandem/common/mesh.h"
@@ -123,6 +124,42 @@ int main(int argc, char** argv) {
               "blocks, %zu triangles in all (%.0f blocks, %.0f triangles per keyframe)\n",
               (unsigned long long)seed, keyframes, camera.width, camera.height, every, voxel, blocks, triangles,
               double(blocks) / keyframes, double(triangles) / keyframes);
+
+  // How many of each keyframe's changed blocks moved by more than a
+  // tolerance against the block's last sent mesh (same triangle count and
+  // every vertex within the tolerance: not sent, the last sent copy kept).
+  {
+    const std::vector<double> tolerances = {0.0, 0.05 * voxel, 0.1 * voxel, 0.2 * voxel};
+    std::printf("\n%-28s", "blocks sent per keyframe at");
+    for (double tol : tolerances) std::printf(" %10.1f mm", 1000 * tol);
+    std::printf("\n");
+    std::vector<std::vector<size_t>> sent(changed.size(), std::vector<size_t>(tolerances.size(), 0));
+    for (size_t ti = 0; ti < tolerances.size(); ++ti) {
+      std::unordered_map<tsdf::BlockIndex, TriangleMesh, tsdf::BlockIndexHash> last;
+      for (size_t k = 0; k < changed.size(); ++k) {
+        for (const auto& b : changed[k]) {
+          auto it = last.find(b.index);
+          bool send = it == last.end() || it->second.triangles.size() != b.mesh.triangles.size() ||
+                      it->second.vertices.size() != b.mesh.vertices.size();
+          if (!send) {
+            const float tol2 = float(tolerances[ti] * tolerances[ti]);
+            for (size_t v = 0; v < b.mesh.vertices.size() && !send; ++v) {
+              send = (b.mesh.vertices[v] - it->second.vertices[v]).squaredNorm() > tol2;
+            }
+          }
+          if (send) {
+            last[b.index] = b.mesh;
+            ++sent[k][ti];
+          }
+        }
+      }
+    }
+    for (size_t k = 0; k < changed.size(); ++k) {
+      std::printf("  keyframe %2zu (%5zu changed)     ", k + 1, changed[k].size());
+      for (size_t ti = 0; ti < tolerances.size(); ++ti) std::printf(" %13zu", sent[k][ti]);
+      std::printf("\n");
+    }
+  }
 
   const mesh::MeshCodecOptions base = mesh::CodecOptionsForVoxel(voxel);
   const std::vector<Setting> settings = {{0, 0}, {5, 5}, {7, 7}, {9, 9}, {10, 10}};

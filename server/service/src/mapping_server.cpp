@@ -49,13 +49,14 @@ v1::ServerMessage StatusMessage(uint64_t id, v1::KeyframeStatus::Code code, cons
   s->set_code(code);
   if (!error.ok()) {
     s->set_error_code(int(error.error_code()));
-    s->set_retry_after_s(retry_after_s);
     s->set_message(error.error_message());
+    s->set_retry_after_s(retry_after_s);
   } else {
     s->set_message(message);
   }
   return m;
 }
+
 // The id a refusal of a whole message names (mapping.proto's Track rules):
 // a keyframe's id, a window's reference (second-newest member; a single
 // member is its own), a marginalisation notice's first id; 0 when empty.
@@ -77,7 +78,6 @@ double QueueFullRetryAfterS(const Session& s) {
   if (t.map_jobs == 0) return 0.1;
   return std::clamp(t.map_job_ms / double(t.map_jobs) / 1e3, 0.05, 5.0);
 }
-
 
 }  // namespace
 
@@ -511,7 +511,7 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
             s->lane, Job{[s, link] {
                            // The client is done: its last windows' mesh goes to viewers
                            // now, not after map.mesh_interval_s.
-                           s->FlushMesh();
+                           s->SyncMesh();
                            for (v1::KeyframeStatus& st : s->SkipUnfinished(
                                     UINT64_MAX, "the stream ended before a window made it the reference")) {
                              v1::ServerMessage m;
@@ -827,7 +827,7 @@ StatusOr<std::string> MappingServer::Impl::SaveAndRetire(const std::shared_ptr<S
                                                          const char* why) {
   std::string path;
   Status result;
-  s->FlushMesh();  // viewers get the last windows' mesh before their streams end
+  s->SyncMesh();  // viewers get the last windows' mesh before their streams end
   if (save) {
     auto saved = SaveNow(s);
     if (saved.ok()) {
@@ -1027,7 +1027,7 @@ grpc::ServerUnaryReactor* MappingServer::Impl::DownloadMesh(grpc::CallbackServer
   }
   const auto format = req->format();
   return OnLane(ctx, s, [s, resp, format] {
-    s->FlushMesh();  // the generation below is then the stream's too
+    s->SyncMesh();  // the generation below is then the stream's too
     const TriangleMesh mesh = s->ExtractMesh();
     resp->set_format(format);
     resp->set_generation(s->mesh_cache().generation());

@@ -24,9 +24,10 @@ constexpr int kFileFormatVersion = 1;
 grpc::Status Error(grpc::StatusCode code, std::string message) { return grpc::Status(code, std::move(message)); }
 
 using Clock = std::chrono::steady_clock;
-double SteadySeconds() { return std::chrono::duration<double>(Clock::now().time_since_epoch()).count(); }
 double MsSince(Clock::time_point t) { return std::chrono::duration<double, std::milli>(Clock::now() - t).count(); }
+double SteadySeconds() { return std::chrono::duration<double>(Clock::now().time_since_epoch()).count(); }
 
+std::string KfName(uint64_t id) { return "kf " + std::to_string(id); }
 // Limits in messages: exact bytes ("64000000 bytes"), seconds with 3 decimals.
 std::string FormatBytes(double bytes) {
   char buf[48];
@@ -38,7 +39,6 @@ std::string FormatSeconds(double s) {
   std::snprintf(buf, sizeof buf, "%.3f s", s);
   return buf;
 }
-std::string KfName(uint64_t id) { return "kf " + std::to_string(id); }
 
 // <dir>/map_states.txt: "id code message" per keyframe skipped or in error.
 std::string MapStatesText(const std::map<uint64_t, v1::KeyframeStatus>& states) {
@@ -163,6 +163,9 @@ Status MapDefaults::Validate() const {
   if (!s.ok()) return InvalidArgument("map: " + s.message());
   if (map_threads < 1) return InvalidArgument("map.map_threads must be >= 1");
   if (encode_threads < 0) return InvalidArgument("map.encode_threads must be >= 0 (0: all hardware threads)");
+  if (!(mesh_min_change_voxels >= 0 && mesh_min_change_voxels <= 8)) {
+    return InvalidArgument("map.mesh_min_change_voxels must be in [0, 8] voxels (0: every changed block)");
+  }
   if (!(mesh_interval_s >= 0 && mesh_interval_s <= 3600)) {
     return InvalidArgument("map.mesh_interval_s must be in [0, 3600] seconds (0: after every window)");
   }
@@ -291,6 +294,7 @@ StatusOr<std::unique_ptr<Session>> Session::Create(Identity identity, const Pinh
   s->ResolveDevice();
   s->max_depth_ = o.max_depth_m;
   s->codec_ = mesh::CodecOptionsForVoxel(o.voxel_size_m, defaults.mesh_steps_per_voxel);
+  s->send_filter_ = BlockSendFilter(defaults.mesh_min_change_voxels * o.voxel_size_m);
   int fused_height = 0;
   const int fused_width = s->FusedDepthWidth(&fused_height);
   s->raycast_downsample_ = ResolveRaycastDownsample(defaults.raycast_downsample, s->camera_, fused_width, fused_height);
@@ -361,8 +365,8 @@ grpc::Status Session::DecodeRecord(KeyframeRecord* r) const {
 }
 
 grpc::Status Session::AddKeyframe(const v1::Keyframe& kf, size_t message_bytes, double* retry_after_s) {
-  if (retry_after_s) *retry_after_s = 0;
   Touch();
+  if (retry_after_s) *retry_after_s = 0;
   const uint64_t id = kf.id();
   if (keyframes_.count(id)) {
     return Error(grpc::StatusCode::ALREADY_EXISTS, KfName(id) + " is already stored (acknowledged; need not be resent)");
@@ -371,9 +375,9 @@ grpc::Status Session::AddKeyframe(const v1::Keyframe& kf, size_t message_bytes, 
     return Error(grpc::StatusCode::FAILED_PRECONDITION,
                  KfName(id) + " is out of order: ids must increase (newest stored is " +
                      std::to_string(keyframes_.rbegin()->first) + ")");
+  }
   // Stored keyframes are never removed, so waiting cannot make room: final
   // (FAILED_PRECONDITION, mapping.proto's Track rules), not "try again".
-  }
   if (int(keyframes_.size()) >= limits_.max_keyframes) {
     return Error(grpc::StatusCode::FAILED_PRECONDITION,
                  KfName(id) + ": the session holds its limit of " + std::to_string(limits_.max_keyframes) +
@@ -392,10 +396,10 @@ grpc::Status Session::AddKeyframe(const v1::Keyframe& kf, size_t message_bytes, 
     const double now = SteadySeconds();
     bucket_bytes_ = std::min(cap, bucket_bytes_ + std::max(0.0, now - bucket_time_s_) * limits_.max_bytes_per_s);
     bucket_time_s_ = now;
+    if (double(message_bytes) > bucket_bytes_) {
       // Rounded up to the millisecond, so that a resend after it finds the bytes.
       const double wait_s = std::ceil(1e3 * (double(message_bytes) - bucket_bytes_) / limits_.max_bytes_per_s) / 1e3;
       if (retry_after_s) *retry_after_s = wait_s;
-    if (double(message_bytes) > bucket_bytes_) {
       return Error(grpc::StatusCode::RESOURCE_EXHAUSTED,
                    KfName(id) + ": over the session's rate limit of " + FormatBytes(limits_.max_bytes_per_s) +
                        "/s (" + std::to_string(message_bytes) + " bytes); resend after " + FormatSeconds(wait_s));
@@ -538,12 +542,14 @@ void Session::FlushMesh() {
   if (mesh_pending_.load()) PublishMesh();
 }
 
+void Session::SyncMesh() { PublishMesh(nullptr, /*exact=*/true); }
+
 bool Session::ClaimMeshFlush() {
   if (!mesh_pending_.load() || SteadySeconds() - last_mesh_publish_s_.load() < defaults_.mesh_interval_s) return false;
   return !mesh_flush_claimed_.exchange(true);
 }
 
-void Session::PublishMesh(MapResult* timing) {
+void Session::PublishMesh(MapResult* timing, bool exact) {
   mesh_pending_.store(false);
   last_mesh_publish_s_.store(SteadySeconds());
   auto t0 = Clock::now();
@@ -551,13 +557,40 @@ void Session::PublishMesh(MapResult* timing) {
   if (!meshed.ok()) {
     std::fprintf(stderr, "tandem_server: session %s: meshing: %s\n", identity_.id.c_str(), meshed.status().message().c_str());
   }
-  tsdf::MeshDelta delta = map_->MeshChangesSince(published_generation_);
+  // An exact pass looks again at every block changed since the last one
+  // (the ones held back by the tolerance since then among them).
+  tsdf::MeshDelta changed = map_->MeshChangesSince(exact ? exact_generation_ : published_generation_);
+  if (exact && exact_generation_ == 0 && published_generation_ > 0) {
+    // Changes since 0 are the whole mesh without empty blocks: the blocks
+    // that lost their surface since the last publication come from here.
+    for (tsdf::BlockMesh& b : map_->MeshChangesSince(published_generation_).blocks) {
+      if (b.mesh.triangles.empty()) changed.blocks.push_back(std::move(b));
+    }
+  }
+  std::vector<char> send(changed.blocks.size(), 0);
+  ParallelFor(
+      changed.blocks.size(), defaults_.encode_threads,
+      [&](size_t begin, size_t end) {
+        for (size_t i = begin; i < end; ++i) send[i] = send_filter_.ShouldSend(changed.blocks[i], exact) ? 1 : 0;
+      },
+      /*min_chunk=*/256);
+  tsdf::MeshDelta delta;
+  delta.generation = changed.generation;
+  for (size_t i = 0; i < changed.blocks.size(); ++i) {
+    if (send[i]) delta.blocks.push_back(std::move(changed.blocks[i]));
+  }
+  if (exact) exact_generation_ = changed.generation;
   const double meshing_ms = MsSince(t0);
   t0 = Clock::now();
   // Blocks are coded independently, on encode_threads threads (a window on
   // the GPU changes some 10^4 blocks: coded one after the other this was
   // 1.4 s per window on an H100 server, more than its MVS, fusion, ray-cast
   // and meshing together).
+  // Viewers page the cache by version: every block sent now carries one
+  // version newer than all sent before, so a block the filter held back
+  // (its map version older than what a viewer has seen) still reaches them.
+  const uint64_t version =
+      delta.blocks.empty() ? publish_version_ : std::max(delta.generation, publish_version_ + 1);
   std::vector<EncodedBlock> blocks(delta.blocks.size());
   ParallelFor(
       delta.blocks.size(), defaults_.encode_threads,
@@ -567,7 +600,7 @@ void Session::PublishMesh(MapResult* timing) {
           auto bytes = mesh::EncodeMesh(b.mesh, codec_);
           // A block that cannot be coded (it never happens for marching-cubes
           // output) is sent as deleted rather than stalling the stream.
-          blocks[i] = {b.index, b.version, std::make_shared<const std::string>(bytes.ok() ? std::move(*bytes) : "")};
+          blocks[i] = {b.index, version, std::make_shared<const std::string>(bytes.ok() ? std::move(*bytes) : "")};
         }
       },
       /*min_chunk=*/64);
@@ -587,9 +620,11 @@ void Session::PublishMesh(MapResult* timing) {
     totals_.draco_bytes += bytes_total;
     totals_.draco_triangles += triangles;
   }
+  for (const tsdf::BlockMesh& b : delta.blocks) send_filter_.Sent(b);
   published_generation_ = delta.generation;
+  publish_version_ = version;
   num_map_blocks_.store(map_->num_blocks());
-  mesh_cache_.Publish(delta.generation, std::move(blocks));
+  mesh_cache_.Publish(version, std::move(blocks));
 }
 
 void Session::FuseRecheck(MapResult* result) {
@@ -951,6 +986,7 @@ StatusOr<std::unique_ptr<Session>> Session::Load(const std::string& dir, const M
   s->ResolveDevice();
   s->max_depth_ = s->map_->options().max_depth_m;
   s->codec_ = mesh::CodecOptionsForVoxel(s->map_->options().voxel_size_m, defaults.mesh_steps_per_voxel);
+  s->send_filter_ = BlockSendFilter(defaults.mesh_min_change_voxels * s->map_->options().voxel_size_m);
   int fused_height = 0;
   const int fused_width = s->FusedDepthWidth(&fused_height);
   s->raycast_downsample_ = ResolveRaycastDownsample(defaults.raycast_downsample, s->camera_, fused_width, fused_height);

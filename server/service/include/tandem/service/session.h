@@ -19,6 +19,7 @@
 #include "tandem/common/camera.h"
 #include "tandem/common/geometry.h"
 #include "tandem/mesh/mesh_codec.h"
+#include "tandem/service/block_send_filter.h"
 #include "tandem/service/depth_filter.h"
 #include "tandem/service/depth_source.h"
 #include "tandem/service/map_backend.h"
@@ -68,6 +69,11 @@ struct MapDefaults {
   /// (after the next window, or from its housekeeping when none comes).
   /// 0 = after every window.
   double mesh_interval_s = 1.0;
+  /// A changed block goes to viewers only when a vertex moved by more than
+  /// this many voxels (or its triangles or a colour changed) against the copy
+  /// they have (BlockSendFilter); the end of a Track stream, DownloadMesh and
+  /// save/close send every difference. 0 = every changed block.
+  double mesh_min_change_voxels = 0.1;
   int mesh_steps_per_voxel = mesh::kDefaultStepsPerVoxel;
   float min_confidence = 0.5f;         ///< depth pixels below this confidence are not fused
   /// Multi-view consistency of predicted (cva_mvsnet) depth before fusion
@@ -237,8 +243,12 @@ class Session {
   /// The whole mesh (joined block meshes).
   TriangleMesh ExtractMesh();
   /// Publishes the mesh if windows changed it since the last publication
-  /// (before a save, close or expiry, and when MeshFlushDue said so).
+  /// (when ClaimMeshFlush said so).
   void FlushMesh();
+  /// Publishes every difference between the map's mesh and what viewers
+  /// hold, tolerances aside (end of a Track stream, DownloadMesh, save,
+  /// close, expiry).
+  void SyncMesh();
 
   // ---- thread-safe ----
   void Touch();
@@ -264,7 +274,9 @@ class Session {
   /// Size of the depth the depth source fuses (the MVS network's, or the camera's).
   int FusedDepthWidth(int* height) const;
   grpc::Status DecodeRecord(KeyframeRecord* r) const;
-  void PublishMesh(MapResult* timing = nullptr);
+  /// Meshes the changed blocks and publishes those BlockSendFilter passes
+  /// (exact: every block that differs from its sent copy).
+  void PublishMesh(MapResult* timing = nullptr, bool exact = false);
   /// PublishMesh when mesh_interval_s has passed since the last
   /// publication, else marks the mesh pending.
   void PublishMeshIfDue(MapResult* timing);
@@ -302,6 +314,9 @@ class Session {
   // claimed by the server's housekeeping and not yet run.
   std::atomic<double> last_mesh_publish_s_{-1e300};
   std::atomic<bool> mesh_pending_{false}, mesh_flush_claimed_{false};
+  BlockSendFilter send_filter_{0.0};  ///< what viewers hold, per block
+  uint64_t exact_generation_ = 0;     ///< map generation of the last exact publication
+  uint64_t publish_version_ = 0;      ///< version of the blocks last published (the cache's generation)
   // Byte-rate token bucket (bytes; steady-clock seconds of its last refill).
   double bucket_bytes_ = 0, bucket_time_s_ = 0;
   // Counters read by FillInfo.
