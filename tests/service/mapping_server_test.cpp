@@ -551,9 +551,11 @@ TEST_F(MappingServerTest, MessagesRefusedForAFullQueueNameTheirKeyframeAndPass) 
     ADD_FAILURE() << "the stream ended";
     return {};
   };
+  // One at a time: the second would find the first's ingest job still
+  // queued (the queue's one place) on a loaded machine.
   ASSERT_TRUE(stream->Write(KeyframeMessage(seq, 0, 1)));
-  ASSERT_TRUE(stream->Write(KeyframeMessage(seq, 1, 2)));
   EXPECT_EQ(next_status().code(), Code::KeyframeStatus_Code_CODE_RECEIVED);
+  ASSERT_TRUE(stream->Write(KeyframeMessage(seq, 1, 2)));
   EXPECT_EQ(next_status().code(), Code::KeyframeStatus_Code_CODE_RECEIVED);
   ASSERT_TRUE(stream->Write(WindowMessage(seq, 0, 1)));  // reference 1: its map job is held
   ASSERT_TRUE(gate.WaitHeld(30));
