@@ -93,14 +93,7 @@ class MappingClientTest : public ::testing::Test {
     c->UpdateWindow(w);
   }
   v1::SessionInfo Describe(const SessionCredentials& c) {
-    auto stub = service::testing::Connect(port_);
-    grpc::ClientContext ctx;
-    service::testing::SetToken(&ctx, c.viewer_token);
-    v1::SessionRef ref;
-    ref.set_session_id(c.session_id);
-    v1::SessionInfo info;
-    EXPECT_TRUE(stub->DescribeSession(&ctx, ref, &info).ok());
-    return info;
+    return service::testing::DescribeSession(service::testing::Connect(port_).get(), c.session_id, c.viewer_token);
   }
 
   static Sequence* seq_;

@@ -112,11 +112,7 @@ TEST(VoLinkTest, AVoResetStartsANewSessionAndLeavesTheFirstMapAsItWas) {
     req.set_session_id(c.session_id);
     v1::OpenSessionResponse resp;
     EXPECT_TRUE(stub->LoadSession(&ctx, req, &resp).ok());
-    grpc::ClientContext dctx;
-    service::testing::SetToken(&dctx, resp.viewer_token());
-    v1::SessionRef ref;
-    ref.set_session_id(c.session_id);
-    EXPECT_TRUE(stub->DescribeSession(&dctx, ref, info).ok());
+    *info = service::testing::DescribeSession(stub.get(), c.session_id, resp.viewer_token());
     return std::set<uint64_t>(resp.acknowledged_keyframes().begin(), resp.acknowledged_keyframes().end());
   };
   v1::SessionInfo first, second;

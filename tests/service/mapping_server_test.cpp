@@ -52,13 +52,7 @@ class MappingServerTest : public ::testing::Test {
     return resp;
   }
   v1::SessionInfo Describe(const v1::OpenSessionResponse& s) {
-    grpc::ClientContext ctx;
-    SetToken(&ctx, s.viewer_token());
-    v1::SessionRef ref;
-    ref.set_session_id(s.session_id());
-    v1::SessionInfo info;
-    EXPECT_TRUE(stub_->DescribeSession(&ctx, ref, &info).ok());
-    return info;
+    return DescribeSession(stub_.get(), s.session_id(), s.viewer_token());
   }
 
   std::unique_ptr<MappingServer> server_;

@@ -54,13 +54,7 @@ class ServerPlacementTest : public ::testing::Test {
     return stub_->OpenSession(&ctx, req, resp);
   }
   v1::SessionInfo Describe(const v1::OpenSessionResponse& s) {
-    grpc::ClientContext ctx;
-    SetToken(&ctx, s.viewer_token());
-    v1::SessionRef ref;
-    ref.set_session_id(s.session_id());
-    v1::SessionInfo info;
-    EXPECT_TRUE(stub_->DescribeSession(&ctx, ref, &info).ok());
-    return info;
+    return DescribeSession(stub_.get(), s.session_id(), s.viewer_token());
   }
   grpc::Status Close(const v1::OpenSessionResponse& s) {
     grpc::ClientContext ctx;

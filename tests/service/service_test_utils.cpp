@@ -192,6 +192,17 @@ TrackResult RunTrack(v1::Mapping::Stub* stub, const std::string& session_id, con
   return result;
 }
 
+v1::SessionInfo DescribeSession(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token) {
+  grpc::ClientContext ctx;
+  SetToken(&ctx, token);
+  v1::SessionRef ref;
+  ref.set_session_id(session_id);
+  v1::SessionInfo info;
+  const grpc::Status st = stub->DescribeSession(&ctx, ref, &info);
+  EXPECT_TRUE(st.ok()) << "DescribeSession " << session_id << ": " << st.error_message();
+  return info;
+}
+
 Snapshot TakeSnapshot(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token) {
   Snapshot snap;
   grpc::ClientContext ctx;

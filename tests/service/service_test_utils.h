@@ -122,6 +122,9 @@ struct Snapshot {
   size_t messages = 0;
 };
 Snapshot TakeSnapshot(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token);
+
+/// DescribeSession with `token`; a failed call is a test failure (and an empty info).
+v1::SessionInfo DescribeSession(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token);
 /// The joined decoded mesh of a snapshot.
 TriangleMesh DecodeSnapshot(const Snapshot& snapshot, double voxel_size);
 
