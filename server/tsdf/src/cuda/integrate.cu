@@ -1,5 +1,5 @@
 // Integration kernels: touched-block collection, slot reset, voxel update.
-// Each mirrors the loop body of TsdfMap::Integrate (tsdf_map.cpp).
+// Each mirrors the per-block voxel update of TsdfMap::Integrate (src/integrate_block.h).
 #include "device_common.cuh"
 
 namespace tandem::tsdf::cuda_internal {

@@ -61,8 +61,8 @@ __device__ int BlockCoord(float p, float bs) {
   return fabsf(f) < 1e9f ? int(f) : 0;  // |p| <= max depth in practice
 }
 
-// TsdfMap::Raycast's step rules and start margin (tsdf_map.cpp: SampleStep,
-// FailedSampleStep, kRayStartMargin), in metres along the ray.
+// TsdfMap::Raycast's step rules and start margin (src/lane_ops.h: SampleStep,
+// FailedSampleStep; tsdf_map.cpp: kRayStartMargin), in metres along the ray.
 __device__ __forceinline__ float SampleStep(float sdf, float vs, float trunc) {
   return sdf > 0 ? StdMax(StdMin(sdf, trunc), 0.5f * vs) : 0.5f * vs;
 }
