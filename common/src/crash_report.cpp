@@ -75,23 +75,28 @@ void OnFatalSignal(int sig, siginfo_t* info, void* context) {
   }
 #if defined(__x86_64__)
   if (context) {
-    const auto* uc = static_cast<const ucontext_t*>(context);
-    const unsigned long long pc = (unsigned long long)uc->uc_mcontext.gregs[REG_RIP];
-    const unsigned long long sp = (unsigned long long)uc->uc_mcontext.gregs[REG_RSP];
     Write("; pc ");
-    WriteNumber(pc, 16);
-    // At a call into a bad address the return address is on top of the stack.
-    Write(", return address on top of the stack ");
-    WriteNumber(sp ? *reinterpret_cast<const unsigned long long*>(sp) : 0ull, 16);
+    WriteNumber((unsigned long long)static_cast<const ucontext_t*>(context)->uc_mcontext.gregs[REG_RIP], 16);
   }
-#else
-  (void)context;
 #endif
   Write("; stack of the thread that got it:\n");
   void* frames[64];
   const int depth = backtrace(frames, 64);
   backtrace_symbols_fd(frames, depth, STDERR_FILENO);
   WriteExecutableMappings();
+#if defined(__x86_64__)
+  // At a call into a bad address the return address is on top of the stack
+  // (read last: a corrupt stack pointer faults here, after the stack is out).
+  if (context) {
+    const unsigned long long sp = (unsigned long long)static_cast<const ucontext_t*>(context)->uc_mcontext.gregs[REG_RSP];
+    Write("return address on top of the stack ");
+    WriteNumber(sp ? *reinterpret_cast<const unsigned long long*>(sp) : 0ull, 16);
+    Write("\n");
+  }
+#else
+  (void)context;
+#endif
+
   Write("(to a source line: addr2line -e <file> -f -C <address - mapping start + offset>)\n");
   // SA_RESETHAND restored the default action: re-raise to end as before.
   raise(sig);
@@ -107,7 +112,15 @@ void InstallCrashReport(const char* program) {
   memset(&action, 0, sizeof(action));
   action.sa_sigaction = OnFatalSignal;
   sigemptyset(&action.sa_mask);
-  action.sa_flags = SA_SIGINFO | SA_RESETHAND | SA_NODEFER;
+  action.sa_flags = SA_SIGINFO | SA_RESETHAND | SA_NODEFER | SA_ONSTACK;
+  // The installing thread reports on a stack of its own, so a stack
+  // overflow there is reported too (other threads use their own stacks).
+  static char alternate[1 << 16];
+  stack_t stack;
+  memset(&stack, 0, sizeof(stack));
+  stack.ss_sp = alternate;
+  stack.ss_size = sizeof(alternate);
+  (void)sigaltstack(&stack, nullptr);
   for (int sig : {SIGSEGV, SIGBUS, SIGFPE, SIGILL, SIGABRT}) sigaction(sig, &action, nullptr);
 }
 

@@ -592,6 +592,7 @@ void Session::PublishMesh(MapResult* timing, bool exact) {
   const uint64_t version =
       delta.blocks.empty() ? publish_version_ : std::max(delta.generation, publish_version_ + 1);
   std::vector<EncodedBlock> blocks(delta.blocks.size());
+  std::vector<char> coded(delta.blocks.size(), 1);
   ParallelFor(
       delta.blocks.size(), defaults_.encode_threads,
       [&](size_t begin, size_t end) {
@@ -600,6 +601,7 @@ void Session::PublishMesh(MapResult* timing, bool exact) {
           auto bytes = mesh::EncodeMesh(b.mesh, codec_);
           // A block that cannot be coded (it never happens for marching-cubes
           // output) is sent as deleted rather than stalling the stream.
+          coded[i] = bytes.ok() ? 1 : 0;
           blocks[i] = {b.index, version, std::make_shared<const std::string>(bytes.ok() ? std::move(*bytes) : "")};
         }
       },
@@ -620,7 +622,10 @@ void Session::PublishMesh(MapResult* timing, bool exact) {
     totals_.draco_bytes += bytes_total;
     totals_.draco_triangles += triangles;
   }
-  for (const tsdf::BlockMesh& b : delta.blocks) send_filter_.Sent(b);
+  for (size_t i = 0; i < delta.blocks.size(); ++i) {
+    // What viewers hold: a block that failed to code was sent as deleted.
+    send_filter_.Sent(coded[i] ? delta.blocks[i] : tsdf::BlockMesh{delta.blocks[i].index, version, {}});
+  }
   published_generation_ = delta.generation;
   publish_version_ = version;
   num_map_blocks_.store(map_->num_blocks());
