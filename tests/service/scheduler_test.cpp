@@ -106,5 +106,29 @@ TEST(SchedulerTest, QueuesAreBoundedAndRemovalCancels) {
   EXPECT_EQ(ran.load(), 0);
 }
 
+TEST(SchedulerTest, PostIfIdleWaitsForNothingAndYieldsToQueuedWork) {
+  SchedulerOptions o;
+  o.num_workers = 1;
+  Scheduler s(o);
+  const auto lane = s.AddLane();
+  std::atomic<int> ran{0};
+  ASSERT_TRUE(s.PostIfIdle(lane, {[&] { ++ran; }, {}}).ok());
+  s.WaitIdle(lane);
+  EXPECT_EQ(ran.load(), 1);
+  std::promise<void> release;
+  std::shared_future<void> gate = release.get_future().share();
+  std::atomic<bool> started{false};
+  ASSERT_TRUE(s.PostOrdered(lane, {[&] { started = true; gate.wait(); }, {}}).ok());
+  while (!started) std::this_thread::yield();
+  EXPECT_EQ(s.PostIfIdle(lane, {[&] { ++ran; }, {}}).code(), StatusCode::kFailedPrecondition) << "running";
+  release.set_value();
+  s.WaitIdle(lane);
+  ASSERT_TRUE(s.PostLatest(lane, {[&] { ++ran; }, {}}).ok());
+  s.WaitIdle(lane);
+  EXPECT_EQ(ran.load(), 2);
+  s.RemoveLane(lane);
+  EXPECT_EQ(s.PostIfIdle(lane, {[&] { ++ran; }, {}}).code(), StatusCode::kNotFound);
+}
+
 }  // namespace
 }  // namespace tandem::service

@@ -1304,9 +1304,11 @@ void MappingServer::Impl::HousekeepingLoop() {
     }
     lock.unlock();
     for (const auto& s : flush) {
+      // Only on an idle lane: queued work of the session goes first (a map
+      // job publishes by itself) and no client message loses a queue place.
       Status posted =
-          scheduler_->PostOrdered(s->lane, Job{[s] { s->FlushMesh(); }, [s] { s->ReleaseMeshFlushClaim(); }});
-      if (!posted.ok()) s->ReleaseMeshFlushClaim();  // queue full: a later pass tries again
+          scheduler_->PostIfIdle(s->lane, Job{[s] { s->FlushMesh(); }, [s] { s->ReleaseMeshFlushClaim(); }});
+      if (!posted.ok()) s->ReleaseMeshFlushClaim();  // busy: a later pass tries again
     }
     for (const auto& s : expired) {
       Status posted = scheduler_->PostOrdered(

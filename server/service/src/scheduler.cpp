@@ -60,6 +60,19 @@ Status Scheduler::PostOrdered(LaneId lane, Job job) {
   return Status::Ok();
 }
 
+Status Scheduler::PostIfIdle(LaneId lane, Job job) {
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto it = lanes_.find(lane);
+    if (stopping_ || it == lanes_.end() || it->second.removed) return NotFound("the session's work lane is closed");
+    const Lane& l = it->second;
+    if (l.running || !l.ordered.empty() || l.latest) return FailedPrecondition("the session's lane is busy");
+    it->second.ordered.push_back(std::move(job));
+  }
+  work_cv_.notify_one();
+  return Status::Ok();
+}
+
 Status Scheduler::PostLatest(LaneId lane, Job job) {
   std::optional<Job> replaced;
   {

@@ -559,6 +559,10 @@ void Session::PublishMesh(MapResult* timing, bool exact) {
   }
   // An exact pass looks again at every block changed since the last one
   // (the ones held back by the tolerance since then among them).
+  // mesh_min_change_voxels 0: every changed block goes, nothing is held
+  // back and no copies are kept.
+  const bool filtered = defaults_.mesh_min_change_voxels > 0;
+  if (!filtered) exact = false;
   tsdf::MeshDelta changed = map_->MeshChangesSince(exact ? exact_generation_ : published_generation_);
   if (exact && exact_generation_ == 0 && published_generation_ > 0) {
     // Changes since 0 are the whole mesh without empty blocks: the blocks
@@ -571,7 +575,9 @@ void Session::PublishMesh(MapResult* timing, bool exact) {
   ParallelFor(
       changed.blocks.size(), defaults_.encode_threads,
       [&](size_t begin, size_t end) {
-        for (size_t i = begin; i < end; ++i) send[i] = send_filter_.ShouldSend(changed.blocks[i], exact) ? 1 : 0;
+        for (size_t i = begin; i < end; ++i) {
+          send[i] = !filtered || send_filter_.ShouldSend(changed.blocks[i], exact) ? 1 : 0;
+        }
       },
       /*min_chunk=*/256);
   tsdf::MeshDelta delta;
@@ -622,7 +628,7 @@ void Session::PublishMesh(MapResult* timing, bool exact) {
     totals_.draco_bytes += bytes_total;
     totals_.draco_triangles += triangles;
   }
-  for (size_t i = 0; i < delta.blocks.size(); ++i) {
+  for (size_t i = 0; filtered && i < delta.blocks.size(); ++i) {
     // What viewers hold: a block that failed to code was sent as deleted.
     send_filter_.Sent(coded[i] ? delta.blocks[i] : tsdf::BlockMesh{delta.blocks[i].index, version, {}});
   }

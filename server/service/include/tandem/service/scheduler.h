@@ -58,6 +58,10 @@ class Scheduler {
   /// Queues an ordered job; ResourceExhausted when the lane's queue is full,
   /// NotFound when the lane is gone (the job is then not called at all).
   Status PostOrdered(LaneId lane, Job job);
+  /// Queues an ordered job only when the lane has nothing queued or running
+  /// (background work that yields to the session's own): FailedPrecondition when
+  /// busy, NotFound when the lane is gone (the job is then not called).
+  Status PostIfIdle(LaneId lane, Job job);
   /// Puts a job in the latest-wins slot, cancelling the one waiting there.
   Status PostLatest(LaneId lane, Job job);
   /// Blocks until the lane has nothing queued or running (not from a worker).
