@@ -253,12 +253,19 @@ class PinnedUpload {
     TANDEM_RETURN_IF_ERROR(buffer_.Reserve(bytes, stream));
     return buffer_.as<char>();
   }
-  /// A copy out of the buffer is queued on `stream`.
+  /// A copy out of the buffer is queued on `stream`. Without an event to
+  /// wait on (it could not be made or recorded), waits for the stream now,
+  /// so the next Acquire cannot rewrite the memory under the copy.
   Status Queued(cudaStream_t stream) {
-    TANDEM_ASSIGN_OR_RETURN(cudaEvent_t done, done_.Get());
-    TANDEM_RETURN_IF_ERROR(CheckCuda(cudaEventRecord(done, stream), "cudaEventRecord(upload staging)"));
-    pending_ = true;
-    return Status::Ok();
+    auto done = done_.Get();
+    Status recorded = done.ok() ? CheckCuda(cudaEventRecord(*done, stream), "cudaEventRecord(upload staging)")
+                                : done.status();
+    if (recorded.ok()) {
+      pending_ = true;
+      return recorded;
+    }
+    (void)cudaStreamSynchronize(stream);
+    return recorded;
   }
 
  private:
