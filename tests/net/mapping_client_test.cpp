@@ -128,6 +128,19 @@ struct EventLog {
   }
 };
 
+// Opens `client` (null when it could not be made: then null again), sends
+// its events to `log` and starts it.
+std::unique_ptr<MappingClient> OpenAndStart(std::unique_ptr<MappingClient> client, EventLog* log) {
+  if (!client) return nullptr;
+  if (Status st = client->Open(); !st.ok()) {
+    ADD_FAILURE() << "Open: " << st.ToString();
+    return nullptr;
+  }
+  log->Attach(client.get());
+  client->Start();
+  return client;
+}
+
 // The final map status of every keyframe a session holds (LoadSession, with
 // the read-write token).
 std::map<uint64_t, v1::KeyframeStatus::Code> KeyframeStates(int port, const SessionCredentials& c,
@@ -274,12 +287,9 @@ TEST_F(MappingClientTest, RateLimitedKeyframesWaitTheServersRetryAfterAndNoneIsL
   max_bytes_per_s_ = kf_bytes;
   burst_s_ = 1.25;
   StartServer();
-  auto client = MakeClient();  // retry back-off floor 0.05 s
-  ASSERT_TRUE(client);
-  ASSERT_TRUE(client->Open().ok());
   EventLog log;
-  log.Attach(client.get());
-  client->Start();
+  auto client = OpenAndStart(MakeClient(), &log);  // retry back-off floor 0.05 s
+  ASSERT_TRUE(client);
   const auto t0 = std::chrono::steady_clock::now();
   // The VO hands in 6 at once (5 s of the allowed rate).
   constexpr size_t kKeyframes = 6;
@@ -393,12 +403,9 @@ TEST_F(MappingClientTest, AnOlderServersRefusalsWithoutRetryAfterGetTheGrowingBa
   builder.RegisterService(&older);
   std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
   ASSERT_TRUE(server && port_ > 0);
-  auto client = MakeClient();
-  ASSERT_TRUE(client);
-  ASSERT_TRUE(client->Open().ok());
   EventLog log;
-  log.Attach(client.get());
-  client->Start();
+  auto client = OpenAndStart(MakeClient(), &log);
+  ASSERT_TRUE(client);
   for (size_t i = 0; i < 2; ++i) Feed(client.get(), i);
   ASSERT_TRUE(client->Finish(30).ok()) << client->stats().last_error;
   const ClientStats s = client->stats();
@@ -434,12 +441,9 @@ TEST_F(MappingClientTest, AnOversizedKeyframeIsRefusedOnceForGood) {
   max_bytes_per_s_ = 1.5 * kf_bytes;
   burst_s_ = 1;
   StartServer();
-  auto client = MakeClient();
-  ASSERT_TRUE(client);
-  ASSERT_TRUE(client->Open().ok());
   EventLog log;
-  log.Attach(client.get());
-  client->Start();
+  auto client = OpenAndStart(MakeClient(), &log);
+  ASSERT_TRUE(client);
   // Keyframe 2's image is noise: its JPEG is several times a scene's.
   ImageRgb noise(seq_->camera.width, seq_->camera.height);
   uint32_t x = 12345;
@@ -480,12 +484,9 @@ TEST_F(MappingClientTest, AnOversizedKeyframeIsRefusedOnceForGood) {
 TEST_F(MappingClientTest, AFullSessionRefusesFurtherKeyframesOnceForGood) {
   configure_ = [](service::ServerOptions* o) { o->session.max_keyframes = 2; };
   StartServer();
-  auto client = MakeClient();
-  ASSERT_TRUE(client);
-  ASSERT_TRUE(client->Open().ok());
   EventLog log;
-  log.Attach(client.get());
-  client->Start();
+  auto client = OpenAndStart(MakeClient(), &log);
+  ASSERT_TRUE(client);
   for (size_t i = 0; i < 4; ++i) Feed(client.get(), i);
   const auto t0 = std::chrono::steady_clock::now();
   ASSERT_TRUE(client->Finish(30).ok()) << client->stats().last_error;
@@ -518,12 +519,9 @@ TEST_F(MappingClientTest, AWindowRefusedForAFullQueueIsResentAndFused) {
     o->map.depth_observer = gate.Observer();
   };
   StartServer();
-  auto client = MakeClient();
-  ASSERT_TRUE(client);
-  ASSERT_TRUE(client->Open().ok());
   EventLog log;
-  log.Attach(client.get());
-  client->Start();
+  auto client = OpenAndStart(MakeClient(), &log);
+  ASSERT_TRUE(client);
   auto window = [](std::vector<size_t> indices) {
     std::vector<WindowMemberPose> w;
     for (size_t i : indices) w.push_back({i + 1, seq_->poses[i], 0, 0});
@@ -587,12 +585,9 @@ TEST_F(MappingClientTest, AWindowRefusedForAFullQueueIsResentAndFused) {
 // keyframes and windows (which leave it out) go on.
 TEST_F(MappingClientTest, RejectedKeyframeIsReportedOnceAndNotResent) {
   StartServer();
-  auto client = MakeClient();
-  ASSERT_TRUE(client);
-  ASSERT_TRUE(client->Open().ok());
   EventLog log;
-  log.Attach(client.get());
-  client->Start();
+  auto client = OpenAndStart(MakeClient(), &log);
+  ASSERT_TRUE(client);
   for (size_t i = 0; i < 5; ++i) {
     if (i != 2) {
       Feed(client.get(), i);
@@ -629,12 +624,9 @@ TEST_F(MappingClientTest, RejectedKeyframeIsReportedOnceAndNotResent) {
 // and map.
 TEST_F(MappingClientTest, StartNewSessionKeepsTheSecondMapApartFromTheFirst) {
   StartServer();
-  auto client = MakeClient();
-  ASSERT_TRUE(client);
-  ASSERT_TRUE(client->Open().ok());
   EventLog log;
-  log.Attach(client.get());
-  client->Start();
+  auto client = OpenAndStart(MakeClient(), &log);
+  ASSERT_TRUE(client);
   for (size_t i = 0; i < 5; ++i) Feed(client.get(), i);
   client->StartNewSession();
   client->StartNewSession();  // nothing added since: ignored
