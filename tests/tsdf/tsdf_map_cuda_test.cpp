@@ -99,6 +99,34 @@ MapDiff Compare(const TsdfMap& a, const TsdfMap& b) {
   return d;
 }
 
+// One block's CPU and CUDA meshes agree: the same triangles, a colour per
+// vertex, every vertex within 10 um (float rounding).
+bool SameBlockMesh(const TriangleMesh& x, const TriangleMesh& y) {
+  bool same = x.vertices.size() == y.vertices.size() && x.triangles == y.triangles &&
+              y.colors.size() == y.vertices.size();
+  for (size_t v = 0; same && v < x.vertices.size(); ++v) same = (x.vertices[v] - y.vertices[v]).norm() < 1e-5f;
+  return same;
+}
+
+// The CPU and CUDA maps' changes since each of `generations`: the same
+// blocks and versions, and the same meshes in all but 0.5 % of the blocks
+// (as MeshesMatchCpuIncludingVersions: float rounding may move a crossing
+// in a handful of blocks).
+void ExpectChangesMatch(const TsdfMap& cpu, const CudaTsdfMap& gpu, const std::vector<uint64_t>& generations) {
+  for (uint64_t since : generations) {
+    const MeshDelta a = cpu.MeshChangesSince(since), b = gpu.MeshChangesSince(since);
+    ASSERT_EQ(a.generation, b.generation);
+    ASSERT_EQ(a.blocks.size(), b.blocks.size()) << "since " << since;
+    size_t identical = 0;
+    for (size_t k = 0; k < a.blocks.size(); ++k) {
+      ASSERT_EQ(a.blocks[k].index, b.blocks[k].index);
+      EXPECT_EQ(a.blocks[k].version, b.blocks[k].version);
+      identical += SameBlockMesh(a.blocks[k].mesh, b.blocks[k].mesh);
+    }
+    EXPECT_GE(identical * 1000, a.blocks.size() * 995) << "since " << since;
+  }
+}
+
 std::unique_ptr<TsdfMap> Download(const CudaTsdfMap& gpu) {
   auto m = gpu.ToCpu();
   EXPECT_TRUE(m.ok()) << m.status().ToString();
@@ -200,13 +228,7 @@ TEST_F(CudaTsdfMapTest, MeshesMatchCpuIncludingVersions) {
       EXPECT_EQ(x.version, y.version);
       tri_a += x.mesh.triangles.size();
       tri_b += y.mesh.triangles.size();
-      bool same = x.mesh.vertices.size() == y.mesh.vertices.size() &&
-                  x.mesh.triangles.size() == y.mesh.triangles.size() && y.mesh.colors.size() == y.mesh.vertices.size();
-      for (size_t v = 0; same && v < x.mesh.vertices.size(); ++v) {
-        same = (x.mesh.vertices[v] - y.mesh.vertices[v]).norm() < 1e-5f;
-      }
-      for (size_t t = 0; same && t < x.mesh.triangles.size(); ++t) same = x.mesh.triangles[t] == y.mesh.triangles[t];
-      identical += same;
+      identical += SameBlockMesh(x.mesh, y.mesh);
     }
     std::cout << "meshes: " << identical << " of " << a.blocks.size() << " blocks identical; triangles " << tri_a
               << " (cpu) vs " << tri_b << " (cuda)\n";
@@ -247,25 +269,7 @@ TEST_F(CudaTsdfMapTest, PerFrameMeshDeltasMatchCpu) {
       generations.push_back(gpu->generation());
     }
   }
-  for (uint64_t since : generations) {
-    const MeshDelta a = cpu->MeshChangesSince(since), b = gpu->MeshChangesSince(since);
-    ASSERT_EQ(a.generation, b.generation);
-    ASSERT_EQ(a.blocks.size(), b.blocks.size()) << "since " << since;
-    size_t identical = 0;
-    for (size_t k = 0; k < a.blocks.size(); ++k) {
-      ASSERT_EQ(a.blocks[k].index, b.blocks[k].index);
-      EXPECT_EQ(a.blocks[k].version, b.blocks[k].version);
-      const TriangleMesh& x = a.blocks[k].mesh;
-      const TriangleMesh& y = b.blocks[k].mesh;
-      bool same = x.vertices.size() == y.vertices.size() && x.triangles.size() == y.triangles.size() &&
-                  y.colors.size() == y.vertices.size() && x.triangles == y.triangles;
-      for (size_t v = 0; same && v < x.vertices.size(); ++v) same = (x.vertices[v] - y.vertices[v]).norm() < 1e-5f;
-      identical += same;
-    }
-    // As MeshesMatchCpuIncludingVersions: float rounding may move a crossing
-    // in a handful of blocks.
-    EXPECT_GE(identical * 1000, a.blocks.size() * 995) << "since " << since;
-  }
+  ExpectChangesMatch(*cpu, *gpu, generations);
   const TriangleMesh mc = cpu->ExtractMesh(), mg = gpu->ExtractMesh();
   EXPECT_TRUE(mg.Validate().ok());
   EXPECT_GT(mg.triangles.size(), 1000u);
@@ -426,33 +430,12 @@ TEST_F(CudaTsdfMapTest, RepeatedIncrementalMeshUpdatesMatchCpu) {
       size_t identical = 0;
       for (size_t k = 0; k < full.blocks.size(); ++k) {
         ASSERT_EQ(full.blocks[k].index, ours.blocks[k].index);
-        const TriangleMesh& x = full.blocks[k].mesh;
-        const TriangleMesh& y = ours.blocks[k].mesh;
-        bool same = x.vertices.size() == y.vertices.size() && x.triangles == y.triangles &&
-                    y.colors.size() == y.vertices.size();
-        for (size_t v = 0; same && v < x.vertices.size(); ++v) same = (x.vertices[v] - y.vertices[v]).norm() < 1e-5f;
-        identical += same;
+        identical += SameBlockMesh(full.blocks[k].mesh, ours.blocks[k].mesh);
       }
       EXPECT_GE(identical * 1000, full.blocks.size() * 995);
       continue;
     }
-    for (uint64_t since : generations) {
-      const MeshDelta a = cpu->MeshChangesSince(since), b = gpu->MeshChangesSince(since);
-      ASSERT_EQ(a.generation, b.generation);
-      ASSERT_EQ(a.blocks.size(), b.blocks.size()) << "since " << since;
-      size_t identical = 0;
-      for (size_t k = 0; k < a.blocks.size(); ++k) {
-        ASSERT_EQ(a.blocks[k].index, b.blocks[k].index);
-        EXPECT_EQ(a.blocks[k].version, b.blocks[k].version);
-        const TriangleMesh& x = a.blocks[k].mesh;
-        const TriangleMesh& y = b.blocks[k].mesh;
-        bool same = x.vertices.size() == y.vertices.size() && x.triangles == y.triangles &&
-                    y.colors.size() == y.vertices.size();
-        for (size_t v = 0; same && v < x.vertices.size(); ++v) same = (x.vertices[v] - y.vertices[v]).norm() < 1e-5f;
-        identical += same;
-      }
-      EXPECT_GE(identical * 1000, a.blocks.size() * 995) << "since " << since;
-    }
+    ExpectChangesMatch(*cpu, *gpu, generations);
     const TriangleMesh mc = cpu->ExtractMesh(), mg = gpu->ExtractMesh();
     EXPECT_TRUE(mg.Validate().ok());
     EXPECT_EQ(mc.vertices.size(), mg.vertices.size());
