@@ -53,8 +53,8 @@ map:                              # defaults for MapParameters fields the client
   mesh_min_change_voxels: 0.1     # a changed block goes to viewers when a vertex moved by more than this (voxels), its triangles
                                   # changed or a colour moved by > 8/255, against what they hold (so they never drift further);
                                   # the end of a client's stream, DownloadMesh and save/close send every difference. 0 = every
-                                  # changed block. 12 keyframes 4 frames apart: 36-45 % of the changed blocks sent from the
-                                  # sixth on (tandem_bench_mesh_codec)
+                                  # changed block. 12 keyframes 4 frames apart: 52 % of the changed blocks sent at the sixth,
+                                  # 37 % at the twelfth (tandem_bench_mesh_codec)
   mesh_steps_per_voxel: 256       # Draco lattice: step = voxel / this
   min_confidence: 0.5             # predicted depth below this confidence is not fused (TANDEM's confidence mask; with the
                                   # committed weights the stage-3 confidence is >= 0.95 almost everywhere, so it drops little)

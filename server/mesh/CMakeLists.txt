@@ -10,8 +10,3 @@ tandem_library(tandem_mesh_codec
   INCLUDES ${CMAKE_CURRENT_SOURCE_DIR}/include
   DEPS tandem_common
   PRIVATE_DEPS draco::draco)
-
-if(TANDEM_BUILD_BENCHMARKS AND TARGET tandem_render AND TARGET tandem_tsdf)
-  tandem_executable(tandem_bench_mesh_codec SOURCES apps/bench_mesh_codec.cpp
-    DEPS tandem_mesh_codec tandem_tsdf tandem_render)
-endif()

@@ -42,3 +42,7 @@ if(TARGET tandem_tsdf_cuda)
   target_link_libraries(tandem_server PUBLIC tandem_tsdf_cuda)
   target_compile_definitions(tandem_server PRIVATE TANDEM_SERVICE_HAVE_CUDA_TSDF=1)
 endif()
+# Draco cost of the service's block meshes and what BlockSendFilter sends.
+if(TANDEM_BUILD_BENCHMARKS AND TARGET tandem_render)
+  tandem_executable(tandem_bench_mesh_codec SOURCES apps/bench_mesh_codec.cpp DEPS tandem_server tandem_render)
+endif()

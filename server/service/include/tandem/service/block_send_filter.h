@@ -2,7 +2,8 @@
 // re-meshes every block in its view (~7000 at 1 cm), but once a surface has
 // been seen a few times most of those meshes move by a fraction of a
 // millimetre: tandem_bench_mesh_codec, 12 keyframes 4 frames apart, sends
-// 36-45 % of the changed blocks from the sixth keyframe on at 0.1 voxel.
+// 52 % of the changed blocks at the sixth keyframe and 37 % at the twelfth
+// at 0.1 voxel.
 // A block is sent when its triangles or vertex count changed, any vertex
 // moved by more than the tolerance, or any vertex colour channel changed by
 // more than kColorTolerance, all against the copy last sent, so what a

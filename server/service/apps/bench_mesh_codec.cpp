@@ -4,7 +4,8 @@
 // blocks one by one (as the service does) at every setting in the same run:
 // encode and decode time per block and per keyframe, on one thread, and
 // bytes per triangle. Also codes the same keyframes' blocks as one mesh per
-// keyframe (what batching would save).
+// keyframe (what batching would save), and counts the blocks the service's
+// BlockSendFilter sends per keyframe at several tolerances.
 //
 //   tandem_bench_mesh_codec [--seed S] [--keyframes N] [--every K] [--voxel M]
 #include <algorithm>
@@ -12,7 +13,6 @@
 #include <cstdio>
 #include <cstdlib>
 #include <string>
-#include <unordered_map>
 #include <vector>
 
 #include "tandem/common/mesh.h"
@@ -20,6 +20,7 @@
 #include "tandem/render/renderer.h"
 #include "tandem/render/scene.h"
 #include "tandem/render/trajectory.h"
+#include "tandem/service/block_send_filter.h"
 #include "tandem/tsdf/tsdf_map.h"
 
 namespace {
@@ -125,9 +126,9 @@ int main(int argc, char** argv) {
               (unsigned long long)seed, keyframes, camera.width, camera.height, every, voxel, blocks, triangles,
               double(blocks) / keyframes, double(triangles) / keyframes);
 
-  // How many of each keyframe's changed blocks moved by more than a
-  // tolerance against the block's last sent mesh (same triangle count and
-  // every vertex within the tolerance: not sent, the last sent copy kept).
+  // How many of each keyframe's changed blocks the service's BlockSendFilter
+  // sends, at several vertex tolerances (its colour and topology rules as
+  // they are).
   {
     const std::vector<double> tolerances = {0.0, 0.05 * voxel, 0.1 * voxel, 0.2 * voxel};
     std::printf("\n%-28s", "blocks sent per keyframe at");
@@ -135,22 +136,12 @@ int main(int argc, char** argv) {
     std::printf("\n");
     std::vector<std::vector<size_t>> sent(changed.size(), std::vector<size_t>(tolerances.size(), 0));
     for (size_t ti = 0; ti < tolerances.size(); ++ti) {
-      std::unordered_map<tsdf::BlockIndex, TriangleMesh, tsdf::BlockIndexHash> last;
+      service::BlockSendFilter filter(tolerances[ti]);
       for (size_t k = 0; k < changed.size(); ++k) {
         for (const auto& b : changed[k]) {
-          auto it = last.find(b.index);
-          bool send = it == last.end() || it->second.triangles.size() != b.mesh.triangles.size() ||
-                      it->second.vertices.size() != b.mesh.vertices.size();
-          if (!send) {
-            const float tol2 = float(tolerances[ti] * tolerances[ti]);
-            for (size_t v = 0; v < b.mesh.vertices.size() && !send; ++v) {
-              send = (b.mesh.vertices[v] - it->second.vertices[v]).squaredNorm() > tol2;
-            }
-          }
-          if (send) {
-            last[b.index] = b.mesh;
-            ++sent[k][ti];
-          }
+          if (!filter.ShouldSend(b, /*exact=*/false)) continue;
+          filter.Sent(b);
+          ++sent[k][ti];
         }
       }
     }
