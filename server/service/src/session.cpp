@@ -529,8 +529,12 @@ grpc::Status Session::ApplyMarginalized(const v1::Marginalized& m, uint64_t* fir
   return grpc::Status::OK;
 }
 
+bool Session::MeshIntervalPassed() const {
+  return SteadySeconds() - last_mesh_publish_s_.load() >= defaults_.mesh_interval_s;
+}
+
 void Session::PublishMeshIfDue(MapResult* timing) {
-  if (SteadySeconds() - last_mesh_publish_s_.load() >= defaults_.mesh_interval_s) {
+  if (MeshIntervalPassed()) {
     PublishMesh(timing);
   } else {
     mesh_pending_.store(true);
@@ -545,7 +549,7 @@ void Session::FlushMesh() {
 void Session::SyncMesh() { PublishMesh(nullptr, /*exact=*/true); }
 
 bool Session::ClaimMeshFlush() {
-  if (!mesh_pending_.load() || SteadySeconds() - last_mesh_publish_s_.load() < defaults_.mesh_interval_s) return false;
+  if (!mesh_pending_.load() || !MeshIntervalPassed()) return false;
   return !mesh_flush_claimed_.exchange(true);
 }
 

@@ -280,6 +280,8 @@ class Session {
   /// PublishMesh when mesh_interval_s has passed since the last
   /// publication, else marks the mesh pending.
   void PublishMeshIfDue(MapResult* timing);
+  /// MapDefaults::mesh_interval_s has passed since the last publication.
+  bool MeshIntervalPassed() const;
 
   Identity identity_;
   mutable std::mutex identity_mutex_;
