@@ -17,6 +17,10 @@
 // event records per call) to check that they do not move the wall-clock
 // times.
 //
+// --threads N (default: all cores) is the thread count of both CPU maps:
+// Open3D is given it through OMP_NUM_THREADS and omp_set_num_threads (it
+// ignores the latter alone and takes every physical core).
+//
 // --save-raycasts / --compare-raycasts keep our CPU ray-casts of ~20 frames
 // in a file / compare with such a file, to check that an optimisation of the
 // map changed nothing (the checksums line says the same for bit-exactness).
@@ -781,6 +785,10 @@ int main(int argc, char** argv) {
   Runner* o3d_runner = nullptr;
 #if defined(TANDEM_BENCH_HAVE_OPEN3D)
   if (s.open3d && !s.cuda_only) {
+    // Open3D 0.16 sizes its loops by omp_get_max_threads() only where
+    // OMP_NUM_THREADS (or OMP_DYNAMIC) is set, and by the machine's
+    // physical cores otherwise: set both, so it runs as many threads as ours.
+    setenv("OMP_NUM_THREADS", std::to_string(threads).c_str(), 1);
     omp_set_num_threads(threads);
     // Its ray-cast logs every reallocation of its range-map buffer.
     open3d::utility::SetVerbosityLevel(open3d::utility::VerbosityLevel::Error);
