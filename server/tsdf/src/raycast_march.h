@@ -69,7 +69,7 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
   bool live[kN];
   int px[kN], py[kN];
   Vec3f dir[kN];
-  BlockIndex held[kN];        // the block holding the lane's last position
+  I held_x, held_y, held_z;   // the block holding the lane's last position
   const float* held_sdf[kN];  // its ray-cast distances (null: unallocated)
   auto start_lane = [&](int l) {
     float t_start;
@@ -88,7 +88,7 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
     k.prev_sdf[l] = 0;
     k.has_prev[l] = 0;
     k.guard[l] = 0;
-    held[l] = BlockIndex{INT32_MIN, INT32_MIN, INT32_MIN};  // no block has it
+    held_x[l] = held_y[l] = held_z[l] = INT32_MIN;  // no block has it
     held_sdf[l] = nullptr;
   };
   int num_live = 0;
@@ -118,6 +118,17 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
     const F g_x = q_x - v_half, g_y = q_y - v_half, g_z = q_z - v_half;
     const I c_x = Floor(g_x), c_y = Floor(g_y), c_z = Floor(g_z);
 
+    // Lanes whose position left the block they hold, lanes whose cell's
+    // lowest corner lies in another block than the position (the first half
+    // voxel of a block), and the cell's place in its block's array.
+    const I moved = (b_x != held_x) | (b_y != held_y) | (b_z != held_z);
+    const I cb_x = c_x >> 3, cb_y = c_y >> 3, cb_z = c_z >> 3;
+    const I cell_away = (cb_x != b_x) | (cb_y != b_y) | (cb_z != b_z);
+    const I cell_at = (c_x & 7) + kMarchSide * ((c_y & 7) + kMarchSide * (c_z & 7));
+    held_x = b_x;
+    held_y = b_y;
+    held_z = b_z;
+
     // Per lane: what this step is (jump over an empty block, a trilinear
     // sample, or a failed one) and the distances it reads.
     I jump = {}, failed = {}, jump_scale = {}, lo_x = {}, lo_y = {}, lo_z = {};
@@ -126,10 +137,7 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
     for (int l = 0; l < kN; ++l) {
       if (!live[l]) continue;
       const BlockIndex blk{b_x[l], b_y[l], b_z[l]};
-      if (!(blk == held[l])) {  // a new block on this ray: look it up once
-        held[l] = blk;
-        held_sdf[l] = reader.MarchBlock(blk);
-      }
+      if (moved[l]) held_sdf[l] = reader.MarchBlock(blk);  // a new block on this ray: look it up once
       if (!held_sdf[l]) {
         // Jump to where the ray leaves this empty block (or its
         // superblock, when that is empty too: an allocated block's never is).
@@ -145,8 +153,8 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
         for (int c = 0; c < 8; ++c) sdf[c][l] = 0;
         continue;
       }
-      float cell[8];
-      if (!reader.MarchCorners(c_x[l], c_y[l], c_z[l], held[l], held_sdf[l], cell)) {
+      const float* cell_blk = cell_away[l] ? reader.MarchBlock({cb_x[l], cb_y[l], cb_z[l]}) : held_sdf[l];
+      if (!cell_blk) {
         // Typically just inside a block entered from an empty one (the
         // sample reaches back into it): the voxel holding p says how far.
         failed[l] = -1;
@@ -154,7 +162,8 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
         for (int c = 0; c < 8; ++c) sdf[c][l] = 0;
         continue;
       }
-      for (int c = 0; c < 8; ++c) sdf[c][l] = cell[c];
+      const float* base = cell_blk + cell_at[l];
+      for (int c = 0; c < 8; ++c) sdf[c][l] = base[MarchIndex(c & 1, (c >> 1) & 1, (c >> 2) & 1)];
     }
 
     // Jumps: the nearest exit face of the empty block or superblock.
