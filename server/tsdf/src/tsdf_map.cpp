@@ -546,20 +546,6 @@ class VoxelReader {
     const float* blk = MarchBlock({gx >> 3, gy >> 3, gz >> 3});
     return blk ? blk[MarchIndex(gx & 7, gy & 7, gz & 7)] : kUnobserved;
   }
-  // The 8 ray-cast distances of the trilinear cell with lowest corner
-  // (x0, y0, z0) (global voxel coordinates), from the array of the block
-  // holding that corner (with its halo, the whole cell); the caller's held
-  // block (its index and array, null when unallocated) saves the lookup in
-  // the usual case. False where that block is unallocated; NaN where a
-  // corner is unobserved or in an unallocated block.
-  bool MarchCorners(int x0, int y0, int z0, const BlockIndex& held, const float* held_sdf, float sdf[8]) {
-    const BlockIndex b0{x0 >> 3, y0 >> 3, z0 >> 3};
-    const float* blk0 = (held_sdf && b0 == held) ? held_sdf : MarchBlock(b0);
-    if (!blk0) return false;
-    const float* base = blk0 + MarchIndex(x0 & 7, y0 & 7, z0 & 7);
-    for (int k = 0; k < 8; ++k) sdf[k] = base[MarchIndex(k & 1, (k >> 1) & 1, (k >> 2) & 1)];
-    return true;
-  }
   // The same cell's voxels; false where one is unallocated or unobserved.
   bool Corners(int x0, int y0, int z0, const Voxel* corner[8]) {
     const int lx = x0 & 7, ly = y0 & 7, lz = z0 & 7;
