@@ -32,7 +32,9 @@ scheduler:
 
 session:                          # per-session limits
   max_keyframes: 10000
-  max_blocks: 200000              # TSDF blocks (6 KiB each); caps the client's MapParameters.max_blocks
+  max_blocks: 200000              # TSDF blocks (6 KiB each); caps the client's MapParameters.max_blocks, and a loaded
+                                  # session's saved budget; a saved map holding more blocks than this is not loaded
+                                  # (LoadSession: FAILED_PRECONDITION with both numbers; raise the limit to load it)
   max_bytes_per_s: 64000000       # received keyframe bytes per second (0 = unlimited)
   burst_s: 2.0                    # rate bucket size, in seconds of max_bytes_per_s (also the largest keyframe accepted)
   max_window: 32                  # members of a WindowUpdate

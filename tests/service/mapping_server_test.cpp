@@ -655,5 +655,106 @@ TEST_F(MappingServerTest, IdleSessionsAreSavedAndExpire) {
   EXPECT_EQ(Describe(loaded).blocks(), blocks);
 }
 
+// LoadSession applies the server's current session.max_blocks to a saved
+// session, as OpenSession does: a budget saved under a larger limit is cut
+// to this server's (DescribeSession says so, fusion stays within it, and the
+// session is saved with it); a smaller saved budget is kept; a saved map
+// that already holds more blocks than the limit is refused with
+// FAILED_PRECONDITION naming both numbers, and its files are left as saved.
+TEST_F(MappingServerTest, LoadSessionCapsTheSavedBlockBudgetAtTheServersLimit) {
+  const Sequence seq = MakeSequence(83, 6);
+  const std::string store = stores_.back();
+  v1::OpenSessionResponse s;
+  {
+    grpc::ClientContext ctx;
+    v1::OpenSessionRequest req;
+    *req.mutable_camera() = CameraProto(seq.camera);
+    req.mutable_map()->set_voxel_size(0.05f);  // a few hundred blocks: fast to fuse and mesh
+    req.set_protocol_version(1);
+    ASSERT_TRUE(stub_->OpenSession(&ctx, req, &s).ok());
+  }
+  EXPECT_EQ(Describe(s).map().max_blocks(), 200000u);  // the default limit
+  std::vector<v1::ClientMessage> first = SessionMessages(seq);
+  first.resize(6);  // keyframes 1-3 with their windows
+  ASSERT_TRUE(RunTrack(stub_.get(), s.session_id(), s.token(), first, /*paced=*/true).status.ok());
+  const uint64_t saved_blocks = Describe(s).blocks();
+  std::printf("saved map: %llu blocks\n", static_cast<unsigned long long>(saved_blocks));
+  ASSERT_GT(saved_blocks, 20u);
+  {
+    grpc::ClientContext ctx;
+    SetToken(&ctx, s.token());
+    v1::CloseSessionRequest req;
+    req.set_session_id(s.session_id());
+    v1::CloseSessionResponse resp;
+    ASSERT_TRUE(stub_->CloseSession(&ctx, req, &resp).ok());
+  }
+  auto load = [&](const std::string& token, v1::OpenSessionResponse* out) {
+    grpc::ClientContext ctx;
+    SetToken(&ctx, token);
+    v1::LoadSessionRequest req;
+    req.set_session_id(s.session_id());
+    return stub_->LoadSession(&ctx, req, out);
+  };
+  auto restart = [&](int max_blocks) {
+    server_.reset();
+    ServerOptions o;
+    o.store_dir = store;
+    o.session.max_blocks = max_blocks;
+    StartServer(o);
+  };
+
+  // A limit below what the map holds: refused, with the numbers.
+  const int too_small = int(saved_blocks) - 1;
+  restart(too_small);
+  v1::OpenSessionResponse refused;
+  grpc::Status st = load(s.token(), &refused);
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::FAILED_PRECONDITION) << st.error_message();
+  EXPECT_NE(st.error_message().find("holds " + std::to_string(saved_blocks) + " TSDF blocks"), std::string::npos)
+      << st.error_message();
+  EXPECT_NE(st.error_message().find("limit of " + std::to_string(too_small) + " (session.max_blocks"),
+            std::string::npos)
+      << st.error_message();
+  EXPECT_NE(st.error_message().find("saved with a budget of 200000"), std::string::npos) << st.error_message();
+  EXPECT_EQ(server_->num_open_sessions(), 0u);
+
+  // A limit above what it holds, below the saved budget: the session gets the limit.
+  const int cap = int(saved_blocks) + 20;  // the last 3 keyframes add 44 blocks (measured)
+  restart(cap);
+  v1::OpenSessionResponse loaded;
+  st = load(s.token(), &loaded);
+  ASSERT_TRUE(st.ok()) << st.error_message();
+  v1::SessionInfo info = Describe(loaded);
+  EXPECT_EQ(info.map().max_blocks(), uint32_t(cap));
+  EXPECT_EQ(info.blocks(), saved_blocks);
+  EXPECT_FALSE(std::filesystem::exists(store + "/" + s.session_id() + "/map.tsdf.budget"));  // the copy loaded
+  // Fusing on stays within it (map.budget_policy: evict the farthest).
+  std::vector<v1::ClientMessage> rest = SessionMessages(seq);
+  rest.erase(rest.begin(), rest.begin() + 6);
+  const TrackResult r = RunTrack(stub_.get(), s.session_id(), loaded.token(), rest, /*paced=*/true);
+  ASSERT_TRUE(r.status.ok()) << r.status.error_message();
+  for (const auto& k : r.statuses) EXPECT_NE(k.code(), Code::KeyframeStatus_Code_CODE_ERROR) << k.message();
+  info = Describe(loaded);
+  std::printf("after 3 more keyframes: %llu blocks of a budget of %d\n",
+              static_cast<unsigned long long>(info.blocks()), cap);
+  EXPECT_EQ(info.keyframes_fused(), seq.frames.size() - 1);
+  EXPECT_LE(info.blocks(), uint64_t(cap));
+  EXPECT_EQ(info.blocks(), uint64_t(cap));  // the budget was the bound, not the scene
+
+  // Saved with the capped budget: a server with a larger limit keeps it.
+  {
+    grpc::ClientContext ctx;
+    SetToken(&ctx, loaded.token());
+    v1::CloseSessionRequest req;
+    req.set_session_id(s.session_id());
+    v1::CloseSessionResponse resp;
+    ASSERT_TRUE(stub_->CloseSession(&ctx, req, &resp).ok());
+  }
+  restart(500000);
+  v1::OpenSessionResponse again;
+  st = load(loaded.token(), &again);
+  ASSERT_TRUE(st.ok()) << st.error_message();
+  EXPECT_EQ(Describe(again).map().max_blocks(), uint32_t(cap));
+}
+
 }  // namespace
 }  // namespace tandem::service

@@ -969,10 +969,12 @@ grpc::ServerUnaryReactor* MappingServer::Impl::LoadSession(grpc::CallbackServerC
             if (!loaded.ok()) {
               unbusy();
               Log("session %s: load FAILED: %s", id.c_str(), loaded.status().message().c_str());
-              // No room on the GPUs is the server's state, not the files'.
-              reactor->Finish(Err(loaded.status().code() == StatusCode::kResourceExhausted
-                                      ? grpc::StatusCode::RESOURCE_EXHAUSTED
-                                      : grpc::StatusCode::DATA_LOSS,
+              // No room on the GPUs, or a saved map over this server's
+              // session.max_blocks, is the server's state, not the files'.
+              const StatusCode code = loaded.status().code();
+              reactor->Finish(Err(code == StatusCode::kResourceExhausted    ? grpc::StatusCode::RESOURCE_EXHAUSTED
+                                  : code == StatusCode::kFailedPrecondition ? grpc::StatusCode::FAILED_PRECONDITION
+                                                                            : grpc::StatusCode::DATA_LOSS,
                                   loaded.status().message()));
               return;
             }

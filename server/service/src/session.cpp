@@ -986,14 +986,34 @@ StatusOr<std::unique_ptr<Session>> Session::Load(const std::string& dir, const M
     return DataLoss(dir + "/session.txt: missing session_id, token, camera or map");
   }
   if (Status s = K.Validate(); !s.ok()) return DataLoss(dir + "/session.txt: camera: " + s.message());
-  // Placed by the budget session.txt records (the map file's own options
-  // are the same; they are read with its voxels).
+  // The server's current session.max_blocks caps the saved block budget, as
+  // it caps a new session's (Create). A saved map that already holds more
+  // blocks than the cap is refused rather than cut down: its budget policy
+  // would evict (or a GPU map reserved at the cap could not hold) saved
+  // blocks, so the operator raises session.max_blocks to load it.
+  const std::string map_path = dir + "/map.tsdf";
+  TANDEM_ASSIGN_OR_RETURN(MapFileHeader saved_map, ReadMapFileHeader(map_path));
+  const int saved_budget = saved_map.options.max_blocks;
+  int budget = saved_budget;
+  if (limits.max_blocks > 0 && (budget == 0 || budget > limits.max_blocks)) budget = limits.max_blocks;
+  if (budget != saved_budget && saved_map.num_blocks > uint64_t(budget)) {
+    return FailedPrecondition("session " + identity.id + ": its saved map holds " +
+                              std::to_string(saved_map.num_blocks) + " TSDF blocks, more than this server's limit of " +
+                              std::to_string(limits.max_blocks) + " (session.max_blocks; saved with a budget of " +
+                              (saved_budget > 0 ? std::to_string(saved_budget) : std::string("none")) +
+                              "); raise session.max_blocks to at least " + std::to_string(saved_map.num_blocks) +
+                              " to load it");
+  }
+  o.max_blocks = budget;
+  // Placed by that budget (the rest of the map's options are the file's,
+  // read with its voxels).
   SessionPlacement placement;
   if (place) {
     TANDEM_ASSIGN_OR_RETURN(placement, place(o, K));
   }
   TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<MapBackend> map,
-                          MapBackend::Load(dir + "/map.tsdf", defaults.device, PlacedMapGpu(placement)));
+                          MapBackend::Load(map_path, defaults.device, PlacedMapGpu(placement),
+                                           budget != saved_budget ? budget : 0));
   std::unique_ptr<Session> s(new Session(identity, K, defaults, limits));
   s->placement_ = std::move(placement);
   TANDEM_RETURN_IF_ERROR(s->InitDepthSource());

@@ -5,6 +5,7 @@
 // session saved on a GPU server loads on a CPU one and the other way round.
 #pragma once
 
+#include <cstdint>
 #include <memory>
 #include <string>
 
@@ -38,6 +39,15 @@ struct MapGpuOptions {
   bool reserve_budget = false;
 };
 
+/// What a map file's header says (TsdfMap's file format, versions 1 and 2).
+struct MapFileHeader {
+  tsdf::TsdfOptions options;  ///< as saved (num_threads is not saved: its default)
+  uint64_t num_blocks = 0;    ///< blocks the file holds
+};
+/// Reads a map file's header only (not its blocks, nor its checksum);
+/// DataLoss naming the file when it is not a map file or is cut short.
+StatusOr<MapFileHeader> ReadMapFileHeader(const std::string& path);
+
 class MapBackend {
  public:
   virtual ~MapBackend() = default;
@@ -63,8 +73,12 @@ class MapBackend {
   static StatusOr<std::unique_ptr<MapBackend>> Create(const tsdf::TsdfOptions& options, MapDevice device,
                                                       const MapGpuOptions& gpu = {});
   /// A map file (TsdfMap::Save), placed on `device` (and `gpu`).
+  /// `block_budget` > 0 replaces the file's TsdfOptions::max_blocks (the
+  /// server's current session.max_blocks for a loaded session);
+  /// FailedPrecondition, naming both numbers, when the file holds more
+  /// blocks than that. 0 keeps the file's budget.
   static StatusOr<std::unique_ptr<MapBackend>> Load(const std::string& path, MapDevice device,
-                                                    const MapGpuOptions& gpu = {});
+                                                    const MapGpuOptions& gpu = {}, int block_budget = 0);
 };
 
 }  // namespace tandem::service

@@ -35,7 +35,9 @@ namespace tandem::service {
 /// Limits of one session (0 = unlimited where noted).
 struct SessionLimits {
   int max_keyframes = 10000;           ///< stored keyframes; further ones are refused for good
-  int max_blocks = 200000;             ///< TSDF blocks (6 KiB each); caps MapParameters.max_blocks
+  /// TSDF blocks (6 KiB each); caps MapParameters.max_blocks at open, and
+  /// the saved budget at load (Session::Load), 0 = unlimited.
+  int max_blocks = 200000;
   double max_bytes_per_s = 64e6;       ///< received keyframe bytes per second (token bucket), 0 = unlimited
   /// Bucket size in seconds of max_bytes_per_s: also the largest keyframe
   /// message accepted (max_bytes_per_s x burst_s bytes).
@@ -188,7 +190,11 @@ class Session {
                                                    const v1::MapParameters& requested, const MapDefaults& defaults,
                                                    const SessionLimits& limits, const SessionPlacer& place = {});
   /// Reads a session saved by Save (its id is the directory's name), placed
-  /// by `place` with the saved map's options.
+  /// by `place` with the saved map's options. The saved block budget is
+  /// capped at limits.max_blocks (as Create caps a requested one); a saved
+  /// map that holds more blocks than that cap is refused with
+  /// FailedPrecondition naming both numbers (loading it would have to drop
+  /// saved blocks), its files left as they are.
   static StatusOr<std::unique_ptr<Session>> Load(const std::string& dir, const MapDefaults& defaults,
                                                  const SessionLimits& limits, const SessionPlacer& place = {});
 
