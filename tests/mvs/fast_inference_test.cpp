@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <random>
 
 #include <gtest/gtest.h>
@@ -128,6 +129,26 @@ TEST(MvsFastInferenceTest, MemoryCountersSeeAWindow) {
   EXPECT_GE(stats->peak_reserved_bytes, stats->peak_allocated_bytes);
   std::printf("peak %.1f MiB allocated, %.1f MiB reserved\n", stats->peak_allocated_bytes / 1048576.0,
               stats->peak_reserved_bytes / 1048576.0);
+}
+
+// The counters in a process that has done no CUDA work yet, as the server
+// asks for them before its first window: the allocator is not set up then,
+// and the calls used to throw (tandem_bench_server died of it on the H100).
+// The statement runs in a fresh process (the "threadsafe" death-test style
+// starts the test binary again), where nothing has touched CUDA.
+TEST(MvsFastInferenceTest, MemoryCountersBeforeAnyCudaWork) {
+  REQUIRE_CUDA();
+  GTEST_FLAG_SET(death_test_style, "threadsafe");
+  EXPECT_EXIT(
+      {
+        const Status reset = ResetPeakMemory("cuda");
+        const auto stats = MemoryStats("cuda");
+        if (!reset.ok() || !stats.ok()) {
+          std::fprintf(stderr, "%s / %s\n", reset.ToString().c_str(), stats.status().ToString().c_str());
+        }
+        std::_Exit(reset.ok() && stats.ok() ? 0 : 3);
+      },
+      ::testing::ExitedWithCode(0), "");
 }
 
 // FP16 and channels-last against FP32 with the authors' weights on a

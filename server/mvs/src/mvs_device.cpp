@@ -23,6 +23,14 @@ StatusOr<torch::Device> CudaDevice(const std::string& device) {
 #endif
 }
 
+#ifdef TANDEM_TORCH_MEMORY_STATS
+// The caching allocator is set up at the process's first CUDA allocation;
+// before that its statistics calls throw ("Invalid device argument ...: did
+// you call init?"), which is where the server asks for them first. One
+// small allocation sets it up.
+void InitCudaAllocator(const torch::Device& d) { (void)torch::empty({1}, torch::TensorOptions().device(d)); }
+#endif
+
 }  // namespace
 
 std::string TorchVersion() { return TORCH_VERSION; }
@@ -84,7 +92,12 @@ Status SynchronizeStream(const std::string& device, CudaStream stream) {
 Status ResetPeakMemory(const std::string& device) {
   TANDEM_ASSIGN_OR_RETURN(torch::Device d, CudaDevice(device));
 #ifdef TANDEM_TORCH_MEMORY_STATS
-  c10::cuda::CUDACachingAllocator::resetPeakStats(d.index());
+  try {
+    InitCudaAllocator(d);
+    c10::cuda::CUDACachingAllocator::resetPeakStats(d.index());
+  } catch (const std::exception& e) {
+    return Internal(std::string("CUDA allocator statistics: ") + e.what());
+  }
   return Status::Ok();
 #else
   (void)d;
@@ -95,13 +108,18 @@ Status ResetPeakMemory(const std::string& device) {
 StatusOr<DeviceMemoryStats> MemoryStats(const std::string& device) {
   TANDEM_ASSIGN_OR_RETURN(torch::Device d, CudaDevice(device));
 #ifdef TANDEM_TORCH_MEMORY_STATS
-  const auto stats = c10::cuda::CUDACachingAllocator::getDeviceStats(d.index());
-  DeviceMemoryStats m;
-  // Index 0 is StatType::AGGREGATE (all pools) in every LibTorch version.
-  m.allocated_bytes = stats.allocated_bytes[0].current;
-  m.peak_allocated_bytes = stats.allocated_bytes[0].peak;
-  m.peak_reserved_bytes = stats.reserved_bytes[0].peak;
-  return m;
+  try {
+    InitCudaAllocator(d);
+    const auto stats = c10::cuda::CUDACachingAllocator::getDeviceStats(d.index());
+    DeviceMemoryStats m;
+    // Index 0 is StatType::AGGREGATE (all pools) in every LibTorch version.
+    m.allocated_bytes = stats.allocated_bytes[0].current;
+    m.peak_allocated_bytes = stats.allocated_bytes[0].peak;
+    m.peak_reserved_bytes = stats.reserved_bytes[0].peak;
+    return m;
+  } catch (const std::exception& e) {
+    return Internal(std::string("CUDA allocator statistics: ") + e.what());
+  }
 #else
   (void)d;
   return FailedPrecondition("this LibTorch's CUDA caching allocator statistics are not available to the build");
