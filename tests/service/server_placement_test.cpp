@@ -64,16 +64,10 @@ class ServerPlacementTest : public ::testing::Test {
     v1::CloseSessionResponse resp;
     return stub_->CloseSession(&ctx, req, &resp);
   }
-  // Sessions on the GPUs, summed; waits (up to 5 s) until it is `expected`:
-  // a closed session gives its share back when its last reference goes.
-  int WaitPlacedSessions(int expected) {
-    int n = -1;
-    for (int i = 0; i < 250; ++i) {
-      n = 0;
-      for (const GpuLoad& g : server_->gpu_loads()) n += g.sessions;
-      if (n == expected) break;
-      std::this_thread::sleep_for(std::chrono::milliseconds(20));
-    }
+  // Sessions on the GPUs, summed.
+  int PlacedSessions() const {
+    int n = 0;
+    for (const GpuLoad& g : server_->gpu_loads()) n += g.sessions;
     return n;
   }
 
@@ -217,12 +211,24 @@ TEST_F(ServerPlacementTest, GpuMemoryLimitGivesResourceExhaustedAndMapsKeepTheir
   EXPECT_GT(info.blocks(), 0u);
   std::cout << info.blocks() << " blocks of a budget of 2000 after " << info.keyframes_fused() << " fusions\n";
 
-  // Closing a session gives its room back.
+  // Closing a session gives its room back by the time the close returns,
+  // though its tracking client's stream is still open (it holds the
+  // session object until it ends).
+  grpc::ClientContext track_ctx;
+  bool written = false;
+  auto track = OpenTrack(stub_.get(), &track_ctx, sessions[0].session_id(), sessions[0].token(), &written);
+  ASSERT_TRUE(written);
+  ASSERT_TRUE(track->Write(KeyframeMessage(seq, 0, 1)));
+  v1::ServerMessage answer;
+  ASSERT_TRUE(track->Read(&answer));  // "already stored": the stream is attached to the session
+  EXPECT_EQ(answer.status().error_code(), int(grpc::StatusCode::ALREADY_EXISTS)) << answer.status().message();
   ASSERT_TRUE(Close(sessions[0]).ok());
-  EXPECT_EQ(WaitPlacedSessions(gpus - 1), gpus - 1);
+  EXPECT_EQ(PlacedSessions(), gpus - 1);
   v1::OpenSessionResponse again;
   st = Open(seq.camera, 2000, &again);
   EXPECT_TRUE(st.ok()) << st.error_message();
+  track_ctx.TryCancel();
+  (void)track->Finish();
 }
 
 TEST_F(ServerPlacementTest, TwoGpusTakeOneSessionEach) {

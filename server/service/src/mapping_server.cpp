@@ -192,7 +192,9 @@ class MappingServer::Impl final : public v1::Mapping::CallbackService {
   // Saves (unless discard) and forgets a session that was already taken out
   // of sessions_; runs on its lane. Returns the saved path or "".
   StatusOr<std::string> SaveAndRetire(const std::shared_ptr<Session>& s, bool save, const char* why);
-  StatusOr<uint64_t> SaveNow(const std::shared_ptr<Session>& s);
+  // Saves and lists the session as saved; with `listing`, fills that instead
+  // for the caller to list (once the session is retired).
+  StatusOr<uint64_t> SaveNow(const std::shared_ptr<Session>& s, v1::SessionInfo* listing = nullptr);
   // Connects opt_.mesh_observer to a new or loaded session (before it runs work).
   void ObserveMesh(const std::shared_ptr<Session>& s);
   void HousekeepingLoop();
@@ -804,7 +806,7 @@ grpc::ServerUnaryReactor* MappingServer::Impl::DescribeSession(grpc::CallbackSer
   return reactor;
 }
 
-StatusOr<uint64_t> MappingServer::Impl::SaveNow(const std::shared_ptr<Session>& s) {
+StatusOr<uint64_t> MappingServer::Impl::SaveNow(const std::shared_ptr<Session>& s, v1::SessionInfo* listing) {
   auto bytes = s->Save(SessionDir(s->id()));
   if (!bytes.ok()) {
     Log("session %s: save FAILED: %s", s->id().c_str(), bytes.status().message().c_str());
@@ -814,7 +816,9 @@ StatusOr<uint64_t> MappingServer::Impl::SaveNow(const std::shared_ptr<Session>& 
   s->FillInfo(&info);
   info.set_state(v1::SessionInfo::STATE_SAVED);
   info.clear_device();  // placed again when loaded
-  {
+  if (listing != nullptr) {
+    *listing = std::move(info);
+  } else {
     std::lock_guard<std::mutex> lock(mutex_);
     saved_[s->id()] = info;
   }
@@ -827,13 +831,16 @@ StatusOr<std::string> MappingServer::Impl::SaveAndRetire(const std::shared_ptr<S
                                                          const char* why) {
   std::string path;
   Status result;
+  std::optional<v1::SessionInfo> listing;  // listed as saved once retired (then LoadSession can take it)
   s->SyncMesh();  // viewers get the last windows' mesh before their streams end
   if (save) {
-    auto saved = SaveNow(s);
+    listing.emplace();
+    auto saved = SaveNow(s, &*listing);
     if (saved.ok()) {
       path = SessionDir(s->id());
     } else {
       result = saved.status();
+      listing.reset();
     }
   } else {
     std::error_code ec;
@@ -846,8 +853,12 @@ StatusOr<std::string> MappingServer::Impl::SaveAndRetire(const std::shared_ptr<S
   s->mesh_cache().SetPublishHook(nullptr);
   if (opt_.mesh_observer.on_closed) opt_.mesh_observer.on_closed(s->id());
   scheduler_->RemoveLane(s->lane);
+  // Its device memory and GPU share go now, before the caller hears of the
+  // close: streams, this job and the caller may hold the object a while.
+  s->Retire();
   {
     std::lock_guard<std::mutex> lock(mutex_);
+    if (listing) saved_[s->id()] = std::move(*listing);
     busy_.erase(s->id());
   }
   Log("session %s: %s", s->id().c_str(), why);

@@ -243,6 +243,9 @@ Status Session::InitDepthSource() {
 }
 
 void Session::ResolveDevice() {
+  map_options_ = map_->options();
+  map_device_name_ = map_->device_name();
+  depth_source_name_ = depth_source_->name();
   if (map_->cuda_device() != kCpuDevice) {
     device_ = DeviceName(map_->cuda_device());
   } else if (defaults_.depth_source == DepthSourceKind::kCvaMvsNet && defaults_.mvs_engine &&
@@ -303,7 +306,7 @@ StatusOr<std::unique_ptr<Session>> Session::Create(Identity identity, const Pinh
 
 v1::MapParameters Session::map_parameters() const {
   v1::MapParameters p;
-  const tsdf::TsdfOptions& o = map_->options();
+  const tsdf::TsdfOptions& o = map_options_;
   p.set_voxel_size(o.voxel_size_m);
   p.set_truncation(o.truncation_m);
   p.set_max_weight(o.max_weight);
@@ -547,6 +550,17 @@ void Session::FlushMesh() {
 }
 
 void Session::SyncMesh() { PublishMesh(nullptr, /*exact=*/true); }
+
+void Session::Retire() {
+  // The map and the depth source hold the session's device memory; the
+  // lease is its share in the placer's book. The map's parameters, device
+  // name and mesh cache stay for FillInfo and the viewers still attached.
+  map_.reset();
+  depth_source_.reset();
+  recheck_.reset();
+  depth_filter_ = DepthConsistencyFilter(depth_filter_.options());
+  placement_.lease.reset();
+}
 
 bool Session::ClaimMeshFlush() {
   if (!mesh_pending_.load() || !MeshIntervalPassed()) return false;

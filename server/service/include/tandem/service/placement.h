@@ -82,8 +82,10 @@ uint64_t EstimateSessionGpuBytes(int max_blocks, int camera_width, int camera_he
 
 /// The server's book of placements (thread-safe). Each GPU starts with its
 /// base bytes (the MVS engine's footprint); Place adds a session, and the
-/// returned placement gives its share back when the last copy is dropped
-/// (when the session object goes, i.e. when its map's memory is freed).
+/// returned placement gives its share back when the last copy is dropped.
+/// The session holds the only copy and drops it when it is closed or
+/// expires (Session::Retire, right after freeing its map), not when the
+/// session object goes: streams and jobs may hold that a while longer.
 class DevicePlacer {
  public:
   struct Gpu {

@@ -114,7 +114,9 @@ struct SessionPlacement {
   int gpu = kCpuDevice;
   std::shared_ptr<MvsEngine> mvs_engine;  ///< the engine of that device; null: MapDefaults::mvs_engine
   bool reserve_budget = false;            ///< MapGpuOptions::reserve_budget (a GPU memory limit)
-  std::shared_ptr<const void> lease;      ///< the placer's accounting, held as long as the session
+  /// The placer's accounting of the session's GPU memory: held until the
+  /// session is retired (Session::Retire, at close or expiry) or destroyed.
+  std::shared_ptr<const void> lease;
 };
 /// Chooses a session's placement once its map options (block budget) and
 /// camera are known; an error refuses the session with that status.
@@ -207,8 +209,8 @@ class Session {
   MeshCache& mesh_cache() { return mesh_cache_; }
   const MeshCache& mesh_cache() const { return mesh_cache_; }
   /// "sensor" or "cva_mvsnet"; "cpu" or "cuda".
-  const char* depth_source_name() const { return depth_source_->name(); }
-  const char* map_device_name() const { return map_->device_name(); }
+  const char* depth_source_name() const { return depth_source_name_; }
+  const char* map_device_name() const { return map_device_name_; }
   /// Where the session's GPU work runs: "cuda:K" (its CUDA map's device, or
   /// its MVS engine's when the map is on the CPU), else "cpu".
   const std::string& device() const { return device_; }
@@ -255,6 +257,14 @@ class Session {
   /// hold, tolerances aside (end of a Track stream, DownloadMesh, save,
   /// close, expiry).
   void SyncMesh();
+  /// The session is closed or expired (after its last save and SyncMesh):
+  /// frees its map and its depth source's cache (a CUDA map's and the MVS
+  /// features' device memory) and gives its placement's share of the GPU
+  /// memory accounting back, at once, even while streams or jobs still hold
+  /// this object (a new session may take that room right after the close).
+  /// Afterwards only the thread-safe methods and the mesh cache may be
+  /// used (no lane method). Idempotent.
+  void Retire();
 
   // ---- thread-safe ----
   void Touch();
@@ -299,6 +309,9 @@ class Session {
   mesh::MeshCodecOptions codec_;
   SessionPlacement placement_;
   std::string device_ = "cpu";
+  tsdf::TsdfOptions map_options_;  ///< the map's (kept for map_parameters() after Retire)
+  const char* map_device_name_ = "cpu";
+  const char* depth_source_name_ = "sensor";
   std::unique_ptr<MapBackend> map_;
   std::unique_ptr<DepthSource> depth_source_;
   DepthConsistencyFilter depth_filter_;  ///< cva_mvsnet only (disabled for sensor depth)
