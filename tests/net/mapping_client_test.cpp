@@ -5,7 +5,8 @@
 // server that sends none, after a growing back-off), refusals for good (bad
 // input, a keyframe larger than the rate limit lets through, a full
 // session), a window refused for a full server queue (resent), a new
-// session for a new map (StartNewSession), and the mesh lattice a
+// session for a new map (StartNewSession), marginalisation notices the
+// server lost (written again on resume), and the mesh lattice a
 // follower takes from the server. Late viewers over gRPC and DDS are tested as processes
 // (tests/system/viewer_processes_test.cpp).
 #include "tandem/net/mapping_client.h"
@@ -20,12 +21,14 @@
 #include <map>
 #include <mutex>
 #include <set>
+#include <sstream>
 #include <thread>
 #include <tuple>
 
 #include <gtest/gtest.h>
 
 #include "service_test_utils.h"
+#include "tandem/common/io.h"
 #include "tandem/mesh/mesh_codec.h"
 #include "tandem/net/mesh_follower.h"
 #include "tandem/service/mapping_server.h"
@@ -690,6 +693,82 @@ TEST_F(MappingClientTest, StartNewSessionKeepsTheSecondMapApartFromTheFirst) {
   EXPECT_EQ(first.keyframes_fused(), first_at_switch.keyframes_fused());
   EXPECT_GT(first.blocks(), 0u);
   EXPECT_GT(second.blocks(), 0u);
+}
+
+// Saves the session (SaveSession) and reads which of its keyframes the
+// server has marginalised (keyframes.txt of the save: id ... marginalized
+// in the 13th column).
+std::map<uint64_t, bool> SavedMarginalized(int port, const SessionCredentials& c) {
+  grpc::ClientContext ctx;
+  service::testing::SetToken(&ctx, c.token);
+  v1::SessionRef ref;
+  ref.set_session_id(c.session_id);
+  v1::SaveSessionResponse resp;
+  const grpc::Status st = service::testing::Connect(port)->SaveSession(&ctx, ref, &resp);
+  EXPECT_TRUE(st.ok()) << st.error_message();
+  std::map<uint64_t, bool> out;
+  auto text = ReadFile(resp.saved_path() + "/keyframes.txt");
+  EXPECT_TRUE(text.ok()) << text.status().ToString();
+  if (!text.ok()) return out;
+  std::istringstream in(*text);
+  std::string line;
+  while (std::getline(in, line)) {
+    std::istringstream ls(line);
+    std::vector<std::string> f;
+    for (std::string w; ls >> w;) f.push_back(w);
+    if (f.size() < 13) continue;
+    out[std::stoull(f[0])] = f[12] == "1";
+  }
+  return out;
+}
+
+// The server acknowledges no marginalisation notice, so one can be lost
+// with the server: here it was applied after the server's last save, and
+// the server came back from that save (as after a crash). The resumed
+// client writes the session's notices again: the keyframes end marginalised.
+TEST_F(MappingClientTest, MarginalisationNoticesLostWithTheServerAreWrittenAgainOnResume) {
+  StartServer();
+  const int port = port_;
+  EventLog log;
+  auto client = OpenAndStart(MakeClient(), &log);
+  ASSERT_TRUE(client);
+  for (size_t i = 0; i < 4; ++i) {
+    client->AddKeyframe(Upload(i));
+    std::vector<WindowMemberPose> w;
+    for (size_t k = 0; k <= i; ++k) w.push_back({k + 1, seq_->poses[k], 0, 0});
+    client->UpdateWindow(w);
+  }
+  const auto t0 = std::chrono::steady_clock::now();
+  while (client->stats().keyframes_acknowledged < 4 && Seconds(t0) < 20) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  ASSERT_EQ(client->stats().keyframes_acknowledged, 4u);
+  const SessionCredentials c = client->credentials();
+  // The last save before the "crash": nothing marginalised yet.
+  for (const auto& [id, marginalized] : SavedMarginalized(port, c)) EXPECT_FALSE(marginalized) << "keyframe " << id;
+  const std::string dir = store_ + "/" + c.session_id, kept = store_ + "-kept";
+  std::filesystem::copy(dir, kept, std::filesystem::copy_options::recursive);
+  // Keyframes 1 and 2 leave the window; the server applies the notice.
+  client->Marginalize({1, 2});
+  std::map<uint64_t, bool> applied;
+  for (int i = 0; i < 100 && !(applied[1] && applied[2]); ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    applied = SavedMarginalized(port, c);
+  }
+  ASSERT_TRUE(applied[1] && applied[2]);
+  // The server goes away and comes back from the save before the notice.
+  server_->Shutdown();
+  server_.reset();
+  std::filesystem::remove_all(dir);
+  std::filesystem::rename(kept, dir);
+  StartServer("127.0.0.1:" + std::to_string(port));
+  ASSERT_TRUE(client->Finish(60).ok()) << client->stats().last_error;
+  const ClientStats s = client->stats();
+  EXPECT_GE(s.reconnects, 1u);
+  EXPECT_EQ(s.marginalized_resent, 2u);
+  EXPECT_EQ(s.errors, 0u) << s.last_error;
+  const std::map<uint64_t, bool> after = SavedMarginalized(port, client->credentials());
+  EXPECT_EQ(after, (std::map<uint64_t, bool>{{1, true}, {2, true}, {3, false}, {4, false}}));
 }
 
 TEST_F(MappingClientTest, ViewersTakeTheMeshLatticeFromTheServer) {

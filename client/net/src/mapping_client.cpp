@@ -118,6 +118,11 @@ struct MappingClient::Impl {
   std::optional<std::vector<WindowMemberPose>> window;
   uint64_t window_written_newest = 0;  // newest member of the last window written (this session)
   std::set<uint64_t> marginalized;     // not yet written
+  // Every id written in a marginalisation notice of the current session.
+  // The server acknowledges no notice, and one may be lost (written as the
+  // stream broke, or applied after the server's last save before it went
+  // away): a resumed stream writes those it holds again (harmless twice).
+  std::set<uint64_t> marginalized_sent;
   std::deque<Upcoming> upcoming;       // sessions after the current one, in order
   std::map<uint64_t, Clock::time_point> depth_asked;  // newest member -> UpdateWindow time
   double retry_first_s = 0;  // first back-off of the next refusal chain
@@ -567,6 +572,7 @@ bool MappingClient::Impl::RunStream(bool* clean_end) {
         if (m->marginalized().keyframe_ids_size() == 0) continue;
         const auto& ids = m->marginalized().keyframe_ids();
         marginalized_written[ids[0]].assign(ids.begin(), ids.end());
+        marginalized_sent.insert(ids.begin(), ids.end());
         while (marginalized_written.size() > 64) marginalized_written.erase(marginalized_written.begin());
         msg = m;
       } else if ((w = WindowToWriteLocked(&window_complete))) {
@@ -688,6 +694,7 @@ bool MappingClient::Impl::SwitchSession() {
     window = std::move(u.window);
     window_written_newest = 0;
     marginalized = std::move(u.marginalized);
+    marginalized_sent.clear();
     session_credentials_cb = next.on_credentials;
     CredentialsCallback cb = next.on_credentials ? next.on_credentials : credentials_cb;
     cv.notify_all();
@@ -746,6 +753,12 @@ void MappingClient::Impl::SenderLoop() {
           if (final_status.insert(k.keyframe_id()).second) st.keyframes_with_final_status = final_status.size();
           // A fused reference's answer was lost, not its work: no resend.
           if (k.code() == v1::KeyframeStatus::CODE_FUSED) unanswered.erase(k.keyframe_id());
+        }
+        // Notices written before: again, for the keyframes the server holds
+        // (a notice naming one it lacks would be refused as a whole).
+        const std::set<uint64_t> held(acks.begin(), acks.end());
+        for (uint64_t id : marginalized_sent) {
+          if (held.count(id) && marginalized.insert(id).second) ++st.marginalized_resent;
         }
         cb = session_credentials_cb ? session_credentials_cb : credentials_cb;
       }

@@ -51,6 +51,12 @@
 //     SetCredentialsCallback), drops what the server already holds and
 //     resends the rest: keyframes not acknowledged, and windows written
 //     whose reference got no final status (their work or answer was lost).
+//     Marginalisation notices get no answer, so every id the session's
+//     notices named is written again in a notice on the resumed stream
+//     (those the server holds; ids of keyframes still on their way follow
+//     their acknowledgement as usual): a notice written as the stream broke,
+//     or applied after the server's last save before it went away, is not
+//     lost.
 //
 // Typical use (tandem_client):
 //   auto client = MappingClient::Create(options, camera).value();
@@ -147,6 +153,9 @@ struct ClientStats {
   /// again after it (a newer window written meanwhile replaces the resend).
   uint64_t window_refusals = 0, windows_retried = 0;
   uint64_t marginalized_refusals = 0;  ///< marginalisation notices refused for now (their ids go again)
+  /// Marginalised ids written again on a resumed stream (the server
+  /// acknowledges no notice, so every earlier one it holds goes again).
+  uint64_t marginalized_resent = 0;
   /// Final map statuses received (one per keyframe; "already fused" answers to resent windows included).
   uint64_t fused = 0, skipped = 0, errors = 0;
   uint64_t keyframes_with_final_status = 0;  ///< distinct ids that got FUSED, SKIPPED or a map ERROR
