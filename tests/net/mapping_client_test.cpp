@@ -4,7 +4,7 @@
 // limit (kept and retried after the server's retry_after_s; with an older
 // server that sends none, after a growing back-off), refusals for good (bad
 // input, a keyframe larger than the rate limit lets through, a full
-// session), a window refused for a full server queue (resent), a new
+// session, not resent after a reconnect either), a window refused for a full server queue (resent), a new
 // session for a new map (StartNewSession), marginalisation notices the
 // server lost (written again on resume), and the mesh lattice a
 // follower takes from the server. Late viewers over gRPC and DDS are tested as processes
@@ -506,6 +506,42 @@ TEST_F(MappingClientTest, AFullSessionRefusesFurtherKeyframesOnceForGood) {
     EXPECT_EQ(rejected[k].first.keyframe_id, k + 3);
     EXPECT_NE(rejected[k].first.message.find("limit of 2 keyframes"), std::string::npos) << rejected[k].first.message;
   }
+}
+
+// A keyframe refused for good by a full session is not written again when
+// the stream is resumed either (here after a server restart): the resend
+// covers keyframes without an answer, not refused ones; later keyframes go
+// once each and are refused in turn.
+TEST_F(MappingClientTest, AFullSessionsRefusedKeyframesAreNotResentAfterAReconnect) {
+  configure_ = [](service::ServerOptions* o) { o->session.max_keyframes = 2; };
+  StartServer();
+  const int port = port_;
+  EventLog log;
+  auto client = OpenAndStart(MakeClient(), &log);
+  ASSERT_TRUE(client);
+  for (size_t i = 0; i < 4; ++i) Feed(client.get(), i);
+  const auto t0 = std::chrono::steady_clock::now();
+  while (client->stats().keyframes_rejected < 2 && Seconds(t0) < 20) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  ASSERT_EQ(client->stats().keyframes_rejected, 2u);
+  server_->Shutdown();
+  server_.reset();
+  StartServer("127.0.0.1:" + std::to_string(port));
+  for (size_t i = 4; i < 6; ++i) Feed(client.get(), i);
+  ASSERT_TRUE(client->Finish(30).ok()) << client->stats().last_error;
+  const ClientStats s = client->stats();
+  EXPECT_GE(s.reconnects, 1u);
+  EXPECT_EQ(s.keyframes_acknowledged, 2u);
+  EXPECT_EQ(s.keyframes_rejected, 4u);
+  EXPECT_EQ(s.keyframes_written, 6u);  // each once: 3 and 4 not again after the reconnect
+  EXPECT_EQ(s.keyframes_resent, 0u);
+  const auto rejected = log.Of(ClientEvent::Kind::kKeyframeRejected);
+  ASSERT_EQ(rejected.size(), 4u);
+  for (size_t k = 0; k < rejected.size(); ++k) EXPECT_EQ(rejected[k].first.keyframe_id, k + 3);
+  std::vector<uint64_t> held;
+  KeyframeStates(port_, client->credentials(), &held);
+  EXPECT_EQ(held, (std::vector<uint64_t>{1, 2}));
 }
 
 // A window that finds the server's work queue for the session full (one
