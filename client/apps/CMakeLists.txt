@@ -43,7 +43,7 @@ if(TARGET tandem_vo_link)
   # load (tandem_bench_service): client VO + the server library in-process.
   if(TARGET tandem_server_config)
     find_package(gRPC CONFIG REQUIRED)
-    add_library(tandem_pipeline_session STATIC pipeline_session.cpp vo_app_common.cpp)
+    add_library(tandem_pipeline_session STATIC pipeline_session.cpp pipeline_eval.cpp vo_app_common.cpp)
     target_include_directories(tandem_pipeline_session PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
     target_link_libraries(tandem_pipeline_session PUBLIC tandem_vo_link tandem_dataset tandem_eval
                                                          tandem_config tandem_server tandem_server_config

@@ -64,18 +64,36 @@ StatusOr<PipelineSessionResult> RunPipelineSession(const Dataset& dataset, const
   // wait_for_map: the newest keyframe sent with a window, the newest whose
   // window was answered with its RenderedDepth.
   int64_t newest_sent = -1, newest_answered = -1;
+  // Per map after the first: the time of the previous map's last frame.
+  std::vector<double> map_starts_after;
 
+  vo::VisualOdometry* vo_ptr = vo.get();
   auto frames = std::make_shared<net::RecentFrames>(64);
   net::VoLinkOptions link;
-  link.on_keyframe_message = [&](const vo::KeyframeMessage& m) {
+  link.send_sensor_depth = o.send_sensor_depth;
+  link.on_keyframe_message = [&, vo_ptr](const vo::KeyframeMessage& m) {
+    // A new map's first message comes from its initialisation, while the
+    // tracker waits for it: the frames tracked so far are all the previous
+    // maps' (the new map's first frames are recorded once it returns).
+    const bool new_map = [&] {
+      std::lock_guard<std::mutex> lock(mutex);
+      return result.maps.empty() || result.maps.back().map_index != m.map_index;
+    }();
+    const Trajectory so_far = new_map ? vo_ptr->FrameTrajectory() : Trajectory{};
     std::lock_guard<std::mutex> lock(mutex);
+    if (new_map) {
+      PipelineMap map;
+      map.map_index = m.map_index;
+      map.first_keyframe_id = uint64_t(m.window.empty() ? m.keyframe_id : m.window.front().keyframe_id);
+      if (!result.maps.empty()) map_starts_after.push_back(so_far.empty() ? -1e300 : so_far.back().timestamp);
+      result.maps.push_back(std::move(map));
+    }
     result.keyframe_frame[uint64_t(m.keyframe_id)] = m.frame_index;
     keyframe_time[uint64_t(m.keyframe_id)] = Clock::now();
     newest_sent = std::max(newest_sent, int64_t(m.keyframe_id));
   };
   net::LinkVisualOdometry(vo.get(), client.get(), frames, link);
   // The VO's depth callback, wrapped to time and keep what comes back.
-  vo::VisualOdometry* vo_ptr = vo.get();
   const bool keep = o.keep_rendered_depth;
   client->SetDepthCallback([&, vo_ptr, keep](uint64_t id, const SE3& T, DepthMap depth) {
     {
@@ -116,7 +134,8 @@ StatusOr<PipelineSessionResult> RunPipelineSession(const Dataset& dataset, const
       }
       result.map_wait_s += std::chrono::duration<double>(Clock::now() - wait_start).count();
     }
-    frames->Put(i, std::make_shared<const ImageRgb>(std::move(f.rgb)), nullptr);
+    frames->Put(i, std::make_shared<const ImageRgb>(std::move(f.rgb)),
+                o.send_sensor_depth && !f.depth.empty() ? std::make_shared<const DepthMap>(std::move(f.depth)) : nullptr);
     vo->AddFrame(f.gray, f.timestamp, cfg.use_exposure ? f.exposure : 0.0, i);
     ++result.frames_fed;
   }
@@ -127,6 +146,16 @@ StatusOr<PipelineSessionResult> RunPipelineSession(const Dataset& dataset, const
   result.trajectory = vo->FrameTrajectory();
   result.vo = vo->stats();
   result.client = client->stats();
+  const std::vector<net::SessionCredentials> sessions = client->sessions();
+  if (result.maps.empty()) result.maps.push_back({});  // the VO never initialised: one empty map
+  for (size_t k = 0; k < result.maps.size(); ++k) {
+    if (k < sessions.size()) result.maps[k].credentials = sessions[k];
+  }
+  for (const StampedPose& p : result.trajectory) {
+    size_t k = 0;
+    while (k < map_starts_after.size() && p.timestamp > map_starts_after[k]) ++k;
+    result.maps[k].trajectory.push_back(p);
+  }
   client.reset();  // joins the stream threads before `result` is returned
   if (!finished.ok()) return Status(finished.code(), "session " + result.session_id + ": " + finished.message());
   return result;

@@ -32,6 +32,9 @@ struct PipelineSessionOptions {
   /// rate the VO runs in real-time mode (it drops frames it cannot keep up with).
   double feed_fps = 0;
   bool keep_rendered_depth = false;  ///< keep every RenderedDepth (for evaluation)
+  /// Send the dataset's depth with the keyframes (a server fusing sensor
+  /// depth, net::VoLinkOptions::send_sensor_depth); tandem_run sends none.
+  bool send_sensor_depth = false;
   double finish_timeout_s = 600;
   /// Every window mapped (evaluation, the one-process demo): before each
   /// frame the feeder waits until the server has answered the window of the
@@ -52,10 +55,23 @@ struct RenderedSample {
   DepthMap depth;   ///< VO scale
 };
 
+/// One map of the VO and the session it went to. A tracking reset starts a
+/// new map in an unrelated world frame and scale (KeyframeMessage::
+/// map_index); its keyframes go to a new session (net::LinkVisualOdometry).
+struct PipelineMap {
+  int map_index = 0;                    ///< the VO's (0, 1, ...)
+  net::SessionCredentials credentials;  ///< its session (empty if none was opened)
+  uint64_t first_keyframe_id = 0;       ///< its oldest keyframe; later maps' ids are larger
+  Trajectory trajectory;                ///< its frames (this map's frame and scale)
+};
+
 struct PipelineSessionResult {
-  net::SessionCredentials credentials;
-  std::string session_id;
-  Trajectory trajectory;                    ///< frames, VO frame and scale
+  net::SessionCredentials credentials;  ///< the first session
+  std::string session_id;               ///< the first session's
+  Trajectory trajectory;                ///< every frame (after a reset: maps in unrelated frames), VO scale
+  /// The maps in order, one per session (one unless the VO reset); their
+  /// trajectories split `trajectory` at the resets.
+  std::vector<PipelineMap> maps;
   vo::VoStats vo;
   net::ClientStats client;
   std::map<uint64_t, size_t> keyframe_frame;  ///< keyframe id -> dataset frame index

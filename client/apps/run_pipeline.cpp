@@ -16,8 +16,12 @@
 // wait_for_map), so nothing is coalesced and the map does not depend on
 // how fast this machine is; --windows latest runs as tandem_client does
 // (frames fed regardless, latest-wins on the server: on a slow CPU most
-// windows are skipped). At the end it prints, against the synthetic
-// sequence's ground truth (sequence.yaml folder of tandem_render_sequence):
+// windows are skipped). After a tracking reset the VO starts a new map in
+// its own frame and scale, which goes to a new session (<name>-N); the
+// evaluation then covers every session, each map aligned on its own
+// (pipeline_eval.h), and says which session each block of lines is about.
+// At the end it prints, per session, against the synthetic sequence's
+// ground truth (sequence.yaml folder of tandem_render_sequence):
 //   - ATE of the frame trajectory after Sim(3) alignment;
 //   - depth accuracy (Abs, a1, ...; TANDEM's definitions) of the MVS depth
 //     as fused (confidence mask applied) and of the ray-cast depth sent back,
@@ -31,8 +35,11 @@
 //     keyframe (client); MVS features per keyframe, MVS per window, fusion,
 //     meshing, Draco and ray-cast per map job (server); and the
 //     keyframe-to-rendered-depth latency.
-// Writes DIR/trajectory.txt, DIR/mesh.ply (VO frame), DIR/mesh_aligned.ply
-// (ground-truth frame), DIR/run.json and the saved session under DIR/store.
+// Writes DIR/trajectory.txt (every frame; after a reset the maps' frames
+// are unrelated), DIR/mesh.ply (VO frame) and DIR/mesh_aligned.ply
+// (ground-truth frame) of the first session, mesh-N.ply and
+// mesh_aligned-N.ply of map N, DIR/run.json (top level: the first
+// session; "sessions": each) and the saved sessions under DIR/store.
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -40,6 +47,7 @@
 #include <filesystem>
 #include <map>
 #include <mutex>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -47,6 +55,7 @@
 
 #include "bench_report.h"
 #include "map_config.h"
+#include "pipeline_eval.h"
 #include "pipeline_session.h"
 #include "tandem/common/config.h"
 #include "tandem/common/io.h"
@@ -88,62 +97,6 @@ struct Options {
   bool quiet = false;
   bool every_window = true;  // --windows all (default) | latest
 };
-
-struct FusedDepth {
-  uint64_t keyframe_id = 0;
-  DepthMap depth;  // VO scale, confidence mask applied
-  PinholeCamera camera;
-};
-
-
-// The ATE's Sim(3) aligns positions only; along a short, nearly straight
-// path the rotation about the path is barely determined by them, and a
-// mesh evaluated through that alignment carries its error (demo, 90
-// frames: 0.9 degrees, 6 cm at 4 m; mesh accuracy 15.8 cm with it, 15.3
-// without). This is the mean rotation left between the aligned
-// estimate's orientations and the ground truth's, and an alignment with
-// that rotation removed (about the ground-truth centroid of the frames).
-struct OrientationResidual {
-  double angle_deg = 0;
-  Sim3 refined;  // T_gt_vo with the residual rotation applied
-  size_t frames = 0;
-};
-OrientationResidual ResidualRotation(const Trajectory& gt, const Trajectory& est, const Sim3& T_gt_vo) {
-  OrientationResidual r;
-  r.refined = T_gt_vo;
-  std::map<long long, const SE3*> by_time;
-  for (const StampedPose& p : gt) by_time[std::llround(p.timestamp * 1e6)] = &p.T_world_cam;
-  Eigen::Vector4d sum = Eigen::Vector4d::Zero();
-  Vec3 centroid = Vec3::Zero();
-  for (const StampedPose& p : est) {
-    auto it = by_time.find(std::llround(p.timestamp * 1e6));
-    if (it == by_time.end()) continue;
-    const Eigen::Quaterniond q = it->second->quaternion() * (T_gt_vo.quaternion() * p.T_world_cam.quaternion()).inverse();
-    Eigen::Vector4d v = q.coeffs();
-    if (sum.dot(v) < 0) v = -v;  // one hemisphere
-    sum += v;
-    centroid += it->second->translation();
-    ++r.frames;
-  }
-  if (r.frames == 0 || sum.norm() == 0) return r;
-  centroid /= double(r.frames);
-  sum.normalize();
-  const Eigen::Quaterniond mean(sum(3), sum(0), sum(1), sum(2));  // coeffs() is x y z w
-  r.angle_deg = Eigen::AngleAxisd(mean).angle() * 180.0 / M_PI;
-  const SE3 about_centroid(mean, centroid - mean * centroid);
-  r.refined = Sim3(1.0, about_centroid) * T_gt_vo;
-  return r;
-}
-
-void PrintDepth(const char* what, const eval::DepthMetricsAccumulator& acc) {
-  if (acc.num_images() == 0) {
-    std::printf("  %-34s no images\n", what);
-    return;
-  }
-  const eval::DepthMetrics m = acc.MeanOverImages();
-  std::printf("  %-34s %4zu images  Abs %6.2f cm  abs-rel %.3f  a1 %5.1f %%  a2 %5.1f %%  d1 %5.1f %%\n", what,
-              acc.num_images(), m.abs_cm(), m.abs_rel, 100 * m.a1, 100 * m.a2, 100 * m.d1);
-}
 
 void JsonDepth(eval::JsonWriter& j, const char* key, const eval::DepthMetricsAccumulator& acc) {
   j.Key(key);
@@ -239,26 +192,12 @@ int main(int argc, char** argv) {
   auto ds = OpenDataset(o.dataset);
   if (!ds.ok()) return Fail(ds.status().ToString());
   std::shared_ptr<const Dataset> dataset(std::move(*ds));
-  const PinholeCamera& K = dataset->camera();
   std::error_code ec;
   fs::create_directories(o.out, ec);
   if (ec) return Fail("cannot create " + o.out + ": " + ec.message());
 
-  std::mutex fused_mutex;
-  std::vector<FusedDepth> fused;
-  so.map.depth_observer = [&](const std::string&, uint64_t id, const DepthMap& d, const PinholeCamera& camera,
-                              const SE3&) {
-    std::lock_guard<std::mutex> lock(fused_mutex);
-    for (FusedDepth& f : fused) {
-      // A reference's pixels confirmed one window later join its depth.
-      if (f.keyframe_id != id || f.depth.size() != d.size()) continue;
-      for (size_t p = 0; p < d.size(); ++p) {
-        if (IsValidDepth(d.data()[p])) f.depth.data()[p] = d.data()[p];
-      }
-      return;
-    }
-    fused.push_back({id, d, camera});
-  };
+  apps::FusedDepthLog fused;
+  so.map.depth_observer = fused.Observer();
 
   // ---- the pipeline ----
   service::MappingServer server(so);
@@ -274,144 +213,93 @@ int main(int argc, char** argv) {
   po.wait_for_map = o.every_window;
   auto run = apps::RunPipelineSession(*dataset, po);
   if (!run.ok()) return Fail(run.status().ToString());
-  auto totals = server.SessionStageTotals(run->session_id);
-  if (!totals.ok()) return Fail(totals.status().ToString());
+  const size_t num_maps = run->maps.size();
 
-  // The served mesh, as a viewer downloads it.
-  TriangleMesh mesh;
-  {
+  // Per session (one per VO map): its stage totals, and its served mesh as a
+  // viewer downloads it (mesh.ply for the first, mesh-N.ply for map N).
+  service::StageTotals totals;
+  std::vector<TriangleMesh> meshes(num_maps);
+  std::vector<std::string> mesh_files(num_maps);
+  for (size_t k = 0; k < num_maps; ++k) {
+    const net::SessionCredentials& c = run->maps[k].credentials;
+    if (c.session_id.empty()) continue;
+    auto t = server.SessionStageTotals(c.session_id);
+    if (!t.ok()) return Fail(t.status().ToString());
+    apps::AddStageTotals(*t, &totals);
     auto stub = v1::Mapping::NewStub(po.channel);
     grpc::ClientContext ctx;
-    ctx.AddMetadata("tandem-session-token", run->credentials.viewer_token);
+    ctx.AddMetadata("tandem-session-token", c.viewer_token);
     v1::DownloadMeshRequest req;
-    req.set_session_id(run->session_id);
+    req.set_session_id(c.session_id);
     req.set_format(v1::DownloadMeshRequest::FORMAT_PLY);
     v1::MeshFile file;
     grpc::Status st = stub->DownloadMesh(&ctx, req, &file);
-    if (!st.ok()) return Fail("DownloadMesh: " + st.error_message());
-    const std::string path = (fs::path(o.out) / "mesh.ply").string();
+    if (!st.ok()) return Fail("DownloadMesh of session " + c.session_id + ": " + st.error_message());
+    mesh_files[k] = k == 0 ? "mesh.ply" : "mesh-" + std::to_string(k + 1) + ".ply";
+    const std::string path = (fs::path(o.out) / mesh_files[k]).string();
     if (Status w = WriteFile(path, file.data()); !w.ok()) return Fail(w.ToString());
     if (file.triangles() > 0) {
       auto read = ReadPly(path);
       if (!read.ok()) return Fail(read.status().ToString());
-      mesh = std::move(*read);
+      meshes[k] = std::move(*read);
     }
   }
-  server.Shutdown();  // saves the session under out/store
+  server.Shutdown();  // saves the sessions under out/store
   if (Status w = WriteTumTrajectory((fs::path(o.out) / "trajectory.txt").string(), run->trajectory); !w.ok()) {
     return Fail(w.ToString());
   }
 
-  // ---- evaluation ----
-  const size_t end = std::min(o.last, dataset->size());
+  // ---- evaluation, map by map ----
+  std::string sessions_line;
+  for (size_t k = 0; k < num_maps; ++k) {
+    sessions_line += (k ? ", " : "") + (run->maps[k].credentials.session_id.empty()
+                                            ? std::string("(none)")
+                                            : run->maps[k].credentials.session_id);
+  }
   std::printf("\n== tandem_run: %zu frames of %s, %zu keyframes, %.1f s (%.2f frames/s end to end)\n",
               run->frames_fed, o.dataset.c_str(), run->keyframe_frame.size(), run->wall_s,
               double(run->frames_fed) / std::max(1e-9, run->wall_s));
-  Trajectory gt;
-  for (const auto& p : dataset->ground_truth()) {
-    if (p.timestamp >= dataset->timestamp(o.first) - 1e-9 && p.timestamp <= dataset->timestamp(end - 1) + 1e-9) {
-      gt.push_back(p);
-    }
-  }
-  auto traj = eval::EvaluateTrajectory(gt, run->trajectory);
-  double scale = 0;
-  Sim3 T_gt_vo;
-  OrientationResidual residual;
-  if (traj.ok()) {
-    T_gt_vo = traj->ate.T_ref_est;
-    scale = T_gt_vo.scale();
-    std::printf("trajectory: ATE (Sim(3)) rmse %.4f m  mean %.4f m  max %.4f m over %zu frames (scale %.4f)\n",
-                traj->ate.translation_m.rmse, traj->ate.translation_m.mean, traj->ate.translation_m.max,
-                traj->ate.translation_m.count, scale);
-    residual = ResidualRotation(gt, run->trajectory, T_gt_vo);
-    std::printf("trajectory: orientations after that alignment differ from the ground truth's by %.2f deg on average "
-                "(the position-only Sim(3) leaves the rotation about a short path loose)\n",
-                residual.angle_deg);
+  if (num_maps == 1) {
+    std::printf("evaluated: session %s, the whole run (no VO reset)\n", sessions_line.c_str());
   } else {
-    std::printf("trajectory: no ATE: %s\n", traj.status().message().c_str());
+    std::printf("evaluated: all %zu sessions (%s): the VO reset %zu time%s and each map went to a session of its own "
+                "(<name>-N) in its own frame and scale, so each is aligned to the ground truth and evaluated on its "
+                "own\n",
+                num_maps, sessions_line.c_str(), num_maps - 1, num_maps == 2 ? "" : "s");
   }
-
-  eval::DepthMetricsAccumulator mvs_acc, cast_acc;
-  std::vector<eval::DepthView> views;
-  if (scale > 0) {
-    eval::DepthEvalOptions de;
-    de.scaling = eval::DepthScaling::kGiven;
-    de.scale = scale;
-    std::map<size_t, DepthMap> gt_cache;
-    auto gt_depth = [&](uint64_t kf, const DepthMap** out) -> bool {
-      auto f = run->keyframe_frame.find(kf);
-      if (f == run->keyframe_frame.end()) return false;
-      auto it = gt_cache.find(f->second);
-      if (it == gt_cache.end()) {
-        auto frame = dataset->Load(f->second);
-        if (!frame.ok() || frame->depth.empty()) return false;
-        if (frame->has_pose) views.push_back({K, frame->T_world_cam, frame->depth});
-        it = gt_cache.emplace(f->second, std::move(frame->depth)).first;
-      }
-      *out = &it->second;
-      return true;
-    };
-    for (const FusedDepth& f : fused) {
-      const DepthMap* g = nullptr;
-      if (!gt_depth(f.keyframe_id, &g)) continue;
-      auto m = eval::ComputeDepthMetrics(bench::ResampleToCamera(*g, K, f.camera), f.depth, de);
-      if (m.ok()) mvs_acc.Add(*m);
-    }
-    for (const apps::RenderedSample& r : run->rendered) {
-      const DepthMap* g = nullptr;
-      if (!gt_depth(r.keyframe_id, &g)) continue;
-      auto m = eval::ComputeDepthMetrics(*g, r.depth, de);
-      if (m.ok()) cast_acc.Add(*m);
-    }
-  }
-  std::printf("depth vs the renderer's ground truth (VO depth x the Sim(3) scale):\n");
-  PrintDepth("MVS depth as fused (conf. masked)", mvs_acc);
-  PrintDepth("ray-cast depth sent to the client", cast_acc);
-
-  std::printf("mesh: evaluating %zu triangles against %s ...\n", mesh.triangles.size(), "the ground-truth mesh");
-  std::optional<eval::MeshMetrics> mesh_metrics, refined_metrics;
   const std::string gt_mesh_path = (fs::path(o.dataset) / "mesh.ply").string();
-  if (scale > 0 && !mesh.triangles.empty() && fs::exists(gt_mesh_path)) {
-    auto gt_mesh = ReadPly(gt_mesh_path);
-    auto evaluate = [&](const Sim3& T, const char* file) -> std::optional<eval::MeshMetrics> {
-      TriangleMesh aligned = mesh;
-      for (auto& v : aligned.vertices) v = (T * v.cast<double>()).cast<float>();
-      if (file != nullptr) (void)WritePly((fs::path(o.out) / file).string(), aligned);
-      // A fixed sample budget keeps the evaluation to seconds on 2 cores
-      // (about 1 sample per 2 cm^2 of a 6 x 6 m room).
-      eval::MeshEvalOptions me;
-      me.sampling.target_count = 300000;
-      auto m = eval::EvaluateMesh(*gt_mesh, aligned, me, views.empty() ? nullptr : &views);
-      if (!m.ok()) {
-        std::printf("mesh: %s\n", m.status().message().c_str());
-        return std::nullopt;
-      }
-      return *m;
-    };
-    if (gt_mesh.ok()) {
-      mesh_metrics = evaluate(T_gt_vo, "mesh_aligned.ply");
-      if (residual.frames > 0) refined_metrics = evaluate(residual.refined, nullptr);
+  std::optional<TriangleMesh> gt_mesh;
+  if (fs::exists(gt_mesh_path)) {
+    auto read = ReadPly(gt_mesh_path);
+    if (read.ok()) gt_mesh = std::move(*read);
+    else std::printf("mesh: cannot read %s: %s\n", gt_mesh_path.c_str(), read.status().message().c_str());
+  } else {
+    std::printf("mesh: no ground-truth mesh at %s\n", gt_mesh_path.c_str());
+  }
+  std::vector<apps::MapEvaluation> evals;
+  std::vector<std::string> aligned_files;
+  for (size_t k = 0; k < num_maps; ++k) {
+    const std::string& id = run->maps[k].credentials.session_id;
+    std::printf("evaluating map %zu of %zu (its mesh: %zu triangles) ...\n", k + 1, num_maps, meshes[k].triangles.size());
+    evals.push_back(apps::EvaluateMap(*dataset, *run, k, fused.Of(id), meshes[k], gt_mesh ? &*gt_mesh : nullptr));
+    apps::PrintMapEvaluation(evals.back(), num_maps);
+    if (evals.back().mesh) {
+      aligned_files.push_back(k == 0 ? "mesh_aligned.ply" : "mesh_aligned-" + std::to_string(k + 1) + ".ply");
+      (void)WritePly((fs::path(o.out) / aligned_files.back()).string(), evals.back().mesh_aligned);
     }
   }
-  if (mesh_metrics) {
-    std::printf("mesh vs ground truth (%zu triangles, Sim(3)-aligned): accuracy %.2f cm  completion %.2f cm  "
-                "completion ratio (< %.0f cm) %.1f %%\n",
-                mesh.triangles.size(), 100 * mesh_metrics->accuracy_m, 100 * mesh_metrics->completion_m,
-                100 * mesh_metrics->threshold_m, 100 * mesh_metrics->completion_ratio);
-    if (refined_metrics) {
-      std::printf("  with the alignment's %.2f deg rotation residual removed: accuracy %.2f cm  completion %.2f cm  "
-                  "completion ratio %.1f %%\n",
-                  residual.angle_deg, 100 * refined_metrics->accuracy_m, 100 * refined_metrics->completion_m,
-                  100 * refined_metrics->completion_ratio);
-    }
-  } else {
-    std::printf("mesh: %zu triangles; no evaluation (needs the ATE scale and %s)\n", mesh.triangles.size(),
-                gt_mesh_path.c_str());
+  if (num_maps > 1) {
+    const apps::CombinedAte all = apps::CombineAte(evals);
+    std::printf("all %zu sessions: ATE rmse %.4f m over %zu frames of %zu maps (each aligned on its own); %zu of %zu "
+                "tracked frames went to maps after the first\n",
+                num_maps, all.rmse_m, all.frames, all.maps, run->trajectory.size() - run->maps[0].trajectory.size(),
+                run->trajectory.size());
   }
 
   // ---- timings ----
-  const service::StageTotals& t = *totals;
-  std::printf("per-stage timings (wall clock, this machine; server stages run concurrently with the VO):\n");
+  const service::StageTotals& t = totals;
+  std::printf("per-stage timings (wall clock, this machine; server stages run concurrently with the VO%s):\n",
+              num_maps > 1 ? "; summed over the sessions" : "");
   apps::PrintStageTable(t, run->vo);
   const net::ClientStats& c = run->client;
   std::string windows_note = o.every_window ? "--windows all: the client waited " +
@@ -428,22 +316,38 @@ int main(int argc, char** argv) {
   if (!c.last_error.empty()) std::printf("last error reported to the client: %s\n", c.last_error.c_str());
 
   // ---- run.json ----
+  // The top-level metrics are the first session's (the whole run without a
+  // VO reset); "sessions" has every session's.
+  auto json_map = [&](eval::JsonWriter& j, const apps::MapEvaluation& e) {
+    j.Key("session_id"); j.Value(e.session_id);
+    j.Key("frames_tracked"); j.Value(double(e.frames));
+    j.Key("ate_rmse_m"); j.Value(e.trajectory ? e.trajectory->ate.translation_m.rmse : -1.0);
+    j.Key("sim3_scale"); j.Value(e.scale);
+    JsonDepth(j, "mvs_depth", e.mvs_depth);
+    JsonDepth(j, "raycast_depth", e.raycast_depth);
+    j.Key("mesh_triangles"); j.Value(double(e.mesh_triangles));
+    j.Key("mesh_accuracy_m"); j.Value(e.mesh ? e.mesh->accuracy_m : -1.0);
+    j.Key("mesh_completion_m"); j.Value(e.mesh ? e.mesh->completion_m : -1.0);
+    j.Key("mesh_completion_ratio"); j.Value(e.mesh ? e.mesh->completion_ratio : -1.0);
+    j.Key("alignment_rotation_residual_deg"); j.Value(e.residual.angle_deg);
+    j.Key("mesh_accuracy_refined_alignment_m"); j.Value(e.mesh_refined ? e.mesh_refined->accuracy_m : -1.0);
+    j.Key("mesh_completion_ratio_refined_alignment"); j.Value(e.mesh_refined ? e.mesh_refined->completion_ratio : -1.0);
+  };
   eval::JsonWriter j;
   j.BeginObject();
   j.Key("frames"); j.Value(double(run->frames_fed));
   j.Key("keyframes"); j.Value(double(run->keyframe_frame.size()));
   j.Key("wall_s"); j.Value(run->wall_s);
-  j.Key("ate_rmse_m"); j.Value(traj.ok() ? traj->ate.translation_m.rmse : -1.0);
-  j.Key("sim3_scale"); j.Value(scale);
-  JsonDepth(j, "mvs_depth", mvs_acc);
-  JsonDepth(j, "raycast_depth", cast_acc);
-  j.Key("mesh_triangles"); j.Value(double(mesh.triangles.size()));
-  j.Key("mesh_accuracy_m"); j.Value(mesh_metrics ? mesh_metrics->accuracy_m : -1.0);
-  j.Key("mesh_completion_m"); j.Value(mesh_metrics ? mesh_metrics->completion_m : -1.0);
-  j.Key("mesh_completion_ratio"); j.Value(mesh_metrics ? mesh_metrics->completion_ratio : -1.0);
-  j.Key("alignment_rotation_residual_deg"); j.Value(residual.angle_deg);
-  j.Key("mesh_accuracy_refined_alignment_m"); j.Value(refined_metrics ? refined_metrics->accuracy_m : -1.0);
-  j.Key("mesh_completion_ratio_refined_alignment"); j.Value(refined_metrics ? refined_metrics->completion_ratio : -1.0);
+  json_map(j, evals.front());
+  j.Key("sessions_evaluated"); j.Value(double(evals.size()));
+  j.Key("sessions");
+  j.BeginArray();
+  for (const apps::MapEvaluation& e : evals) {
+    j.BeginObject();
+    json_map(j, e);
+    j.EndObject();
+  }
+  j.EndArray();
   j.Key("latency_p50_ms"); j.Value(bench::Percentile(run->latency_ms, 50));
   j.Key("latency_p95_ms"); j.Value(bench::Percentile(run->latency_ms, 95));
   j.Key("fused"); j.Value(double(c.fused));
@@ -453,6 +357,11 @@ int main(int argc, char** argv) {
   j.Key("map_wait_s"); j.Value(run->map_wait_s);
   j.EndObject();
   (void)WriteFile((fs::path(o.out) / "run.json").string(), j.str());
-  std::printf("files: %s/{trajectory.txt, mesh.ply, mesh_aligned.ply, run.json, store/}\n", o.out.c_str());
+  std::string files = "trajectory.txt";
+  for (size_t k = 0; k < num_maps; ++k) {
+    if (!mesh_files[k].empty()) files += ", " + mesh_files[k];
+  }
+  for (const std::string& f : aligned_files) files += ", " + f;
+  std::printf("files: %s/{%s, run.json, store/}\n", o.out.c_str(), files.c_str());
   return 0;
 }

@@ -24,3 +24,10 @@ if(TARGET tandem_vo_run AND TARGET tandem_render_sequence AND TARGET tandem_eval
                    $<TARGET_FILE:tandem_vo_run> $<TARGET_FILE:tandem_eval_cli>)
   set_tests_properties(vo_run_cli_tum_outputs PROPERTIES TIMEOUT 300 LABELS client)
 endif()
+# tandem_run's pipeline (client/apps: RunPipelineSession, the per-map
+# evaluation) with the real VO on rendered frames and the real server
+# in process: a tracking reset gives two sessions, evaluated one by one.
+if(TARGET tandem_pipeline_session AND TARGET tandem_render)
+  tandem_test(pipeline_session_test SOURCES pipeline_session_test.cpp vo_test_scene.cpp
+              DEPS tandem_pipeline_session tandem_render LABELS client TIMEOUT 300)
+endif()
