@@ -4,7 +4,9 @@
 // through net::MappingClient and net::LinkVisualOdometry (the same code
 // as tandem_client), recording what the evaluation needs: the trajectory,
 // keyframe -> frame index, keyframe-to-rendered-depth latencies and
-// (optionally) the rendered depth maps.
+// (optionally) the rendered depth maps. A tracking reset starts a new map
+// and session; the result then holds each map with its session and frames
+// (PipelineSessionResult::maps; pipeline_eval.h evaluates them one by one).
 #pragma once
 
 #include <cstdint>
