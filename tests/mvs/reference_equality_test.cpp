@@ -252,30 +252,6 @@ TEST(MvsReferenceTest, MatchesTheAuthorsCudaModuleAt640x480) {
   EXPECT_GT(*hi - *lo, 0.05 * range);
 }
 
-// The authors' CUDA export runs its nine transposed 3D convolutions with
-// TF32 whatever LibTorch's global flag says: they were traced as
-// aten::_convolution(..., allow_tf32 = true), a constant of the frozen
-// graph (the other convolutions follow the flag). With
-// MvsOptions::tf32_transposed_conv ours does the same, and then the issue's
-// bound holds as it stands: every pixel within 1e-3 of the range on the
-// random window and on the rendered one, at 640x480 on the GPU.
-TEST(MvsReferenceTest, MatchesTheAuthorsCudaModuleWithItsTf32TransposedConvolutions) {
-  TANDEM_REQUIRE_SHARED(cuda_model, "reference_cva_mvsnet/tandem_cva_mvsnet_640x480_7views.pt");
-  if (CudaDeviceCount() == 0) {
-    GTEST_SKIP() << "no CUDA device for this build (LibTorch " << TorchVersion()
-                 << (BuiltWithCuda() ? ", built with CUDA" : ", CPU-only") << ")";
-  }
-  MvsOptions options;
-  options.device = "cuda";
-  options.cudnn_benchmark = false;
-  options.tf32_transposed_conv = true;
-  const bool tf32 = CudnnTf32Allowed();
-  SetCudnnTf32Allowed(false);
-  ExpectEqualToReference(cuda_model, RandomWindow(7, 640, 480), options, "random, CUDA, TF32 transposed");
-  ExpectEqualToReference(cuda_model, RenderedWindow(3, 640, 480), options, "rendered, CUDA, TF32 transposed");
-  SetCudnnTf32Allowed(tf32);
-}
-
 TEST(MvsReferenceTest, EdgeFilterMatchesTheAuthorsModule) {
   TANDEM_REQUIRE_SHARED(model, kModel);
   MvsOptions options;

@@ -201,7 +201,6 @@ StatusOr<std::unique_ptr<CvaMvsNet::Impl>> MakeImpl(const MvsOptions& options, c
     if (device.is_cuda() && options.channels_last_features) impl->module->FeaturesToChannelsLast();
     if (device.is_cuda() && options.cudnn_benchmark) at::globalContext().setBenchmarkCuDNN(true);
     if (device.is_cuda() && options.fused_conv_relu) impl->module->UseFusedConvRelu(true);
-    if (device.is_cuda() && options.tf32_transposed_conv) impl->module->UseTf32Transposed(true);
     impl->use_graphs = device.is_cuda() && options.cuda_graphs && internal::CapturedGraph::Available();
     return impl;
   } catch (const std::exception& e) {

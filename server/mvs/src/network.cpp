@@ -133,11 +133,6 @@ torch::Tensor ConvUnitImpl::forward(torch::Tensor x) {
   }
   if (spec_.dims == 2) {
     x = torch::conv2d(x, weight_, bias_, spec_.stride, spec_.padding);
-  } else if (spec_.transposed && tf32_transposed_ && x.is_cuda()) {
-    const auto& ctx = at::globalContext();
-    x = at::_convolution(x, weight_, bias_, spec_.stride, spec_.padding, Repeat(spec_.dims, 1), /*transposed=*/true,
-                         spec_.output_padding, /*groups=*/1, ctx.benchmarkCuDNN(), ctx.deterministicCuDNN(),
-                         ctx.userEnabledCuDNN(), /*allow_tf32=*/true);
   } else if (spec_.transposed) {
     x = torch::conv_transpose3d(x, weight_, bias_, spec_.stride, spec_.padding, spec_.output_padding);
   } else {
@@ -327,10 +322,6 @@ void CvaMvsNetModuleImpl::ScaleStageFeatures(const std::array<double, kNumStages
 
 void CvaMvsNetModuleImpl::UseFusedConvRelu(bool on) {
   for (auto& [name, layer] : Layers()) layer->UseFusedConvRelu(on);
-}
-
-void CvaMvsNetModuleImpl::UseTf32Transposed(bool on) {
-  for (auto& [name, layer] : Layers()) layer->UseTf32Transposed(on);
 }
 
 void CvaMvsNetModuleImpl::FeaturesToChannelsLast() {

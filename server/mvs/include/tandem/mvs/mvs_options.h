@@ -65,13 +65,6 @@ struct MvsOptions {
   /// cuDNN convolution + bias + ReLU (aten::cudnn_convolution_relu, the
   /// operator the authors' CUDA export uses), inference only.
   bool fused_conv_relu = false;
-  /// CUDA only: the 3D U-Net's transposed convolutions run with TF32 even
-  /// where LibTorch's global cuDNN TF32 flag is off, as in the authors'
-  /// frozen CUDA export (its transposed convolutions were traced with
-  /// allow_tf32 = true, so they use TF32 whatever the flag says). For
-  /// reproducing that module on the GPU (MvsReferenceTest); no effect on
-  /// the CPU.
-  bool tf32_transposed_conv = false;
 
   /// Ok, or InvalidArgument naming the offending field.
   Status Validate() const;

@@ -105,10 +105,6 @@ class ConvUnitImpl : public torch::nn::Module {
   /// (aten::cudnn_convolution_relu, the operator the authors' CUDA export
   /// was frozen to). Without autograd only; other layers are unaffected.
   void UseFusedConvRelu(bool on) { fused_relu_ = on; }
-  /// On CUDA: a transposed convolution uses TF32 whatever LibTorch's global
-  /// cuDNN TF32 flag says, as the authors' frozen export does (its
-  /// aten::_convolution calls for them were traced with allow_tf32 = true).
-  void UseTf32Transposed(bool on) { tf32_transposed_ = on; }
   torch::Tensor& weight() { return weight_; }
   /// Undefined when the layer has no bias.
   torch::Tensor& bias() { return bias_; }
@@ -120,7 +116,6 @@ class ConvUnitImpl : public torch::nn::Module {
   torch::Tensor weight_, bias_;
   BatchNorm bn_{nullptr};
   bool fused_relu_ = false;
-  bool tf32_transposed_ = false;
 };
 TORCH_MODULE(ConvUnit);
 
@@ -237,8 +232,6 @@ class CvaMvsNetModuleImpl : public torch::nn::Module {
   void FeaturesToChannelsLast();
   /// ConvUnit::UseFusedConvRelu on every layer.
   void UseFusedConvRelu(bool on);
-  /// ConvUnit::UseTf32Transposed on every layer.
-  void UseTf32Transposed(bool on);
   const MvsOptions& options() const { return options_; }
 
   FeatureNet feature{nullptr};
