@@ -67,6 +67,7 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
     I has_prev, guard;
   } k;  // lanes' ray state
   bool live[kN];
+  I live_mask = {};  // live, as a lane mask
   int px[kN], py[kN];
   Vec3f dir[kN];
   I held_x, held_y, held_z;   // the block holding the lane's last position
@@ -74,6 +75,7 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
   auto start_lane = [&](int l) {
     float t_start;
     live[l] = next_ray(&px[l], &py[l], &t_start);
+    live_mask[l] = live[l] ? -1 : 0;
     if (!live[l]) return;
     const Vec3f ray_c(m.ray_x[size_t(px[l])], (float(py[l]) - m.cy) / m.fy, 1.0f);
     const float len = ray_c.norm();
@@ -102,12 +104,23 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
           v_one = SplatAs<F>(1.0f);
   const F v_trunc = SplatAs<F>(m.truncation), v_half_vs = SplatAs<F>(0.5f * m.voxel_size),
           v_max = SplatAs<F>(max_depth), v_vs = SplatAs<F>(m.voxel_size);
+  // The 8 distances of each lane's cell; lanes that jump or fail leave
+  // theirs as they were (finite or NaN, never read for those lanes).
+  F sdf[8] = {};
   while (num_live > 0) {
-    // The march ends past max_depth (or after a guard's worth of steps).
-    for (int l = 0; l < kN; ++l) {
-      while (live[l] && !(k.t[l] < max_depth && ++k.guard[l] < 100000)) {
-        start_lane(l);  // a ray that ends here hit nothing
-        num_live -= !live[l];
+    // The march ends past max_depth (or after a guard's worth of steps):
+    // the guard counts the steps taken before max_depth, lane by lane, and
+    // a lane whose ray ends takes the next ray, which is checked the same way.
+    const I in_range = k.t < v_max;
+    k.guard -= in_range & live_mask;  // + 1 where live and before max_depth
+    const I ended = live_mask & ~(in_range & (k.guard < 100000));
+    if (Any(ended)) {
+      for (int l = 0; l < kN; ++l) {
+        if (!ended[l]) continue;
+        do {
+          start_lane(l);  // a ray that ends here hit nothing
+          num_live -= !live[l];
+        } while (live[l] && !(k.t[l] < max_depth && ++k.guard[l] < 100000));
       }
     }
     if (num_live == 0) break;
@@ -133,7 +146,6 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
     // sample, or a failed one) and the distances it reads.
     I jump = {}, failed = {}, jump_scale = {}, lo_x = {}, lo_y = {}, lo_z = {};
     F holder_sdf = SplatAs<F>(std::numeric_limits<float>::quiet_NaN());
-    F sdf[8];
     for (int l = 0; l < kN; ++l) {
       if (!live[l]) continue;
       const BlockIndex blk{b_x[l], b_y[l], b_z[l]};
@@ -150,7 +162,6 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
         lo_x[l] = lo.x;
         lo_y[l] = lo.y;
         lo_z[l] = lo.z;
-        for (int c = 0; c < 8; ++c) sdf[c][l] = 0;
         continue;
       }
       const float* cell_blk = cell_away[l] ? reader.MarchBlock({cb_x[l], cb_y[l], cb_z[l]}) : held_sdf[l];
@@ -159,7 +170,6 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
         // sample reaches back into it): the voxel holding p says how far.
         failed[l] = -1;
         holder_sdf[l] = reader.MarchAt(FloorToInt(q_x[l]), FloorToInt(q_y[l]), FloorToInt(q_z[l]));
-        for (int c = 0; c < 8; ++c) sdf[c][l] = 0;
         continue;
       }
       const float* base = cell_blk + cell_at[l];
@@ -206,11 +216,14 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
     k.prev_sdf = Select(sampled, s, k.prev_sdf);
     k.has_prev = sampled;
     k.t = Select(jump, t_jump, Select(failed, t_failed, t_sampled));
-    for (int l = 0; l < kN; ++l) {
-      if (!(live[l] && hit[l])) continue;
-      finish_ray(px[l], py[l], dir[l], t_hit[l]);
-      start_lane(l);
-      num_live -= !live[l];
+    const I done = live_mask & hit;
+    if (Any(done)) {
+      for (int l = 0; l < kN; ++l) {
+        if (!done[l]) continue;
+        finish_ray(px[l], py[l], dir[l], t_hit[l]);
+        start_lane(l);
+        num_live -= !live[l];
+      }
     }
   }
 
