@@ -387,8 +387,7 @@ int main(int argc, char** argv) {
   struct RemoveOnExit {
     std::string dir;
     ~RemoveOnExit() {
-      std::error_code e;
-      if (!dir.empty()) fs::remove_all(dir, e);
+      if (!dir.empty()) (void)RemoveTree(dir);
     }
   } remove_store{own_store ? o.store : std::string()};
 

@@ -30,6 +30,7 @@
 #include "map_config.h"
 #include "pipeline_session.h"
 #include "tandem/common/config.h"
+#include "tandem/common/io.h"
 #include "tandem/service/mapping_server.h"
 
 using namespace tandem;
@@ -208,7 +209,6 @@ int main(int argc, char** argv) {
     rows.push_back(bench::SummarizeSessions(n, measured, errors, criteria));
   }
   bench::PrintLoadTable(rows, criteria, /*with_tracking=*/true);
-  std::error_code ec;
-  fs::remove_all(store, ec);
+  (void)RemoveTree(store);
   return 0;
 }

@@ -1,6 +1,9 @@
 #include "tandem/common/io.h"
 
+#include <ftw.h>
 #include <png.h>
+#include <sys/stat.h>
+#include <unistd.h>
 
 #include <array>
 #include <cerrno>
@@ -272,6 +275,34 @@ Status WriteFile(const std::string& path, const std::string& contents) {
   out.write(contents.data(), static_cast<std::streamsize>(contents.size()));
   out.flush();
   if (!out) return Internal("writing '" + path + "' failed");
+  return Status::Ok();
+}
+
+namespace {
+int RemoveEntry(const char* path, const struct stat*, int type, struct FTW*) {
+  // Directories come after their contents (FTW_DEPTH).
+  const int rc = (type == FTW_DP) ? ::rmdir(path) : ::unlink(path);
+  return rc == 0 || errno == ENOENT ? 0 : errno;
+}
+}  // namespace
+
+Status RemoveTree(const std::string& path) {
+  if (path.empty()) return InvalidArgument("RemoveTree: empty path");
+  struct stat st;
+  if (::lstat(path.c_str(), &st) != 0) {
+    return errno == ENOENT ? Status::Ok() : Internal("cannot remove " + path + ": " + std::strerror(errno));
+  }
+  if (!S_ISDIR(st.st_mode)) {
+    if (::unlink(path.c_str()) != 0 && errno != ENOENT) {
+      return Internal("cannot remove " + path + ": " + std::strerror(errno));
+    }
+    return Status::Ok();
+  }
+  const int rc = ::nftw(path.c_str(), RemoveEntry, 16, FTW_DEPTH | FTW_PHYS);
+  if (rc != 0) {
+    const int err = rc > 0 ? rc : errno;
+    return Internal("cannot remove " + path + ": " + std::strerror(err));
+  }
   return Status::Ok();
 }
 

@@ -13,6 +13,7 @@
 
 #include "pipeline_eval.h"
 #include "pipeline_session.h"
+#include "tandem/common/io.h"
 #include "tandem/service/mapping_server.h"
 #include "test_utils.h"
 #include "vo_test_scene.h"
@@ -155,7 +156,7 @@ TEST(PipelineSessionTest, AVoResetGivesTwoSessionsAndEachIsEvaluatedInItsOwnFram
 
   server->Shutdown();
   server.reset();
-  std::filesystem::remove_all(store);
+  (void)tandem::RemoveTree(store);
 }
 
 }  // namespace

@@ -121,5 +121,29 @@ TEST(IoTest, Crc32KnownAnswer) {
   const uint32_t part = Crc32("12345", 5);
   EXPECT_EQ(Crc32("6789", 4, part), 0xCBF43926u);
 }
+TEST(IoTest, RemoveTreeRemovesATreeButNotWhatItsLinksPointAt) {
+  namespace fs = std::filesystem;
+  const std::string root = testing::MakeTempDir("io-remove");
+  const std::string tree = root + "/tree", outside = root + "/outside";
+  fs::create_directories(tree + "/a/b/c");
+  fs::create_directories(outside);
+  std::ofstream(tree + "/a/b/c/file") << "x";
+  std::ofstream(tree + "/top") << "y";
+  std::ofstream(outside + "/keep") << "z";
+  fs::create_directory_symlink(outside, tree + "/a/link");
+  ASSERT_TRUE(fs::exists(tree + "/a/link/keep"));
+
+  EXPECT_TRUE(RemoveTree(tree).ok());
+  EXPECT_FALSE(fs::exists(tree));
+  EXPECT_TRUE(fs::exists(outside + "/keep"));  // the link went, not its target
+
+  EXPECT_TRUE(RemoveTree(tree).ok());  // nothing left to remove
+  EXPECT_TRUE(RemoveTree(outside + "/keep").ok());  // a plain file
+  EXPECT_FALSE(fs::exists(outside + "/keep"));
+  EXPECT_EQ(RemoveTree("").code(), StatusCode::kInvalidArgument);
+  EXPECT_TRUE(RemoveTree(root).ok());
+  EXPECT_FALSE(fs::exists(root));
+}
+
 }  // namespace
 }  // namespace tandem

@@ -192,7 +192,7 @@ TEST(MeshDdsTest, LateJoinerInAnotherProcessGetsFullMeshWithoutDisposedBlocks) {
   auto log = ReadFile(dir + "/b.log");
   ASSERT_TRUE(log.ok());
   EXPECT_NE(log->find("90 blocks"), std::string::npos) << *log;
-  std::filesystem::remove_all(dir);
+  (void)tandem::RemoveTree(dir);
 }
 
 }  // namespace

@@ -51,7 +51,7 @@ class MappingClientTest : public ::testing::Test {
   void SetUp() override { store_ = tandem::testing::MakeTempDir("mapping_client_test"); }
   void TearDown() override {
     server_.reset();
-    std::filesystem::remove_all(store_);
+    (void)tandem::RemoveTree(store_);
   }
   void StartServer(const std::string& address = "127.0.0.1:0") {
     service::ServerOptions o;
@@ -795,7 +795,7 @@ TEST_F(MappingClientTest, MarginalisationNoticesLostWithTheServerAreWrittenAgain
   // The server goes away and comes back from the save before the notice.
   server_->Shutdown();
   server_.reset();
-  std::filesystem::remove_all(dir);
+  (void)tandem::RemoveTree(dir);
   std::filesystem::rename(kept, dir);
   StartServer("127.0.0.1:" + std::to_string(port));
   ASSERT_TRUE(client->Finish(60).ok()) << client->stats().last_error;

@@ -37,7 +37,7 @@ class TlsTest : public ::testing::Test {
       EXPECT_TRUE(server_.Alive()) << server_.Log();
       EXPECT_EQ(server_.Terminate(), 0) << server_.Log();
     }
-    std::filesystem::remove_all(dir_);
+    (void)tandem::RemoveTree(dir_);
   }
   void StartServer(bool require_client_certificates) {
     std::string yaml = "tls:\n  cert_file: " + pki_.server_cert + "\n  key_file: " + pki_.server_key + "\n";

@@ -3,6 +3,7 @@
 // tracking, resets and initialises a new map in an unrelated frame; that
 // map goes to a session of its own, and the first session keeps exactly
 // the first map's keyframes.
+#include "tandem/common/io.h"
 #include "tandem/net/vo_link.h"
 
 #include <algorithm>
@@ -127,7 +128,7 @@ TEST(VoLinkTest, AVoResetStartsANewSessionAndLeavesTheFirstMapAsItWas) {
   client.reset();
   server->Shutdown();
   server.reset();
-  std::filesystem::remove_all(store);
+  (void)tandem::RemoveTree(store);
 }
 
 }  // namespace

@@ -12,6 +12,7 @@
 #include <gtest/gtest.h>
 
 #include "service_test_utils.h"
+#include "tandem/common/io.h"
 #include "tandem/eval/mesh_metrics.h"
 #include "tandem/service/image_codec.h"
 #include "tandem/service/mapping_server.h"
@@ -36,7 +37,7 @@ class MappingServerTest : public ::testing::Test {
   void SetUp() override { StartServer(); }
   void TearDown() override {
     server_.reset();
-    for (const std::string& d : stores_) std::filesystem::remove_all(d);
+    for (const std::string& d : stores_) (void)tandem::RemoveTree(d);
   }
 
   v1::OpenSessionResponse Open(const PinholeCamera& K, const std::string& name = "test") {

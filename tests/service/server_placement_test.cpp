@@ -13,6 +13,7 @@
 #include <gtest/gtest.h>
 
 #include "service_test_utils.h"
+#include "tandem/common/io.h"
 #include "tandem/service/map_backend.h"
 #include "tandem/service/mapping_server.h"
 #include "tandem/service/mvs_depth_source.h"
@@ -42,7 +43,7 @@ class ServerPlacementTest : public ::testing::Test {
   }
   void TearDown() override {
     server_.reset();
-    for (const std::string& d : stores_) std::filesystem::remove_all(d);
+    for (const std::string& d : stores_) (void)tandem::RemoveTree(d);
   }
   grpc::Status Open(const PinholeCamera& K, uint32_t max_blocks, v1::OpenSessionResponse* resp) {
     grpc::ClientContext ctx;

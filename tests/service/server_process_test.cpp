@@ -12,6 +12,7 @@
 #include <gtest/gtest.h>
 
 #include "service_test_utils.h"
+#include "tandem/common/io.h"
 #include "test_utils.h"
 
 namespace tandem::service {
@@ -80,7 +81,7 @@ TEST(ServerProcessTest, SigtermSavesAndARestartedServerServesTheSameMesh) {
   EXPECT_TRUE(RunTrack(stub.get(), s.session_id(), loaded.token(), {WindowMessage(seq, 2, 4)}).status.ok());
   stub.reset();
   EXPECT_EQ(second.Terminate(), 0) << second.Log();
-  std::filesystem::remove_all(store);
+  (void)tandem::RemoveTree(store);
 }
 
 }  // namespace

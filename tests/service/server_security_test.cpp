@@ -10,6 +10,7 @@
 #include <gtest/gtest.h>
 
 #include "service_test_utils.h"
+#include "tandem/common/io.h"
 #include "tandem/service/image_codec.h"
 #include "test_utils.h"
 
@@ -40,7 +41,7 @@ class ServerSecurityTest : public ::testing::Test {
     stub_.reset();
     EXPECT_TRUE(server_.Alive()) << "the server died: " << server_.Log();
     EXPECT_EQ(server_.Terminate(), 0) << server_.Log();
-    std::filesystem::remove_all(store_);
+    (void)tandem::RemoveTree(store_);
     std::filesystem::remove(store_ + "_server.yaml");
     std::filesystem::remove(store_ + "_server.log");
   }

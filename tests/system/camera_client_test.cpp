@@ -87,7 +87,7 @@ bool WriteDistortedVideo(const Dataset& ds, const DistortedCamera& raw, double f
 class CameraClientTest : public ::testing::Test {
  protected:
   void SetUp() override { dir_ = tandem::testing::MakeTempDir("camera_client_test"); }
-  void TearDown() override { std::filesystem::remove_all(dir_); }
+  void TearDown() override { (void)tandem::RemoveTree(dir_); }
 
   // tandem_client with `args` (after --server), run to its end.
   ChildProcess Run(const std::string& name, std::vector<std::string> args, const std::string& server = "127.0.0.1:1") {

@@ -16,6 +16,7 @@
 
 #include "service_test_utils.h"
 #include "system_test_utils.h"
+#include "tandem/common/io.h"
 #include "test_utils.h"
 
 namespace tandem::system_testing {
@@ -36,7 +37,7 @@ class ClientProcessesTest : public ::testing::Test {
     if (server_.pid > 0) {
       EXPECT_EQ(server_.Terminate(), 0) << server_.Log();
     }
-    std::filesystem::remove_all(dir_);
+    (void)tandem::RemoveTree(dir_);
   }
 
   ChildProcess Client(const std::string& name, const std::vector<std::string>& extra = {}) {

@@ -48,7 +48,7 @@ class ViewerProcessesTest : public ::testing::Test {
     if (server_.pid > 0) {
       EXPECT_EQ(server_.Terminate(), 0) << server_.Log();
     }
-    std::filesystem::remove_all(dir_);
+    (void)tandem::RemoveTree(dir_);
   }
   std::string Address() const { return "127.0.0.1:" + std::to_string(server_.port); }
 

@@ -843,8 +843,9 @@ StatusOr<std::string> MappingServer::Impl::SaveAndRetire(const std::shared_ptr<S
       listing.reset();
     }
   } else {
-    std::error_code ec;
-    fs::remove_all(SessionDir(s->id()), ec);
+    if (Status removed = RemoveTree(SessionDir(s->id())); !removed.ok()) {
+      Log("session %s: %s", s->id().c_str(), removed.ToString().c_str());
+    }
     std::lock_guard<std::mutex> lock(mutex_);
     saved_.erase(s->id());
   }

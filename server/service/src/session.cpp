@@ -912,7 +912,7 @@ TriangleMesh Session::ExtractMesh() {
 StatusOr<uint64_t> Session::Save(const std::string& dir) {
   const std::string tmp = dir + ".saving";
   std::error_code ec;
-  fs::remove_all(tmp, ec);
+  TANDEM_RETURN_IF_ERROR(RemoveTree(tmp));  // a save that died half way
   fs::create_directories(fs::path(tmp) / "kf", ec);
   if (ec) return Internal("cannot create " + tmp + ": " + ec.message());
   uint64_t bytes = 0;
@@ -957,12 +957,12 @@ StatusOr<uint64_t> Session::Save(const std::string& dir) {
   fs::permissions(tmp + "/session.txt", fs::perms::owner_read | fs::perms::owner_write, ec);  // holds the tokens
   bytes += meta.str().size() + kfs.str().size() + fs::file_size(tmp + "/map.tsdf", ec);
   const std::string old = dir + ".old";
-  fs::remove_all(old, ec);
+  (void)RemoveTree(old);  // if it stays, the rename below says so
   if (fs::exists(dir)) fs::rename(dir, old, ec);
   if (ec) return Internal("cannot replace " + dir + ": " + ec.message());
   fs::rename(tmp, dir, ec);
   if (ec) return Internal("cannot rename " + tmp + " to " + dir + ": " + ec.message());
-  fs::remove_all(old, ec);
+  (void)RemoveTree(old);  // the new save is in place; a leftover is removed next time
   return bytes;
 }
 

@@ -51,4 +51,12 @@ uint32_t Crc32(const void* data, size_t size, uint32_t crc = 0);
 StatusOr<std::string> ReadFile(const std::string& path);
 Status WriteFile(const std::string& path, const std::string& contents);
 
+/// Removes a file or a directory tree (nothing to remove is Ok); symbolic
+/// links are removed, never followed. Use this, not std::filesystem::
+/// remove_all, in code that links PyTorch's LibTorch: its libtorch.so
+/// exports a copy of remove_all whose call into libstdc++ resolves to
+/// address 0, and the dynamic linker may bind ours to it (the service
+/// crashed on every session removal on the GPU host).
+Status RemoveTree(const std::string& path);
+
 }  // namespace tandem
