@@ -287,25 +287,16 @@ TEST_F(MappingServerTest, SessionCallsCheckTokensAndIds) {
 
   // A closed session: saved -> FAILED_PRECONDITION (load it first); discarded -> NOT_FOUND.
   {
-    grpc::ClientContext ctx;
-    SetToken(&ctx, s.token());
-    v1::CloseSessionRequest req;
-    req.set_session_id(s.session_id());
     v1::CloseSessionResponse resp;
-    ASSERT_TRUE(stub_->CloseSession(&ctx, req, &resp).ok());
+    ASSERT_TRUE(CloseSession(stub_.get(), s.session_id(), s.token(), /*discard=*/false, &resp).ok());
     EXPECT_FALSE(resp.saved_path().empty());
   }
   EXPECT_EQ(RunTrack(stub_.get(), s.session_id(), s.token(), {}).status.error_code(),
             grpc::StatusCode::FAILED_PRECONDITION);
   const v1::OpenSessionResponse s2 = Open(seq.camera);
   {
-    grpc::ClientContext ctx;
-    SetToken(&ctx, s2.token());
-    v1::CloseSessionRequest req;
-    req.set_session_id(s2.session_id());
-    req.set_discard(true);
     v1::CloseSessionResponse resp;
-    ASSERT_TRUE(stub_->CloseSession(&ctx, req, &resp).ok());
+    ASSERT_TRUE(CloseSession(stub_.get(), s2.session_id(), s2.token(), /*discard=*/true, &resp).ok());
     EXPECT_TRUE(resp.saved_path().empty());
   }
   EXPECT_EQ(RunTrack(stub_.get(), s2.session_id(), s2.token(), {}).status.error_code(), grpc::StatusCode::NOT_FOUND);
@@ -681,14 +672,7 @@ TEST_F(MappingServerTest, LoadSessionCapsTheSavedBlockBudgetAtTheServersLimit) {
   const uint64_t saved_blocks = Describe(s).blocks();
   std::printf("saved map: %llu blocks\n", static_cast<unsigned long long>(saved_blocks));
   ASSERT_GT(saved_blocks, 20u);
-  {
-    grpc::ClientContext ctx;
-    SetToken(&ctx, s.token());
-    v1::CloseSessionRequest req;
-    req.set_session_id(s.session_id());
-    v1::CloseSessionResponse resp;
-    ASSERT_TRUE(stub_->CloseSession(&ctx, req, &resp).ok());
-  }
+  ASSERT_TRUE(CloseSession(stub_.get(), s.session_id(), s.token()).ok());
   auto load = [&](const std::string& token, v1::OpenSessionResponse* out) {
     grpc::ClientContext ctx;
     SetToken(&ctx, token);
@@ -742,14 +726,7 @@ TEST_F(MappingServerTest, LoadSessionCapsTheSavedBlockBudgetAtTheServersLimit) {
   EXPECT_EQ(info.blocks(), uint64_t(cap));  // the budget was the bound, not the scene
 
   // Saved with the capped budget: a server with a larger limit keeps it.
-  {
-    grpc::ClientContext ctx;
-    SetToken(&ctx, loaded.token());
-    v1::CloseSessionRequest req;
-    req.set_session_id(s.session_id());
-    v1::CloseSessionResponse resp;
-    ASSERT_TRUE(stub_->CloseSession(&ctx, req, &resp).ok());
-  }
+  ASSERT_TRUE(CloseSession(stub_.get(), s.session_id(), loaded.token()).ok());
   restart(500000);
   v1::OpenSessionResponse again;
   st = load(loaded.token(), &again);

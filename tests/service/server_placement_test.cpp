@@ -57,14 +57,7 @@ class ServerPlacementTest : public ::testing::Test {
   v1::SessionInfo Describe(const v1::OpenSessionResponse& s) {
     return DescribeSession(stub_.get(), s.session_id(), s.viewer_token());
   }
-  grpc::Status Close(const v1::OpenSessionResponse& s) {
-    grpc::ClientContext ctx;
-    SetToken(&ctx, s.token());
-    v1::CloseSessionRequest req;
-    req.set_session_id(s.session_id());
-    v1::CloseSessionResponse resp;
-    return stub_->CloseSession(&ctx, req, &resp);
-  }
+  grpc::Status Close(const v1::OpenSessionResponse& s) { return CloseSession(stub_.get(), s.session_id(), s.token()); }
   // Sessions on the GPUs, summed.
   int PlacedSessions() const {
     int n = 0;

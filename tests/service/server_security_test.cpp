@@ -71,13 +71,7 @@ class ServerSecurityTest : public ::testing::Test {
     return stub_->SaveSession(&ctx, ref, &resp);
   }
   grpc::Status Close(const std::string& id, const std::string& token, bool discard = false) {
-    grpc::ClientContext ctx;
-    if (!token.empty()) SetToken(&ctx, token);
-    v1::CloseSessionRequest req;
-    req.set_session_id(id);
-    req.set_discard(discard);
-    v1::CloseSessionResponse resp;
-    return stub_->CloseSession(&ctx, req, &resp);
+    return CloseSession(stub_.get(), id, token, discard);
   }
   grpc::Status Load(const std::string& id, const std::string& token, v1::OpenSessionResponse* out = nullptr) {
     grpc::ClientContext ctx;

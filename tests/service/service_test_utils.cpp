@@ -203,6 +203,17 @@ v1::SessionInfo DescribeSession(v1::Mapping::Stub* stub, const std::string& sess
   return info;
 }
 
+grpc::Status CloseSession(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token,
+                          bool discard, v1::CloseSessionResponse* resp) {
+  grpc::ClientContext ctx;
+  if (!token.empty()) SetToken(&ctx, token);
+  v1::CloseSessionRequest req;
+  req.set_session_id(session_id);
+  req.set_discard(discard);
+  v1::CloseSessionResponse ignored;
+  return stub->CloseSession(&ctx, req, resp ? resp : &ignored);
+}
+
 Snapshot TakeSnapshot(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token) {
   Snapshot snap;
   grpc::ClientContext ctx;

@@ -125,6 +125,9 @@ Snapshot TakeSnapshot(v1::Mapping::Stub* stub, const std::string& session_id, co
 
 /// DescribeSession with `token`; a failed call is a test failure (and an empty info).
 v1::SessionInfo DescribeSession(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token);
+/// CloseSession with `token` (none when empty); `resp`, if given, gets the answer.
+grpc::Status CloseSession(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token,
+                          bool discard = false, v1::CloseSessionResponse* resp = nullptr);
 /// The joined decoded mesh of a snapshot.
 TriangleMesh DecodeSnapshot(const Snapshot& snapshot, double voxel_size);
 
