@@ -269,6 +269,54 @@ TEST(TsdfMapTest, SaveLoadRoundTripAndCorruption) {
   EXPECT_NE(TsdfMap::Load(dir + "/junk.tsdf").status().message().find("magic"), std::string::npos);
 }
 
+// A file's header read alone (the service checks a saved map against its
+// limits before loading it), and a loaded map's budget changed.
+TEST(TsdfMapTest, FileInfoAndBudgetChange) {
+  TsdfOptions o;
+  o.max_blocks = 5000;
+  o.budget_policy = BudgetPolicy::kRefuse;
+  auto map = FusedSphere(o);
+  const size_t n = map->num_blocks();
+  ASSERT_GT(n, 100u);
+  const std::string dir = testing::MakeTempDir("tsdf_info");
+  ASSERT_TRUE(map->Save(dir + "/m.tsdf").ok());
+  auto info = TsdfMap::ReadFileInfo(dir + "/m.tsdf");
+  ASSERT_TRUE(info.ok()) << info.status().ToString();
+  EXPECT_EQ(info->num_blocks, n);
+  EXPECT_EQ(info->options.max_blocks, 5000);
+  EXPECT_EQ(info->options.budget_policy, BudgetPolicy::kRefuse);
+  EXPECT_EQ(info->options.voxel_size_m, o.voxel_size_m);
+  EXPECT_EQ(info->options.truncation_m, o.truncation_m);
+  EXPECT_EQ(TsdfMap::ReadFileInfo(dir + "/none.tsdf").status().code(), StatusCode::kNotFound);
+  ASSERT_TRUE(WriteFile(dir + "/junk.tsdf", "not a map").ok());
+  EXPECT_EQ(TsdfMap::ReadFileInfo(dir + "/junk.tsdf").status().code(), StatusCode::kDataLoss);
+  auto bytes = ReadFile(dir + "/m.tsdf");
+  ASSERT_TRUE(bytes.ok());
+  ASSERT_TRUE(WriteFile(dir + "/short.tsdf", bytes->substr(0, 40)).ok());  // cut inside the header
+  const Status cut = TsdfMap::ReadFileInfo(dir + "/short.tsdf").status();
+  EXPECT_EQ(cut.code(), StatusCode::kDataLoss);
+  EXPECT_NE(cut.message().find("header"), std::string::npos) << cut.message();
+
+  auto back = TsdfMap::Load(dir + "/m.tsdf");
+  ASSERT_TRUE(back.ok());
+  TsdfMap& m = **back;
+  const Status small = m.SetMaxBlocks(int(n) - 1);
+  EXPECT_EQ(small.code(), StatusCode::kFailedPrecondition);
+  EXPECT_NE(small.message().find(std::to_string(n)), std::string::npos) << small.message();
+  EXPECT_EQ(m.options().max_blocks, 5000);  // unchanged by the refusal
+  EXPECT_EQ(m.SetMaxBlocks(-1).code(), StatusCode::kInvalidArgument);
+  // At exactly its size a refusing map takes no new block.
+  ASSERT_TRUE(m.SetMaxBlocks(int(n)).ok());
+  EXPECT_EQ(m.options().max_blocks, int(n));
+  const Vec3 elsewhere = kCentre + Vec3(3.0, 0.0, 0.0);  // a second sphere: new blocks only
+  const SE3 T = LookAt(elsewhere + Vec3(1.2, 0.0, 0.2), elsewhere);
+  ASSERT_TRUE(m.Integrate(SphereDepth(kCam, T, elsewhere, kRadius), nullptr, kCam, T).ok());
+  EXPECT_EQ(m.num_blocks(), n);
+  ASSERT_TRUE(m.SetMaxBlocks(0).ok());  // no budget
+  ASSERT_TRUE(m.Integrate(SphereDepth(kCam, T, elsewhere, kRadius), nullptr, kCam, T).ok());
+  EXPECT_GT(m.num_blocks(), n + 50);
+}
+
 // Version 1 files (every block raw) still load; version 2 files are
 // smaller than the raw voxels; an unknown version is named in the error.
 TEST(TsdfMapTest, MapFileVersions) {

@@ -1,11 +1,5 @@
 #include "tandem/service/map_backend.h"
 
-#include <cstdio>
-#include <cstring>
-#include <fstream>
-
-#include "tandem/common/io.h"
-
 #ifdef TANDEM_SERVICE_HAVE_CUDA_TSDF
 #include "tandem/tsdf/tsdf_map_cuda.h"
 #endif
@@ -106,85 +100,16 @@ StatusOr<tsdf::CudaTsdfConfig> CudaConfigFor(const tsdf::TsdfOptions& options, c
 }
 #endif
 
-// TsdfMap's file header (server/tsdf/src/tsdf_map.cpp, versions 1 and 2
-// alike): magic[8], uint32 version, float voxel_size, truncation,
-// max_weight, min_depth, max_depth, int32 max_blocks, int32 budget_policy,
-// uint64 block count; the file ends in a CRC-32 of everything before it.
-constexpr char kMapMagic[8] = {'T', 'N', 'D', 'M', 'T', 'S', 'D', 'F'};
-constexpr size_t kVersionOffset = 8, kOptionsOffset = 12, kMaxBlocksOffset = kOptionsOffset + 5 * 4,
-                 kPolicyOffset = kMaxBlocksOffset + 4, kBlockCountOffset = kPolicyOffset + 4,
-                 kHeaderBytes = kBlockCountOffset + 8;
-
-Status ParseMapHeader(const char* h, size_t size, const std::string& path, MapFileHeader* out) {
-  if (size < kHeaderBytes || std::memcmp(h, kMapMagic, 8) != 0) {
-    return DataLoss("TSDF map '" + path + "' is not a TSDF map file (bad magic or shorter than its header)");
-  }
-  uint32_t version = 0;
-  std::memcpy(&version, h + kVersionOffset, 4);
-  if (version != 1 && version != 2) {
-    return DataLoss("TSDF map '" + path + "' has format version " + std::to_string(version) + "; expected 1 or 2");
-  }
-  float f[5];
-  std::memcpy(f, h + kOptionsOffset, sizeof f);
-  int32_t max_blocks = 0, policy = 0;
-  std::memcpy(&max_blocks, h + kMaxBlocksOffset, 4);
-  std::memcpy(&policy, h + kPolicyOffset, 4);
-  std::memcpy(&out->num_blocks, h + kBlockCountOffset, 8);
-  tsdf::TsdfOptions& o = out->options;
-  o.voxel_size_m = f[0];
-  o.truncation_m = f[1];
-  o.max_weight = f[2];
-  o.min_depth_m = f[3];
-  o.max_depth_m = f[4];
-  o.max_blocks = max_blocks;
-  o.budget_policy = policy == int32_t(tsdf::BudgetPolicy::kRefuse) ? tsdf::BudgetPolicy::kRefuse
-                                                                    : tsdf::BudgetPolicy::kEvictFarthest;
-  return Status::Ok();
-}
-
 // TsdfMap::Load with the file's block budget replaced by `budget` (> 0).
-// The map library reads the budget from the file only, so the header's
-// max_blocks is rewritten (and the checksum after it) in a copy next to the
-// file, which is loaded and removed; the file itself is left as saved.
 StatusOr<std::unique_ptr<tsdf::TsdfMap>> LoadWithBudget(const std::string& path, int budget) {
-  TANDEM_ASSIGN_OR_RETURN(std::string bytes, ReadFile(path));
-  MapFileHeader header;
-  TANDEM_RETURN_IF_ERROR(ParseMapHeader(bytes.data(), bytes.size(), path, &header));
-  if (header.options.max_blocks == budget) return tsdf::TsdfMap::Load(path);
-  uint32_t crc = 0;
-  if (bytes.size() >= kHeaderBytes + 4) std::memcpy(&crc, bytes.data() + bytes.size() - 4, 4);
-  if (bytes.size() < kHeaderBytes + 4 || Crc32(bytes.data(), bytes.size() - 4) != crc) {
-    return DataLoss("TSDF map '" + path + "' is corrupt (checksum mismatch)");
+  TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::TsdfMap> map, tsdf::TsdfMap::Load(path));
+  if (Status set = map->SetMaxBlocks(budget); !set.ok()) {
+    return Status(set.code(), "TSDF map '" + path + "': " + set.message());
   }
-  if (header.num_blocks > uint64_t(budget)) {
-    return FailedPrecondition("TSDF map '" + path + "' holds " + std::to_string(header.num_blocks) +
-                              " blocks, more than the block budget of " + std::to_string(budget) + " it is loaded with");
-  }
-  const int32_t b = budget;
-  std::memcpy(&bytes[kMaxBlocksOffset], &b, 4);
-  crc = Crc32(bytes.data(), bytes.size() - 4);
-  std::memcpy(&bytes[bytes.size() - 4], &crc, 4);
-  const std::string copy = path + ".budget";
-  TANDEM_RETURN_IF_ERROR(WriteFile(copy, bytes));
-  bytes.clear();
-  bytes.shrink_to_fit();
-  auto map = tsdf::TsdfMap::Load(copy);
-  std::remove(copy.c_str());
-  if (!map.ok()) return Status(map.status().code(), map.status().message() + " (a copy of '" + path + "')");
   return map;
 }
 
 }  // namespace
-
-StatusOr<MapFileHeader> ReadMapFileHeader(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) return NotFound("cannot open TSDF map '" + path + "'");
-  char h[kHeaderBytes];
-  in.read(h, kHeaderBytes);
-  MapFileHeader header;
-  TANDEM_RETURN_IF_ERROR(ParseMapHeader(h, size_t(in.gcount()), path, &header));
-  return header;
-}
 
 StatusOr<std::unique_ptr<MapBackend>> MapBackend::Create(const tsdf::TsdfOptions& options, MapDevice device,
                                                          const MapGpuOptions& gpu) {

@@ -1006,7 +1006,7 @@ StatusOr<std::unique_ptr<Session>> Session::Load(const std::string& dir, const M
   // would evict (or a GPU map reserved at the cap could not hold) saved
   // blocks, so the operator raises session.max_blocks to load it.
   const std::string map_path = dir + "/map.tsdf";
-  TANDEM_ASSIGN_OR_RETURN(MapFileHeader saved_map, ReadMapFileHeader(map_path));
+  TANDEM_ASSIGN_OR_RETURN(tsdf::MapFileInfo saved_map, tsdf::TsdfMap::ReadFileInfo(map_path));
   const int saved_budget = saved_map.options.max_blocks;
   int budget = saved_budget;
   if (limits.max_blocks > 0 && (budget == 0 || budget > limits.max_blocks)) budget = limits.max_blocks;

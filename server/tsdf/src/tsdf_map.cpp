@@ -1030,6 +1030,8 @@ namespace {
 constexpr char kMagic[8] = {'T', 'N', 'D', 'M', 'T', 'S', 'D', 'F'};
 constexpr uint32_t kFormatVersion = 2;
 constexpr size_t kMaskBytes = kVoxelsPerBlock / 8;
+// Magic, version, 5 floats of options, max_blocks, budget policy, block count.
+constexpr size_t kHeaderBytes = 8 + 4 + 5 * 4 + 4 + 4 + 8;
 
 template <typename T>
 void Put(std::string* s, const T& v) {
@@ -1138,28 +1140,26 @@ Status TsdfMap::Save(const std::string& path) const {
   return Status::Ok();
 }
 
-StatusOr<std::unique_ptr<TsdfMap>> TsdfMap::Load(const std::string& path) {
-  TANDEM_ASSIGN_OR_RETURN(std::string buf, ReadFile(path));
-  const std::string where = "TSDF map '" + path + "'";
-  if (buf.size() < 8 + 4 + 4 || std::memcmp(buf.data(), kMagic, 8) != 0) {
+namespace {
+// The header common to versions 1 and 2 (magic, version, options, block
+// count) from the start of buf; *pos is left after it. The checksum is
+// not checked here.
+Status ParseHeader(const std::string& buf, const std::string& where, size_t* pos, uint32_t* version,
+                   MapFileInfo* info) {
+  if (buf.size() < 8 + 4 || std::memcmp(buf.data(), kMagic, 8) != 0) {
     return DataLoss(where + " is not a TSDF map file (bad magic)");
   }
-  uint32_t stored_crc;
-  std::memcpy(&stored_crc, buf.data() + buf.size() - 4, 4);
-  if (Crc32(buf.data(), buf.size() - 4) != stored_crc) return DataLoss(where + " is corrupt (checksum mismatch)");
-  size_t pos = 8;
-  uint32_t version;
-  TsdfOptions o;
+  *pos = 8;
+  TsdfOptions& o = info->options;
   int32_t max_blocks, policy;
-  uint64_t n;
-  if (!Take(buf, &pos, &version)) return DataLoss(where + " is truncated");
-  if (version != 1 && version != kFormatVersion) {
-    return DataLoss(where + " has format version " + std::to_string(version) + "; this build reads versions 1 and " +
+  if (!Take(buf, pos, version)) return DataLoss(where + " is truncated");
+  if (*version != 1 && *version != kFormatVersion) {
+    return DataLoss(where + " has format version " + std::to_string(*version) + "; this build reads versions 1 and " +
                     std::to_string(kFormatVersion));
   }
-  if (!(Take(buf, &pos, &o.voxel_size_m) && Take(buf, &pos, &o.truncation_m) && Take(buf, &pos, &o.max_weight) &&
-        Take(buf, &pos, &o.min_depth_m) && Take(buf, &pos, &o.max_depth_m) && Take(buf, &pos, &max_blocks) &&
-        Take(buf, &pos, &policy) && Take(buf, &pos, &n))) {
+  if (!(Take(buf, pos, &o.voxel_size_m) && Take(buf, pos, &o.truncation_m) && Take(buf, pos, &o.max_weight) &&
+        Take(buf, pos, &o.min_depth_m) && Take(buf, pos, &o.max_depth_m) && Take(buf, pos, &max_blocks) &&
+        Take(buf, pos, &policy) && Take(buf, pos, &info->num_blocks))) {
     return DataLoss(where + " is truncated in its header");
   }
   o.max_blocks = max_blocks;
@@ -1169,7 +1169,48 @@ StatusOr<std::unique_ptr<TsdfMap>> TsdfMap::Load(const std::string& path) {
   o.budget_policy = BudgetPolicy(policy);
   Status valid = o.Validate();
   if (!valid.ok()) return DataLoss(where + ": " + valid.message());
-  auto map = std::unique_ptr<TsdfMap>(new TsdfMap(o));
+  return Status::Ok();
+}
+}  // namespace
+
+StatusOr<MapFileInfo> TsdfMap::ReadFileInfo(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return NotFound("cannot open TSDF map '" + path + "'");
+  std::string head(kHeaderBytes, '\0');
+  in.read(&head[0], std::streamsize(head.size()));
+  head.resize(size_t(in.gcount()));
+  MapFileInfo info;
+  size_t pos = 0;
+  uint32_t version = 0;
+  TANDEM_RETURN_IF_ERROR(ParseHeader(head, "TSDF map '" + path + "'", &pos, &version, &info));
+  return info;
+}
+
+Status TsdfMap::SetMaxBlocks(int max_blocks) {
+  if (max_blocks < 0) return InvalidArgument("max_blocks must be >= 0 (0: no budget)");
+  if (max_blocks > 0 && blocks_.size() > size_t(max_blocks)) {
+    return FailedPrecondition("the map holds " + std::to_string(blocks_.size()) + " blocks, more than a budget of " +
+                              std::to_string(max_blocks));
+  }
+  options_.max_blocks = max_blocks;
+  return Status::Ok();
+}
+
+StatusOr<std::unique_ptr<TsdfMap>> TsdfMap::Load(const std::string& path) {
+  TANDEM_ASSIGN_OR_RETURN(std::string buf, ReadFile(path));
+  const std::string where = "TSDF map '" + path + "'";
+  if (buf.size() < 8 + 4 + 4 || std::memcmp(buf.data(), kMagic, 8) != 0) {
+    return DataLoss(where + " is not a TSDF map file (bad magic)");
+  }
+  uint32_t stored_crc;
+  std::memcpy(&stored_crc, buf.data() + buf.size() - 4, 4);
+  if (Crc32(buf.data(), buf.size() - 4) != stored_crc) return DataLoss(where + " is corrupt (checksum mismatch)");
+  size_t pos = 0;
+  uint32_t version = 0;
+  MapFileInfo info;
+  TANDEM_RETURN_IF_ERROR(ParseHeader(buf, where, &pos, &version, &info));
+  const uint64_t n = info.num_blocks;
+  auto map = std::unique_ptr<TsdfMap>(new TsdfMap(info.options));
 
   if (version == 1) {  // every block raw
     const size_t block_bytes = 12 + kVoxelsPerBlock * sizeof(Voxel);

@@ -39,14 +39,6 @@ struct MapGpuOptions {
   bool reserve_budget = false;
 };
 
-/// What a map file's header says (TsdfMap's file format, versions 1 and 2).
-struct MapFileHeader {
-  tsdf::TsdfOptions options;  ///< as saved (num_threads is not saved: its default)
-  uint64_t num_blocks = 0;    ///< blocks the file holds
-};
-/// Reads a map file's header only (not its blocks, nor its checksum);
-/// DataLoss naming the file when it is not a map file or is cut short.
-StatusOr<MapFileHeader> ReadMapFileHeader(const std::string& path);
 
 class MapBackend {
  public:

@@ -62,6 +62,12 @@ struct MeshDelta {
 
 class CudaTsdfMap;
 
+/// What a map file's header says (TsdfMap::ReadFileInfo).
+struct MapFileInfo {
+  TsdfOptions options;      ///< as saved (num_threads is not saved: its default)
+  uint64_t num_blocks = 0;  ///< blocks the file holds
+};
+
 class TsdfMap {
  public:
   /// Fails when the options are invalid (the message names the field).
@@ -103,6 +109,15 @@ class TsdfMap {
   /// Versioned binary file with a checksum; Load verifies both.
   Status Save(const std::string& path) const;
   static StatusOr<std::unique_ptr<TsdfMap>> Load(const std::string& path);
+  /// A map file's options and block count from its header alone (neither
+  /// the blocks nor the checksum are read): NotFound when it cannot be
+  /// opened, DataLoss naming the file when it is not a map file, has a
+  /// version this build does not read or is cut short in its header.
+  static StatusOr<MapFileInfo> ReadFileInfo(const std::string& path);
+  /// Changes the block budget (options().max_blocks; 0: none), e.g. for a
+  /// map loaded where a smaller limit applies. FailedPrecondition naming
+  /// both numbers when the map already holds more blocks (nothing changes).
+  Status SetMaxBlocks(int max_blocks);
 
  private:
   friend class CudaTsdfMap;  // ToCpu fills a map directly (no file round trip)
