@@ -43,6 +43,13 @@ inline bool Any(I m) {
   for (size_t l = 0; l < sizeof(I) / sizeof(int32_t); ++l) any |= m[l];
   return any != 0;
 }
+#if defined(__x86_64__)
+// The lanes' sign bits in one instruction (masks are 0 or -1 per lane).
+inline bool Any(I4 m) { return __builtin_ia32_movmskps(F4(m)) != 0; }
+#if defined(__AVX__)
+inline bool Any(I8 m) { return __builtin_ia32_movmskps256(F8(m)) != 0; }
+#endif
+#endif
 // The ray-cast's step rules, in metres along the ray, lane by lane
 // (raycast.cu repeats them). t advances by the sampled distance to the
 // surface: the voxels hold projective distances truncated at `trunc`, so a

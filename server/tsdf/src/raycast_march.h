@@ -25,8 +25,11 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
     int x, y;
     Vec3f g;  // grid coordinates of the surface point (p / voxel - 0.5)
   };
-  std::vector<Hit> hits;
   const int kTile = m.tile;
+  // At most one hit per ray of these rows: reserved once, so the list is
+  // never copied while it grows.
+  std::vector<Hit> hits;
+  hits.reserve((ty1 - ty0) * size_t(kTile) * size_t(m.width));
 
   // The stream of rays: tiles of [ty0, ty1) row by row, each tile's pixels
   // row by row, skipping tiles that no block covers.
