@@ -2,6 +2,7 @@
 // sessions at once, viewers, and every kind of bad input.
 #include <algorithm>
 #include <atomic>
+#include <condition_variable>
 #include <cstdio>
 #include <map>
 #include <filesystem>
@@ -612,6 +613,168 @@ TEST_F(MappingServerTest, ClientDisconnectingMidStreamLeavesTheSessionUsable) {
   ASSERT_TRUE(r.status.ok()) << r.status.error_message();
   EXPECT_NE(r.Last(2, Code::KeyframeStatus_Code_CODE_RECEIVED), nullptr);
   EXPECT_EQ(Describe(s).keyframes(), 2u);
+}
+
+// A Track stream kept open by its client, read on its own thread: what it
+// got, and when the server ended it.
+class OpenStream {
+ public:
+  OpenStream(v1::Mapping::Stub* stub, const std::string& session_id, const std::string& token) {
+    ctx_.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+    stream_ = OpenTrack(stub, &ctx_, session_id, token, &first_written_);
+    reader_ = std::thread([this] {
+      v1::ServerMessage m;
+      while (stream_->Read(&m)) {
+        std::lock_guard<std::mutex> lock(mutex_);
+        if (m.has_status()) statuses_.push_back(m.status());
+        cv_.notify_all();
+      }
+      std::lock_guard<std::mutex> lock(mutex_);
+      ended_ = true;
+      cv_.notify_all();
+    });
+  }
+  ~OpenStream() {
+    ctx_.TryCancel();
+    if (reader_.joinable()) reader_.join();
+  }
+  bool first_written() const { return first_written_; }
+  TrackStream* stream() { return stream_.get(); }
+  // Waits for a status of keyframe `id` with `code`.
+  bool WaitFor(uint64_t id, Code code, double timeout_s) {
+    std::unique_lock<std::mutex> lock(mutex_);
+    return cv_.wait_for(lock, std::chrono::duration<double>(timeout_s), [&] {
+      return std::any_of(statuses_.begin(), statuses_.end(),
+                         [&](const v1::KeyframeStatus& s) { return s.keyframe_id() == id && s.code() == code; });
+    });
+  }
+  // True once the server ended the stream (within timeout_s); *status then
+  // holds how. Cancels it otherwise (so that nothing hangs).
+  bool WaitEnded(double timeout_s, grpc::Status* status) {
+    {
+      std::unique_lock<std::mutex> lock(mutex_);
+      if (!cv_.wait_for(lock, std::chrono::duration<double>(timeout_s), [&] { return ended_; })) {
+        lock.unlock();
+        ctx_.TryCancel();
+        reader_.join();
+        *status = stream_->Finish();
+        return false;
+      }
+    }
+    reader_.join();
+    *status = stream_->Finish();
+    return true;
+  }
+
+ private:
+  grpc::ClientContext ctx_;
+  std::unique_ptr<TrackStream> stream_;
+  bool first_written_ = false;
+  std::thread reader_;
+  std::mutex mutex_;
+  std::condition_variable cv_;
+  std::vector<v1::KeyframeStatus> statuses_;
+  bool ended_ = false;
+};
+
+// CloseSession ends the session's open Track stream at once (not at the
+// client's next write), with the code a new Track call on the closed
+// session gets and a message saying so: saved -> FAILED_PRECONDITION naming
+// where (load it first); discarded -> NOT_FOUND.
+TEST_F(MappingServerTest, ClosingASessionEndsItsOpenTrackStream) {
+  const Sequence seq = MakeSequence(87, 2);
+  for (const bool discard : {false, true}) {
+    SCOPED_TRACE(discard ? "discarded" : "saved");
+    const v1::OpenSessionResponse s = Open(seq.camera);
+    OpenStream open(stub_.get(), s.session_id(), s.token());
+    ASSERT_TRUE(open.first_written());
+    ASSERT_TRUE(open.stream()->Write(KeyframeMessage(seq, 0, 1)));
+    ASSERT_TRUE(open.WaitFor(1, Code::KeyframeStatus_Code_CODE_RECEIVED, 10));  // attached and working
+    // The client writes nothing more; another call closes the session.
+    const auto t0 = std::chrono::steady_clock::now();
+    v1::CloseSessionResponse resp;
+    ASSERT_TRUE(CloseSession(stub_.get(), s.session_id(), s.token(), discard, &resp).ok());
+    grpc::Status ended;
+    ASSERT_TRUE(open.WaitEnded(3.0, &ended)) << "the stream stayed open after CloseSession";
+    const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    std::printf("%s: stream ended %.3f s after CloseSession was called: %d %s\n", discard ? "discard" : "save", took,
+                int(ended.error_code()), ended.error_message().c_str());
+    EXPECT_LT(took, 3.0);
+    const grpc::Status again = RunTrack(stub_.get(), s.session_id(), s.token(), {}).status;
+    EXPECT_EQ(ended.error_code(), again.error_code()) << again.error_message();
+    EXPECT_NE(ended.error_message().find("session " + s.session_id() + " was closed"), std::string::npos)
+        << ended.error_message();
+    if (discard) {
+      EXPECT_EQ(ended.error_code(), grpc::StatusCode::NOT_FOUND);
+      EXPECT_NE(ended.error_message().find("discarded"), std::string::npos) << ended.error_message();
+    } else {
+      EXPECT_EQ(ended.error_code(), grpc::StatusCode::FAILED_PRECONDITION);
+      ASSERT_FALSE(resp.saved_path().empty());
+      EXPECT_NE(ended.error_message().find("saved to " + resp.saved_path()), std::string::npos)
+          << ended.error_message();
+      EXPECT_NE(ended.error_message().find("LoadSession"), std::string::npos) << ended.error_message();
+    }
+  }
+  EXPECT_EQ(server_->num_open_sessions(), 0u);
+}
+
+// A close racing with a client that writes as fast as it can (keyframes,
+// windows, from its own thread) and a stream just being opened: every
+// stream ends within a bounded time with the closed session's status, and
+// the server neither crashes nor hangs (the next test's server starts).
+TEST_F(MappingServerTest, ACloseRacingWithStreamTrafficEndsTheStream) {
+  const Sequence seq = MakeSequence(89, 3);
+  std::vector<v1::ClientMessage> traffic;
+  for (size_t i = 0; i < seq.frames.size(); ++i) {
+    traffic.push_back(KeyframeMessage(seq, i, i + 1));
+    traffic.push_back(WindowMessage(seq, 0, i));
+  }
+  for (int round = 0; round < 6; ++round) {
+    SCOPED_TRACE("round " + std::to_string(round));
+    const v1::OpenSessionResponse s = Open(seq.camera);
+    OpenStream open(stub_.get(), s.session_id(), s.token());
+    ASSERT_TRUE(open.first_written());
+    std::atomic<bool> stop{false};
+    std::atomic<int> written{0};
+    std::thread writer([&] {
+      for (size_t k = 0; !stop.load(); ++k) {
+        if (!open.stream()->Write(traffic[k % traffic.size()])) break;  // ended by the server
+        ++written;
+      }
+    });
+    // Rounds vary when the close lands: at once (maybe before the stream
+    // is attached), or while messages go through.
+    if (round % 2 == 1) std::this_thread::sleep_for(std::chrono::milliseconds(20 * round));
+    const auto t0 = std::chrono::steady_clock::now();
+    // The close waits for the session's queued work (keyframes, a map job).
+    ASSERT_TRUE(CloseSession(stub_.get(), s.session_id(), s.token()).ok());
+    const auto closed = std::chrono::steady_clock::now();
+    grpc::Status ended;
+    const bool in_time = open.WaitEnded(3.0, &ended);
+    stop = true;
+    writer.join();
+    ASSERT_TRUE(in_time) << "the stream stayed open after CloseSession";
+    std::printf("round %d: %d messages written; CloseSession took %.3f s, the stream ended %.3f s after: %s\n", round,
+                written.load(), std::chrono::duration<double>(closed - t0).count(),
+                std::chrono::duration<double>(std::chrono::steady_clock::now() - closed).count(),
+                ended.error_message().c_str());
+    EXPECT_EQ(ended.error_code(), grpc::StatusCode::FAILED_PRECONDITION) << ended.error_message();
+    const std::string& why = ended.error_message();
+    if (round % 2 == 1) {
+      // Attached and busy when the close came: ended by it.
+      EXPECT_NE(why.find("session " + s.session_id() + " was closed (CloseSession) and saved to "), std::string::npos)
+          << why;
+    } else {
+      // A close at once may come before the first message is read: the
+      // stream then gets what a new Track call on the closing or closed
+      // session gets.
+      EXPECT_TRUE(why.find("session " + s.session_id() + " was closed") != std::string::npos ||
+                  why.find("session " + s.session_id() + " is being closed") != std::string::npos ||
+                  why.find("session " + s.session_id() + " is saved but not open") != std::string::npos)
+          << why;
+    }
+  }
+  EXPECT_EQ(server_->num_open_sessions(), 0u);
 }
 
 TEST_F(MappingServerTest, IdleSessionsAreSavedAndExpire) {

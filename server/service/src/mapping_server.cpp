@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <condition_variable>
 #include <cstdio>
 #include <cstdlib>
@@ -140,6 +141,14 @@ Status ServerOptions::Validate() const {
 
 // =================================================================== Impl ===
 
+class TrackReactor;
+// What a Track stream's jobs (and the close of its session) hold: they reach
+// the reactor only through this, under its lock; null once it is done.
+struct TrackLink {
+  std::mutex mutex;
+  TrackReactor* reactor = nullptr;
+};
+
 class MappingServer::Impl final : public v1::Mapping::CallbackService {
  public:
   enum class Access { kReadWrite, kViewer };
@@ -191,7 +200,15 @@ class MappingServer::Impl final : public v1::Mapping::CallbackService {
                                    std::function<grpc::Status()> work);
   // Saves (unless discard) and forgets a session that was already taken out
   // of sessions_; runs on its lane. Returns the saved path or "".
-  StatusOr<std::string> SaveAndRetire(const std::shared_ptr<Session>& s, bool save, const char* why);
+  // Ends the session's open Track streams (expired: it was idle, else
+  // closed by CloseSession) with the status a new Track call now gets.
+  StatusOr<std::string> SaveAndRetire(const std::shared_ptr<Session>& s, bool save, const char* why,
+                                      bool expired = false);
+  // Lists a Track stream's link as one of the open session `s`'s (its close
+  // ends the stream); the closed session's status when `s` is no longer open.
+  grpc::Status RegisterTrack(const std::shared_ptr<Session>& s, const std::shared_ptr<TrackLink>& link);
+  // Ends every Track stream registered on `s` with `status` (not under mutex_).
+  void EndTrackStreams(const Session* s, const grpc::Status& status);
   // Saves and lists the session as saved; with `listing`, fills that instead
   // for the caller to list (once the session is retired).
   StatusOr<uint64_t> SaveNow(const std::shared_ptr<Session>& s, v1::SessionInfo* listing = nullptr);
@@ -227,6 +244,9 @@ class MappingServer::Impl final : public v1::Mapping::CallbackService {
   std::map<std::string, std::shared_ptr<Session>> sessions_;
   std::set<std::string> busy_;                  // being loaded or retired
   std::map<std::string, v1::SessionInfo> saved_;  // on disk
+  // Track streams attached to each open session (by object: a closed id can
+  // be loaded again while its old object retires); the close ends them.
+  std::map<const Session*, std::vector<std::weak_ptr<TrackLink>>> track_links_;
   std::thread housekeeping_;
   std::condition_variable housekeeping_cv_, shutdown_cv_;
   bool stopping_ = false, shut_down_ = false, started_ = false;
@@ -239,11 +259,7 @@ class MappingServer::Impl final : public v1::Mapping::CallbackService {
 
 class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1::ServerMessage> {
  public:
-  // What jobs hold: they reach the reactor only through this, under its lock.
-  struct Link {
-    std::mutex mutex;
-    TrackReactor* reactor = nullptr;
-  };
+  using Link = TrackLink;
 
   TrackReactor(MappingServer::Impl* impl, grpc::CallbackServerContext* ctx)
       : impl_(impl), ctx_(ctx), link_(std::make_shared<Link>()) {
@@ -255,7 +271,7 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
   static void Send(const std::shared_ptr<Link>& link, v1::ServerMessage msg) {
     std::lock_guard<std::mutex> lock(link->mutex);
     TrackReactor* r = link->reactor;
-    if (r == nullptr || r->finished_ || r->cancelled_) return;
+    if (r == nullptr || r->finished_ || r->cancelled_ || r->pending_finish_) return;
     r->out_.push_back(std::move(msg));
     r->PumpLocked();
   }
@@ -265,7 +281,7 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
     TrackReactor* r = link->reactor;
     if (r == nullptr) return;
     --r->ingest_in_flight_;
-    if (r->read_paused_ && !r->finished_ && !r->half_closed_) {
+    if (r->read_paused_ && !r->finished_ && !r->half_closed_ && !r->session_gone_ && !r->pending_finish_) {
       r->read_paused_ = false;
       r->StartRead(&r->in_);
     }
@@ -276,6 +292,14 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
     if (link->reactor == nullptr) return false;
     ++link->reactor->map_in_flight_;
     return true;
+  }
+  // The session was closed or expired: the stream ends with `status` now
+  // (after the write in flight, if any). Any thread; never blocks on gRPC.
+  static void EndForClose(const std::shared_ptr<Link>& link, const grpc::Status& status) {
+    std::lock_guard<std::mutex> lock(link->mutex);
+    TrackReactor* r = link->reactor;
+    if (r == nullptr || r->finished_) return;
+    r->FinishLocked(status);
   }
   static void MapDone(const std::shared_ptr<Link>& link) {
     std::lock_guard<std::mutex> lock(link->mutex);
@@ -288,6 +312,10 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
   void OnReadDone(bool ok) override {
     std::lock_guard<std::mutex> lock(link_->mutex);
     if (finished_) return;
+    if (pending_finish_) {  // ending (e.g. its session closed): read no more
+      if (!ok) half_closed_ = true;
+      return;
+    }
     if (!ok) {
       half_closed_ = true;
       MaybeFinishLocked();
@@ -319,7 +347,10 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
     if (!posted.ok()) {
       --ingest_in_flight_;
       if (posted.code() == StatusCode::kNotFound) {
-        FinishLocked(Err(grpc::StatusCode::NOT_FOUND, "session " + session_->id() + " was closed"));
+        // Its session is being retired (the lane goes just before): the
+        // close ends this stream in a moment with the status that says how
+        // (EndTrackStreams); read no more meanwhile.
+        session_gone_ = true;
         return;
       }
       // Dropped, and it passes: the client writes it again (a window: its
@@ -483,6 +514,13 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
                        "session " + s->id() + " already has an open Track stream"));
       return;
     }
+    // Checked under the server's lock: a close that took the session out
+    // before this ends the stream here, one after it finds the link.
+    if (grpc::Status registered = impl_->RegisterTrack(s, link_); !registered.ok()) {
+      s->track_streams.fetch_sub(1);
+      FinishLocked(registered);
+      return;
+    }
     session_ = std::move(s);
     session_->Touch();
     impl_->Log("session %s: tracking client connected", session_->id().c_str());
@@ -532,8 +570,8 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
 
   void FinishLocked(const grpc::Status& status) {
     if (finished_) return;
-    if (writing_) {  // one operation at a time: finish after the write
-      pending_finish_ = status;
+    if (writing_) {  // one operation at a time: finish after the write (the first reason given)
+      if (!pending_finish_) pending_finish_ = status;
       return;
     }
     finished_ = true;
@@ -553,6 +591,7 @@ class TrackReactor final : public grpc::ServerBidiReactor<v1::ClientMessage, v1:
   std::optional<grpc::Status> pending_finish_;
   bool writing_ = false, half_closed_ = false, finished_ = false, cancelled_ = false, read_paused_ = false;
   bool closed_out_ = false;  // the end-of-stream statuses were queued
+  bool session_gone_ = false;  // its lane is gone: EndForClose comes next
   int ingest_in_flight_ = 0, map_in_flight_ = 0;
 };
 
@@ -685,6 +724,10 @@ grpc::Status MappingServer::Impl::Authorize(grpc::CallbackServerContext* ctx, co
     std::lock_guard<std::mutex> lock(mutex_);
     auto found = sessions_.find(id);
     if (found == sessions_.end()) {
+      if (busy_.count(id)) {  // being closed (saved) or loaded: not open now, maybe saved in a moment
+        return Err(grpc::StatusCode::FAILED_PRECONDITION,
+                   "session " + id + " is being closed or loaded, not open: call LoadSession once that is done");
+      }
       if (saved_.count(id)) {
         return Err(grpc::StatusCode::FAILED_PRECONDITION,
                    "session " + id + " is saved but not open: call LoadSession first");
@@ -827,8 +870,40 @@ StatusOr<uint64_t> MappingServer::Impl::SaveNow(const std::shared_ptr<Session>& 
   return bytes;
 }
 
+grpc::Status MappingServer::Impl::RegisterTrack(const std::shared_ptr<Session>& s,
+                                               const std::shared_ptr<TrackLink>& link) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  auto open = sessions_.find(s->id());
+  if (open == sessions_.end() || open->second != s) {
+    // Closed (or expired) since the stream was authorized.
+    if (saved_.count(s->id())) {
+      return Err(grpc::StatusCode::FAILED_PRECONDITION,
+                 "session " + s->id() + " was closed and is saved but not open: call LoadSession first");
+    }
+    return Err(grpc::StatusCode::NOT_FOUND, "session " + s->id() + " was closed");
+  }
+  std::vector<std::weak_ptr<TrackLink>>& links = track_links_[s.get()];
+  links.erase(std::remove_if(links.begin(), links.end(), [](const auto& l) { return l.expired(); }), links.end());
+  links.push_back(link);
+  return grpc::Status::OK;
+}
+
+void MappingServer::Impl::EndTrackStreams(const Session* s, const grpc::Status& status) {
+  std::vector<std::weak_ptr<TrackLink>> links;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    auto it = track_links_.find(s);
+    if (it == track_links_.end()) return;
+    links = std::move(it->second);
+    track_links_.erase(it);
+  }
+  for (const auto& weak : links) {
+    if (std::shared_ptr<TrackLink> link = weak.lock()) TrackReactor::EndForClose(link, status);
+  }
+}
+
 StatusOr<std::string> MappingServer::Impl::SaveAndRetire(const std::shared_ptr<Session>& s, bool save,
-                                                         const char* why) {
+                                                         const char* why, bool expired) {
   std::string path;
   Status result;
   std::optional<v1::SessionInfo> listing;  // listed as saved once retired (then LoadSession can take it)
@@ -857,10 +932,34 @@ StatusOr<std::string> MappingServer::Impl::SaveAndRetire(const std::shared_ptr<S
   // Its device memory and GPU share go now, before the caller hears of the
   // close: streams, this job and the caller may hold the object a while.
   s->Retire();
+  bool listed = false;
   {
     std::lock_guard<std::mutex> lock(mutex_);
     if (listing) saved_[s->id()] = std::move(*listing);
+    listed = saved_.count(s->id()) > 0;
     busy_.erase(s->id());
+  }
+  // Its Track stream ends now, with the code a new Track call on the
+  // session gets from here on (saved: FAILED_PRECONDITION, load it first;
+  // discarded or never saved: NOT_FOUND), rather than at the client's next
+  // write.
+  {
+    const std::string what = "session " + s->id() + (expired ? " expired (no stream or call for " +
+                                                                   std::to_string(int(std::ceil(opt_.idle_timeout_s))) +
+                                                                   " s)"
+                                                             : " was closed (CloseSession)");
+    grpc::Status end;
+    if (!path.empty()) {
+      end = Err(grpc::StatusCode::FAILED_PRECONDITION,
+                what + " and saved to " + path + ": call LoadSession to resume it");
+    } else if (!save) {
+      end = Err(grpc::StatusCode::NOT_FOUND, what + " and discarded");
+    } else {
+      end = Err(listed ? grpc::StatusCode::FAILED_PRECONDITION : grpc::StatusCode::NOT_FOUND,
+                what + ", but saving it failed (" + result.message() + ")" +
+                    (listed ? ": LoadSession gets its last earlier save" : ""));
+    }
+    EndTrackStreams(s.get(), end);
   }
   Log("session %s: %s", s->id().c_str(), why);
   if (!result.ok()) return result;
@@ -1326,7 +1425,7 @@ void MappingServer::Impl::HousekeepingLoop() {
     }
     for (const auto& s : expired) {
       Status posted = scheduler_->PostOrdered(
-          s->lane, Job{[this, s] { (void)SaveAndRetire(s, true, "expired (idle)"); },
+          s->lane, Job{[this, s] { (void)SaveAndRetire(s, true, "expired (idle)", /*expired=*/true); },
                        [this, s] {
                          std::lock_guard<std::mutex> l(mutex_);
                          busy_.erase(s->id());

@@ -6,6 +6,14 @@
 // scheduler lane on the scheduler's workers; one housekeeping thread expires
 // idle sessions. Each stream has one outgoing queue with one write in flight.
 //
+// A session's close (CloseSession) or expiry ends its open Track stream as
+// soon as it is done (after the write in flight), from the scheduler worker
+// that retired it, with the code a new Track call on the session then gets:
+// saved -> FAILED_PRECONDITION ("... was closed (CloseSession) and saved to
+// <dir>: call LoadSession to resume it", or "... expired ..."), discarded ->
+// NOT_FOUND. While a session is being closed or loaded, calls naming it get
+// FAILED_PRECONDITION (not open; LoadSession answers UNAVAILABLE, retry).
+//
 // Typical use (the tandem_server command):
 //   MappingServer server(options);
 //   TANDEM_RETURN_IF_ERROR(server.Start("127.0.0.1:50051"));
