@@ -4,7 +4,8 @@
 // limit (kept and retried after the server's retry_after_s; with an older
 // server that sends none, after a growing back-off), refusals for good (bad
 // input, a keyframe larger than the rate limit lets through, a full
-// session, not resent after a reconnect either), a window refused for a full server queue (resent), a new
+// session, not resent after a reconnect either; a resume the restarted server refuses for good ends the
+// client at once), a window refused for a full server queue (resent), a new
 // session for a new map (StartNewSession), marginalisation notices the
 // server lost (written again on resume), and the mesh lattice a
 // follower takes from the server. Late viewers over gRPC and DDS are tested as processes
@@ -542,6 +543,52 @@ TEST_F(MappingClientTest, AFullSessionsRefusedKeyframesAreNotResentAfterAReconne
   std::vector<uint64_t> held;
   KeyframeStates(port_, client->credentials(), &held);
   EXPECT_EQ(held, (std::vector<uint64_t>{1, 2}));
+}
+
+// A resume the server refuses in a way no retry changes (LoadSession:
+// FAILED_PRECONDITION, here a saved map holding more blocks than the
+// restarted server's session.max_blocks) ends the client at once: Finish
+// returns that refusal, with the server's reason, instead of backing off
+// until its timeout (keyframes refused for good by a full session follow the
+// same rule).
+TEST_F(MappingClientTest, AResumeRefusedForGoodEndsTheClientWithTheServersReason) {
+  StartServer();
+  const int port = port_;
+  auto client = MakeClient();
+  ASSERT_TRUE(client);
+  ASSERT_TRUE(client->Open().ok());
+  const SessionCredentials creds = client->credentials();
+  client->Start();
+  for (size_t i = 0; i < 4; ++i) Feed(client.get(), i);
+  const auto t0 = std::chrono::steady_clock::now();
+  while ((client->stats().keyframes_acknowledged < 4 || client->stats().keyframes_with_final_status < 3) &&
+         Seconds(t0) < 30) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  ASSERT_EQ(client->stats().keyframes_acknowledged, 4u);
+  ASSERT_GE(client->stats().fused, 1u);
+  ASSERT_GT(Describe(creds).blocks(), 1u);  // more than the restarted server's limit
+  // The server goes away (saving the session) and comes back with a lower block limit.
+  server_->Shutdown();
+  server_.reset();
+  configure_ = [](service::ServerOptions* o) { o->session.max_blocks = 1; };
+  StartServer("127.0.0.1:" + std::to_string(port));
+  const auto restarted = std::chrono::steady_clock::now();
+  const Status finished = client->Finish(30);
+  const double took = Seconds(restarted);
+  std::printf("Finish returned %.2f s after the restart: %s\n", took, finished.ToString().c_str());
+  EXPECT_LT(took, 5.0);  // not Finish's timeout
+  EXPECT_EQ(finished.code(), StatusCode::kFailedPrecondition) << finished.ToString();
+  const std::string why = finished.message();
+  EXPECT_NE(why.find("cannot resume session " + creds.session_id), std::string::npos) << why;
+  EXPECT_NE(why.find("LoadSession: FAILED_PRECONDITION"), std::string::npos) << why;
+  EXPECT_NE(why.find("its saved map holds "), std::string::npos) << why;
+  EXPECT_NE(why.find(" TSDF blocks, more than this server's limit of 1 "), std::string::npos) << why;
+  EXPECT_NE(why.find("session.max_blocks"), std::string::npos) << why;
+  const ClientStats s = client->stats();
+  EXPECT_GE(s.reconnects, 1u);
+  EXPECT_NE(s.last_error.find("TSDF blocks"), std::string::npos) << s.last_error;
+  EXPECT_EQ(server_->num_open_sessions(), 0u);  // refused, not loaded
 }
 
 // A window that finds the server's work queue for the session full (one

@@ -28,6 +28,21 @@ constexpr uint32_t kProtocolVersion = 1;
 
 double SecondsSince(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
 
+// A LoadSession (resume) or OpenSession refusal that no retry can change.
+bool ResumeRefusalIsFinal(grpc::StatusCode code) {
+  switch (code) {
+    case grpc::StatusCode::PERMISSION_DENIED:
+    case grpc::StatusCode::NOT_FOUND:
+    case grpc::StatusCode::INVALID_ARGUMENT:
+    case grpc::StatusCode::UNAUTHENTICATED:
+    case grpc::StatusCode::DATA_LOSS:
+    case grpc::StatusCode::FAILED_PRECONDITION:
+      return true;
+    default:
+      return false;
+  }
+}
+
 
 }  // namespace
 
@@ -672,9 +687,9 @@ bool MappingClient::Impl::SwitchSession() {
     std::unique_lock<std::mutex> lock(mutex);
     if (!s.ok()) {
       st.last_error = GrpcError(next.resume ? "LoadSession" : "OpenSession", s);
-      if (s.error_code() == grpc::StatusCode::INVALID_ARGUMENT || s.error_code() == grpc::StatusCode::UNAUTHENTICATED) {
-        return false;
-      }
+      // Final refusals as on resume (NOT_FOUND, PERMISSION_DENIED and
+      // DATA_LOSS of a resume already fell back to a new session above).
+      if (ResumeRefusalIsFinal(s.error_code())) return false;
       cv.wait_for(lock, std::chrono::duration<double>(backoff), [&] { return stopping; });
       backoff = std::min(opt.max_backoff_s, backoff * 2);
       if (stopping) return false;
@@ -724,10 +739,12 @@ void MappingClient::Impl::SenderLoop() {
       if (!s.ok()) {
         std::unique_lock<std::mutex> lock(mutex);
         st.last_error = GrpcError("LoadSession", s);
-        const bool fatal = s.error_code() == grpc::StatusCode::PERMISSION_DENIED ||
-                           s.error_code() == grpc::StatusCode::NOT_FOUND ||
-                           s.error_code() == grpc::StatusCode::INVALID_ARGUMENT ||
-                           s.error_code() == grpc::StatusCode::DATA_LOSS;
+        // Refusals that retrying cannot change end the client at once (the
+        // rule of keyframe refusals: RESOURCE_EXHAUSTED, e.g. no room on the
+        // server's GPUs or its session limit, and UNAVAILABLE pass; a
+        // FAILED_PRECONDITION, e.g. a saved map over the server's
+        // session.max_blocks, is the server's configuration and stays).
+        const bool fatal = ResumeRefusalIsFinal(s.error_code());
         if (fatal) {
           finished = true;
           finish_status = FailedPrecondition("cannot resume session " + c.session_id + ": " + st.last_error);

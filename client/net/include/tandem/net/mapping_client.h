@@ -56,7 +56,15 @@
 //     (those the server holds; ids of keyframes still on their way follow
 //     their acknowledgement as usual): a notice written as the stream broke,
 //     or applied after the server's last save before it went away, is not
-//     lost.
+//     lost. A resume refused in a way no retry changes (LoadSession:
+//     FAILED_PRECONDITION, e.g. a saved map over the server's
+//     session.max_blocks; NOT_FOUND, PERMISSION_DENIED, DATA_LOSS,
+//     INVALID_ARGUMENT, UNAUTHENTICATED) ends the client at once: Finish
+//     returns FailedPrecondition with the server's message. Refusals that
+//     pass (RESOURCE_EXHAUSTED, UNAVAILABLE) are retried with the back-off;
+//     this is the keyframes' rule (retry_after_s / RESOURCE_EXHAUSTED pass,
+//     a full session's FAILED_PRECONDITION is final). StartNewSession's
+//     session follows it too.
 //
 // Typical use (tandem_client):
 //   auto client = MappingClient::Create(options, camera).value();
