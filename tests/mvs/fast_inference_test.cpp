@@ -138,6 +138,10 @@ TEST(MvsFastInferenceTest, MemoryCountersSeeAWindow) {
 // starts the test binary again), where nothing has touched CUDA.
 TEST(MvsFastInferenceTest, MemoryCountersBeforeAnyCudaWork) {
   REQUIRE_CUDA();
+#ifndef TANDEM_TORCH_MEMORY_STATS
+  GTEST_SKIP() << "this build has no CUDA caching allocator statistics (TANDEM_TORCH_MEMORY_STATS)";
+#endif
+  const std::string style = GTEST_FLAG_GET(death_test_style);
   GTEST_FLAG_SET(death_test_style, "threadsafe");
   EXPECT_EXIT(
       {
@@ -149,6 +153,7 @@ TEST(MvsFastInferenceTest, MemoryCountersBeforeAnyCudaWork) {
         std::_Exit(reset.ok() && stats.ok() ? 0 : 3);
       },
       ::testing::ExitedWithCode(0), "");
+  GTEST_FLAG_SET(death_test_style, style.c_str());
 }
 
 // FP16 and channels-last against FP32 with the authors' weights on a

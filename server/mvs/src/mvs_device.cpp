@@ -1,5 +1,8 @@
 #include "tandem/mvs/mvs_device.h"
 
+#include <mutex>
+#include <set>
+
 #include <torch/torch.h>
 #include <torch/version.h>
 #ifdef TANDEM_TORCH_CUDA
@@ -28,7 +31,15 @@ StatusOr<torch::Device> CudaDevice(const std::string& device) {
 // before that its statistics calls throw ("Invalid device argument ...: did
 // you call init?"), which is where the server asks for them first. One
 // small allocation sets it up.
-void InitCudaAllocator(const torch::Device& d) { (void)torch::empty({1}, torch::TensorOptions().device(d)); }
+// Once per device (an allocation per call would move the peak counters).
+void InitCudaAllocator(const torch::Device& d) {
+  static std::mutex mutex;
+  static std::set<int> ready;
+  std::lock_guard<std::mutex> lock(mutex);
+  if (ready.count(int(d.index()))) return;
+  (void)torch::empty({1}, torch::TensorOptions().device(d));
+  ready.insert(int(d.index()));
+}
 #endif
 
 }  // namespace

@@ -958,6 +958,7 @@ StatusOr<uint64_t> Session::Save(const std::string& dir) {
   bytes += meta.str().size() + kfs.str().size() + fs::file_size(tmp + "/map.tsdf", ec);
   const std::string old = dir + ".old";
   (void)RemoveTree(old);  // if it stays, the rename below says so
+  ec.clear();               // what permissions / file_size above left is not the rename's
   if (fs::exists(dir)) fs::rename(dir, old, ec);
   if (ec) return Internal("cannot replace " + dir + ": " + ec.message());
   fs::rename(tmp, dir, ec);
@@ -1011,6 +1012,9 @@ StatusOr<std::unique_ptr<Session>> Session::Load(const std::string& dir, const M
   int budget = saved_budget;
   if (limits.max_blocks > 0 && (budget == 0 || budget > limits.max_blocks)) budget = limits.max_blocks;
   if (budget != saved_budget && saved_map.num_blocks > uint64_t(budget)) {
+    // The header's count is not covered by a check of its own: a file
+    // that does not load (checksum, truncation) is refused for that.
+    TANDEM_RETURN_IF_ERROR(tsdf::TsdfMap::Load(map_path).status());
     return FailedPrecondition("session " + identity.id + ": its saved map holds " +
                               std::to_string(saved_map.num_blocks) + " TSDF blocks, more than this server's limit of " +
                               std::to_string(limits.max_blocks) + " (session.max_blocks; saved with a budget of " +

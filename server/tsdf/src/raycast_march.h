@@ -108,7 +108,8 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
   const F v_trunc = SplatAs<F>(m.truncation), v_half_vs = SplatAs<F>(0.5f * m.voxel_size),
           v_max = SplatAs<F>(max_depth), v_vs = SplatAs<F>(m.voxel_size);
   // The 8 distances of each lane's cell; lanes that jump or fail leave
-  // theirs as they were (finite or NaN, never read for those lanes).
+  // theirs as they were (finite or NaN): their sum is computed with the
+  // others' and masked out.
   F sdf[8] = {};
   while (num_live > 0) {
     // The march ends past max_depth (or after a guard's worth of steps):

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
+#include <cerrno>
 #include <cstring>
 #include <fstream>
 #include <limits>
@@ -1175,7 +1176,11 @@ Status ParseHeader(const std::string& buf, const std::string& where, size_t* pos
 
 StatusOr<MapFileInfo> TsdfMap::ReadFileInfo(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
-  if (!in) return NotFound("cannot open TSDF map '" + path + "'");
+  if (!in) {
+    const int err = errno;
+    const std::string why = "cannot open TSDF map '" + path + "': " + std::strerror(err);
+    return err == ENOENT ? NotFound(why) : Internal(why);
+  }
   std::string head(kHeaderBytes, '\0');
   in.read(&head[0], std::streamsize(head.size()));
   head.resize(size_t(in.gcount()));
