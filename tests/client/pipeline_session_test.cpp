@@ -86,6 +86,9 @@ TEST(PipelineSessionTest, AVoResetGivesTwoSessionsAndEachIsEvaluatedInItsOwnFram
   po.vo.vo.verbose = false;
   po.keep_rendered_depth = true;
   po.send_sensor_depth = true;
+  // The VO waits for each window's answer, so when the server's depth
+  // reaches the tracker does not depend on this machine's timing.
+  po.wait_for_map = true;
   auto run = RunPipelineSession(dataset, po);
   ASSERT_TRUE(run.ok()) << run.status().ToString();
   std::printf("resets %zu, %zu frames tracked, %zu maps\n", run->vo.resets, run->trajectory.size(), run->maps.size());

@@ -874,7 +874,10 @@ TEST_F(MappingServerTest, LoadSessionCapsTheSavedBlockBudgetAtTheServersLimit) {
   v1::SessionInfo info = Describe(loaded);
   EXPECT_EQ(info.map().max_blocks(), uint32_t(cap));
   EXPECT_EQ(info.blocks(), saved_blocks);
-  EXPECT_FALSE(std::filesystem::exists(store + "/" + s.session_id() + "/map.tsdf.budget"));  // the copy loaded
+  // The saved file is left as it was: the cap is the loaded map's only.
+  auto file = tsdf::TsdfMap::ReadFileInfo(store + "/" + s.session_id() + "/map.tsdf");
+  ASSERT_TRUE(file.ok()) << file.status().ToString();
+  EXPECT_EQ(file->options.max_blocks, 200000);
   // Fusing on stays within it (map.budget_policy: evict the farthest).
   std::vector<v1::ClientMessage> rest = SessionMessages(seq);
   rest.erase(rest.begin(), rest.begin() + 6);
