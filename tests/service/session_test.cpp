@@ -7,7 +7,9 @@
 
 #include <gtest/gtest.h>
 
+#include "tandem/service/map_backend.h"
 #include "tandem/service/placement.h"
+#include "test_utils.h"
 
 namespace tandem::service {
 namespace {
@@ -74,6 +76,27 @@ TEST(SessionTest, RetireGivesTheGpuShareBackAtOnceWhileTheSessionIsStillHeld) {
   held_by_stream.reset();
   EXPECT_EQ(placer.loads()[0].sessions, 1);
   EXPECT_EQ(placer.loads()[0].accounted_bytes, estimate);
+}
+
+// A loaded map takes the server's thread count (map.map_threads), which map
+// files do not keep, and its block budget where one is given.
+TEST(MapBackendTest, LoadTakesTheThreadCountAndBudget) {
+  tsdf::TsdfOptions o;
+  o.num_threads = 1;
+  o.max_blocks = 3000;
+  auto made = MapBackend::Create(o, MapDevice::kCpu);
+  ASSERT_TRUE(made.ok()) << made.status().ToString();
+  const std::string path = testing::MakeTempDir("map_backend") + "/m.tsdf";
+  ASSERT_TRUE((*made)->Save(path).ok());
+  auto a = MapBackend::Load(path, MapDevice::kCpu, {}, /*block_budget=*/0, /*num_threads=*/3);
+  ASSERT_TRUE(a.ok()) << a.status().ToString();
+  EXPECT_EQ((*a)->options().num_threads, 3);
+  EXPECT_EQ((*a)->options().max_blocks, 3000);  // as saved
+  auto b = MapBackend::Load(path, MapDevice::kCpu, {}, /*block_budget=*/500, /*num_threads=*/2);
+  ASSERT_TRUE(b.ok()) << b.status().ToString();
+  EXPECT_EQ((*b)->options().num_threads, 2);
+  EXPECT_EQ((*b)->options().max_blocks, 500);
+  EXPECT_EQ(MapBackend::Load(path, MapDevice::kCpu, {}, 0, -1).status().code(), StatusCode::kInvalidArgument);
 }
 
 }  // namespace

@@ -305,6 +305,10 @@ TEST(TsdfMapTest, FileInfoAndBudgetChange) {
   EXPECT_NE(small.message().find(std::to_string(n)), std::string::npos) << small.message();
   EXPECT_EQ(m.options().max_blocks, 5000);  // unchanged by the refusal
   EXPECT_EQ(m.SetMaxBlocks(-1).code(), StatusCode::kInvalidArgument);
+  EXPECT_EQ(m.options().num_threads, 0);  // files do not keep it
+  EXPECT_EQ(m.SetNumThreads(-1).code(), StatusCode::kInvalidArgument);
+  ASSERT_TRUE(m.SetNumThreads(1).ok());
+  EXPECT_EQ(m.options().num_threads, 1);
   // At exactly its size a refusing map takes no new block.
   ASSERT_TRUE(m.SetMaxBlocks(int(n)).ok());
   EXPECT_EQ(m.options().max_blocks, int(n));

@@ -128,10 +128,11 @@ StatusOr<std::unique_ptr<MapBackend>> MapBackend::Create(const tsdf::TsdfOptions
 }
 
 StatusOr<std::unique_ptr<MapBackend>> MapBackend::Load(const std::string& path, MapDevice device,
-                                                       const MapGpuOptions& gpu, int block_budget) {
+                                                       const MapGpuOptions& gpu, int block_budget, int num_threads) {
   TANDEM_ASSIGN_OR_RETURN(MapDevice resolved, ResolveMapDevice(device));
   TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<tsdf::TsdfMap> map,
                           block_budget > 0 ? LoadWithBudget(path, block_budget) : tsdf::TsdfMap::Load(path));
+  TANDEM_RETURN_IF_ERROR(map->SetNumThreads(num_threads));
 #ifdef TANDEM_SERVICE_HAVE_CUDA_TSDF
   if (resolved == MapDevice::kCuda) {
     TANDEM_ASSIGN_OR_RETURN(tsdf::CudaTsdfConfig config, CudaConfigFor(map->options(), gpu));

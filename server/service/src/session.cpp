@@ -1031,7 +1031,7 @@ StatusOr<std::unique_ptr<Session>> Session::Load(const std::string& dir, const M
   }
   TANDEM_ASSIGN_OR_RETURN(std::unique_ptr<MapBackend> map,
                           MapBackend::Load(map_path, defaults.device, PlacedMapGpu(placement),
-                                           budget != saved_budget ? budget : 0));
+                                           budget != saved_budget ? budget : 0, defaults.map_threads));
   std::unique_ptr<Session> s(new Session(identity, K, defaults, limits));
   s->placement_ = std::move(placement);
   TANDEM_RETURN_IF_ERROR(s->InitDepthSource());

@@ -1201,6 +1201,12 @@ Status TsdfMap::SetMaxBlocks(int max_blocks) {
   return Status::Ok();
 }
 
+Status TsdfMap::SetNumThreads(int num_threads) {
+  if (num_threads < 0) return InvalidArgument("num_threads must be >= 0 (0: all cores)");
+  options_.num_threads = num_threads;
+  return Status::Ok();
+}
+
 StatusOr<std::unique_ptr<TsdfMap>> TsdfMap::Load(const std::string& path) {
   TANDEM_ASSIGN_OR_RETURN(std::string buf, ReadFile(path));
   const std::string where = "TSDF map '" + path + "'";

@@ -68,9 +68,12 @@ class MapBackend {
   /// `block_budget` > 0 replaces the file's TsdfOptions::max_blocks (the
   /// server's current session.max_blocks for a loaded session);
   /// FailedPrecondition, naming both numbers, when the file holds more
-  /// blocks than that. 0 keeps the file's budget.
+  /// blocks than that. 0 keeps the file's budget. `num_threads` is the CPU
+  /// map's worker threads (0: all cores); files do not keep it. The rest of
+  /// the options, the budget policy among them, are the file's.
   static StatusOr<std::unique_ptr<MapBackend>> Load(const std::string& path, MapDevice device,
-                                                    const MapGpuOptions& gpu = {}, int block_budget = 0);
+                                                    const MapGpuOptions& gpu = {}, int block_budget = 0,
+                                                    int num_threads = 0);
 };
 
 }  // namespace tandem::service

@@ -118,6 +118,9 @@ class TsdfMap {
   /// map loaded where a smaller limit applies. FailedPrecondition naming
   /// both numbers when the map already holds more blocks (nothing changes).
   Status SetMaxBlocks(int max_blocks);
+  /// Changes the CPU worker threads (options().num_threads; 0: all cores),
+  /// which map files do not keep. InvalidArgument when negative.
+  Status SetNumThreads(int num_threads);
 
  private:
   friend class CudaTsdfMap;  // ToCpu fills a map directly (no file round trip)
