@@ -69,17 +69,16 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
     F t, prev_t, prev_sdf;  // t: z-depth of the next sample
     I has_prev, guard;
   } k;  // lanes' ray state
-  bool live[kN];
-  I live_mask = {};  // live, as a lane mask
+  I live_mask = {};  // lanes with a ray: -1, else 0
   int px[kN], py[kN];
   Vec3f dir[kN];
   I held_x, held_y, held_z;   // the block holding the lane's last position
   const float* held_sdf[kN];  // its ray-cast distances (null: unallocated)
   auto start_lane = [&](int l) {
     float t_start;
-    live[l] = next_ray(&px[l], &py[l], &t_start);
-    live_mask[l] = live[l] ? -1 : 0;
-    if (!live[l]) return;
+    const bool live = next_ray(&px[l], &py[l], &t_start);
+    live_mask[l] = live ? -1 : 0;
+    if (!live) return;
     const Vec3f ray_c(m.ray_x[size_t(px[l])], (float(py[l]) - m.cy) / m.fy, 1.0f);
     const float len = ray_c.norm();
     dir[l] = m.R * ray_c;
@@ -99,7 +98,7 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
   int num_live = 0;
   for (int l = 0; l < kN; ++l) {
     start_lane(l);
-    num_live += live[l];
+    num_live += live_mask[l] != 0;
   }
 
   const F o_x = SplatAs<F>(m.o.x()), o_y = SplatAs<F>(m.o.y()), o_z = SplatAs<F>(m.o.z());
@@ -123,8 +122,8 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
         if (!ended[l]) continue;
         do {
           start_lane(l);  // a ray that ends here hit nothing
-          num_live -= !live[l];
-        } while (live[l] && !(k.t[l] < max_depth && ++k.guard[l] < 100000));
+          num_live -= live_mask[l] == 0;
+        } while (live_mask[l] && !(k.t[l] < max_depth && ++k.guard[l] < 100000));
       }
     }
     if (num_live == 0) break;
@@ -151,7 +150,7 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
     I jump = {}, failed = {}, jump_scale = {}, lo_x = {}, lo_y = {}, lo_z = {};
     F holder_sdf = SplatAs<F>(std::numeric_limits<float>::quiet_NaN());
     for (int l = 0; l < kN; ++l) {
-      if (!live[l]) continue;
+      if (!live_mask[l]) continue;
       const BlockIndex blk{b_x[l], b_y[l], b_z[l]};
       if (moved[l]) held_sdf[l] = reader.MarchBlock(blk);  // a new block on this ray: look it up once
       if (!held_sdf[l]) {
@@ -226,7 +225,7 @@ inline __attribute__((always_inline)) void MarchTileRows(const MarchView& m, Vox
         if (!done[l]) continue;
         finish_ray(px[l], py[l], dir[l], t_hit[l]);
         start_lane(l);
-        num_live -= !live[l];
+        num_live -= live_mask[l] == 0;
       }
     }
   }
