@@ -288,22 +288,10 @@ int RemoveEntry(const char* path, const struct stat*, int type, struct FTW*) {
 
 Status RemoveTree(const std::string& path) {
   if (path.empty()) return InvalidArgument("RemoveTree: empty path");
-  struct stat st;
-  if (::lstat(path.c_str(), &st) != 0) {
-    return errno == ENOENT ? Status::Ok() : Internal("cannot remove " + path + ": " + std::strerror(errno));
-  }
-  if (!S_ISDIR(st.st_mode)) {
-    if (::unlink(path.c_str()) != 0 && errno != ENOENT) {
-      return Internal("cannot remove " + path + ": " + std::strerror(errno));
-    }
-    return Status::Ok();
-  }
+  // A file or a link is one entry of the walk; nothing there is Ok.
   const int rc = ::nftw(path.c_str(), RemoveEntry, 16, FTW_DEPTH | FTW_PHYS);
-  if (rc != 0) {
-    const int err = rc > 0 ? rc : errno;
-    return Internal("cannot remove " + path + ": " + std::strerror(err));
-  }
-  return Status::Ok();
+  if (rc == 0 || (rc < 0 && errno == ENOENT)) return Status::Ok();
+  return Internal("cannot remove " + path + ": " + std::strerror(rc > 0 ? rc : errno));
 }
 
 }  // namespace tandem
