@@ -45,4 +45,7 @@ endif()
 # Draco cost of the service's block meshes and what BlockSendFilter sends.
 if(TANDEM_BUILD_BENCHMARKS AND TARGET tandem_render)
   tandem_executable(tandem_bench_mesh_codec SOURCES apps/bench_mesh_codec.cpp DEPS tandem_server tandem_render)
+  # 16-bit depth PNG cost (the server's rendered depth) at each libpng setting.
+  tandem_executable(tandem_bench_depth_png SOURCES apps/bench_depth_png.cpp
+                    DEPS tandem_image_codec tandem_tsdf tandem_render PNG::PNG)
 endif()

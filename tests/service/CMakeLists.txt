@@ -1,4 +1,7 @@
 # Tests of server/mesh and server/service.
+if(TARGET tandem_image_codec)
+  tandem_test(image_codec_test SOURCES image_codec_test.cpp DEPS tandem_image_codec)
+endif()
 if(TARGET tandem_mesh_codec AND TARGET tandem_render)
   tandem_test(mesh_codec_test SOURCES mesh_codec_test.cpp DEPS tandem_mesh_codec tandem_tsdf tandem_render)
 endif()

@@ -151,7 +151,18 @@ std::string EncodePngRaw(const void* pixels, int width, int height, int channels
     return "PNG: " + error;
   }
   png_set_write_fn(png, out, PngWrite, PngFlush);
-  png_set_compression_level(png, 3);  // fast: the wire favours latency over bytes
+  if (bit_depth == 16) {
+    // Depth (the server's rendered depth per window, the client's sensor
+    // depth): the UP filter alone at zlib level 1 (libpng's strategy, which
+    // at levels 1-3 codes the same as Z_DEFAULT). tandem_bench_depth_png,
+    // 640x480 ray-cast depth, one core of a 2-core EPYC: 16.1 -> 6.3 ms and
+    // 214 -> 237 KiB (+11 %); from noisy depth 23.4 -> 12.2 ms, +5 %; clean
+    // rendered depth 11.2 -> 4.3 ms, +27 %. Still a standard PNG.
+    png_set_compression_level(png, 1);
+    png_set_filter(png, PNG_FILTER_TYPE_BASE, PNG_FILTER_UP);
+  } else {
+    png_set_compression_level(png, 3);  // fast: the wire favours latency over bytes (8-bit: not on a per-window path)
+  }
   png_set_IHDR(png, info, png_uint_32(width), png_uint_32(height), bit_depth,
                channels == 1 ? PNG_COLOR_TYPE_GRAY : PNG_COLOR_TYPE_RGB, PNG_INTERLACE_NONE,
                PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
