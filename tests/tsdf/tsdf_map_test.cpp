@@ -382,5 +382,59 @@ TEST(TsdfMapTest, ColourIsFused) {
   EXPECT_NEAR(c.g, 30, 2);
 }
 
+// The ray-cast marches through its own copy of the distances (with halos
+// from the neighbouring blocks), which integration and eviction keep up to
+// date block by block; a loaded map builds it afresh from the file's
+// voxels. Both must ray-cast the same depth, colour and normals, bit for
+// bit (the colours vary, so that their check means something).
+TEST(TsdfMapTest, RaycastCopyFollowsIntegrationAndEviction) {
+  TsdfOptions o;
+  o.max_blocks = 400;  // below what the views touch: evictions happen
+  o.budget_policy = BudgetPolicy::kEvictFarthest;
+  auto made = TsdfMap::Create(o);
+  ASSERT_TRUE(made.ok());
+  TsdfMap& map = **made;
+  ImageRgb colour(kCam.width, kCam.height);
+  size_t evicted = 0;
+  int v = 0;
+  for (const SE3& T : SphereViews()) {
+    for (int y = 0; y < kCam.height; ++y) {
+      for (int x = 0; x < kCam.width; ++x) colour(x, y) = Rgb8{uint8_t(x * 2 + v), uint8_t(y * 2), uint8_t(40 * v)};
+    }
+    auto s = map.Integrate(SphereDepth(kCam, T, kCentre, kRadius), &colour, kCam, T);
+    ASSERT_TRUE(s.ok()) << s.status().ToString();
+    evicted += s->blocks_evicted;
+    ++v;
+  }
+  std::cout << "blocks " << map.num_blocks() << ", evicted " << evicted << "\n";
+  EXPECT_GT(evicted, 0u);
+  const std::string dir = testing::MakeTempDir("tsdf-copy");
+  ASSERT_TRUE(map.Save(dir + "/m.tsdf").ok());
+  auto back = TsdfMap::Load(dir + "/m.tsdf");
+  ASSERT_TRUE(back.ok()) << back.status().ToString();
+  RaycastOptions ro;
+  ro.compute_normals = true;
+  for (const SE3& T : SphereViews()) {
+    auto a = map.Raycast(kCam, T, ro);
+    auto b = (*back)->Raycast(kCam, T, ro);
+    ASSERT_TRUE(a.ok() && b.ok());
+    size_t hits = 0, depth_differs = 0, colour_differs = 0, normal_differs = 0;
+    std::set<int> reds;
+    for (size_t i = 0; i < a->depth.size(); ++i) {
+      hits += a->depth.data()[i] > 0;
+      depth_differs += a->depth.data()[i] != b->depth.data()[i];
+      const Rgb8 ca = a->color.data()[i], cb = b->color.data()[i];
+      colour_differs += ca.r != cb.r || ca.g != cb.g || ca.b != cb.b;
+      normal_differs += a->normals_world.data()[i] != b->normals_world.data()[i];
+      if (a->depth.data()[i] > 0) reds.insert(ca.r);
+    }
+    EXPECT_GT(hits, 1000u);
+    EXPECT_GT(reds.size(), 50u);  // the colours vary across the sphere
+    EXPECT_EQ(depth_differs, 0u);
+    EXPECT_EQ(colour_differs, 0u);
+    EXPECT_EQ(normal_differs, 0u);
+  }
+}
+
 }  // namespace
 }  // namespace tandem::tsdf

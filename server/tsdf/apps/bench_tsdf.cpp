@@ -37,6 +37,7 @@
 #include <numeric>
 #include <string>
 #include <thread>
+#include <type_traits>
 #include <vector>
 
 #include "tandem/common/camera.h"
@@ -368,8 +369,16 @@ class OursRunner : public Runner {
 
   void Finish() override {
     result.num_blocks = map_->num_blocks();
+    const size_t voxels_per_slot = size_t(kVoxelsPerBlock) * sizeof(Voxel);
     result.total_bytes = map_->voxel_bytes();
-    result.bytes_per_block = size_t(kVoxelsPerBlock) * sizeof(Voxel);
+    result.bytes_per_block = voxels_per_slot;
+    if constexpr (std::is_same<Map, TsdfMap>::value) {
+      // The CPU map also keeps the ray-cast's copy of the distances (9^3
+      // floats per block).
+      result.total_bytes = map_->block_bytes();
+      const size_t slots = map_->voxel_bytes() / voxels_per_slot;
+      if (slots > 0) result.bytes_per_block = result.total_bytes / slots;
+    }
     result.ran = true;
   }
 
@@ -663,7 +672,7 @@ void PrintTable(const std::vector<const RunResult*>& runs, const Settings& s) {
 
   std::printf("\nblocks and memory (after %d frames)\n", s.frames);
   std::printf("  %-10s %10s %14s %14s %12s %14s %14s\n", "map", "blocks", "touched/frame", "blocks/s integ",
-              "B/block", "voxel MiB", "remeshed/frame");
+              "B/block", "block MiB", "remeshed/frame");
   for (const RunResult* r : runs) {
     const double frames = double(std::max<size_t>(1, r->integrate_ms.size()));
     const double integrate_s = std::accumulate(r->integrate_ms.begin(), r->integrate_ms.end(), 0.0) / 1000.0;

@@ -75,9 +75,11 @@ class TsdfMap {
 
   const TsdfOptions& options() const { return options_; }
   size_t num_blocks() const { return blocks_.size(); }
-  /// Voxel memory in use (the pool), in bytes. The CPU map also keeps a
-  /// ray-cast copy of the signed distances (4 bytes per voxel), not counted.
+  /// Voxel memory in use (the pool), in bytes (as CudaTsdfMap counts it).
   size_t voxel_bytes() const { return pool_.size() * sizeof(Voxel); }
+  /// All block memory in use: the pool and the ray-cast's copy of its
+  /// distances (4 bytes per voxel, 9^3 per block with the halos), in bytes.
+  size_t block_bytes() const { return voxel_bytes() + march_sdf_.size() * sizeof(float); }
 
   /// Fuses a depth map (and optionally a colour image of the same size).
   StatusOr<IntegrateStats> Integrate(const DepthMap& depth, const ImageRgb* color, const PinholeCamera& camera,
