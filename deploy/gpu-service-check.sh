@@ -18,6 +18,7 @@
 # TANDEM_GPU_SERVICE_BUDGET_S (whole script, default 530), TANDEM_GPU_SERVICE_JOBS
 # (build jobs, default nproc), TANDEM_GPU_SERVICE_SESSIONS (default 1,2,4,8),
 # TANDEM_GPU_SERVICE_DEVICE (bench map and MVS device, default cuda),
+# TANDEM_GPU_SERVICE_WORKERS (the bench's --workers: scheduler threads; default: the server's),
 # TANDEM_GPU_SERVICE_BUILD_ONLY=1 (configure and build, then stop),
 # TANDEM_GPU_SERVICE_DEVICE_ENV (default deploy/device-env.sh, which sources .device/env.sh
 # and mends two paths of the bundle; without .device the step is skipped).
@@ -35,6 +36,8 @@ budget=${TANDEM_GPU_SERVICE_BUDGET_S:-530}
 jobs=${TANDEM_GPU_SERVICE_JOBS:-$(nproc)}
 sessions=${TANDEM_GPU_SERVICE_SESSIONS:-1,2,4,8}
 device=${TANDEM_GPU_SERVICE_DEVICE:-cuda}
+workers_arg=()
+[ -n "${TANDEM_GPU_SERVICE_WORKERS:-}" ] && workers_arg=(--workers "$TANDEM_GPU_SERVICE_WORKERS")
 SECONDS=0
 summary="$out/summary.txt"
 : > "$summary"
@@ -119,9 +122,9 @@ if [ ! -x "$bench" ]; then
 elif [ $left -lt 60 ]; then
   note "no time left for the benchmark (${left}s)"
 else
-  note "bench: --sessions $sessions on $device (timeout ${left}s)"
+  note "bench: --sessions $sessions on $device ${workers_arg[*]} (timeout ${left}s)"
   timeout "$left" "$bench" --seed 1 --frames 120 --fps 10 --keyframe-every 4 --sessions "$sessions" \
-    --map-device "$device" --mvs-device "$device" > "$out/bench.log" 2> "$out/bench_progress.log"
+    --map-device "$device" --mvs-device "$device" "${workers_arg[@]}" > "$out/bench.log" 2> "$out/bench_progress.log"
   rc=$?
   note "bench rc=$rc$([ $rc = 124 ] && echo ' (timed out: the tables of the counts that finished are in bench.log)')"
   {
@@ -140,7 +143,7 @@ else
   if [ "${kept:-0}" = "$largest" ] && [ $left -ge 150 ]; then
     note "bench: all kept real time; --sessions $((2 * largest)) (timeout ${left}s)"
     timeout "$left" "$bench" --seed 1 --frames 120 --fps 10 --keyframe-every 4 --sessions $((2 * largest)) \
-      --map-device "$device" --mvs-device "$device" > "$out/bench_more.log" 2>> "$out/bench_progress.log"
+      --map-device "$device" --mvs-device "$device" "${workers_arg[@]}" > "$out/bench_more.log" 2>> "$out/bench_progress.log"
     note "bench rc=$?"
     sed -n '/^-- /,/  latency p50/p;/^ *sessions  *fused/,+1p' "$out/bench_more.log" | tee -a "$summary"
   fi
