@@ -153,6 +153,45 @@ TEST(TsdfMapTest, RaycastReproducesFusedDepth) {
   EXPECT_GT(facing, total * 0.98);
 }
 
+// Rays start where a bound says they can first meet a block (per 4x4 tile
+// of pixels, from the blocks' corners and the tile's corner rays); a bound
+// that is too far skips surfaces. Views where it is tightest: the camera in
+// the fused band (its own block allocated), close to the surface, and the
+// sphere at the edge of the image, where rays graze it.
+TEST(TsdfMapTest, RaycastFromInsideTheBandAndAtGrazingAngles) {
+  auto map = FusedSphere();
+  RaycastOptions ro;
+  ro.min_depth_m = 0.005f;
+  ro.compute_color = false;
+  const Vec3 out(1, 0.2, 0.1);
+  const std::vector<SE3> views = {
+      LookAt(kCentre + out.normalized() * (kRadius + 0.03), kCentre),          // 3 cm from the surface
+      LookAt(kCentre + out.normalized() * (kRadius + 0.15), kCentre + Vec3(0, 0.4, 0)),  // close, looking past it
+      LookAt(kCentre + Vec3(1.1, -0.3, 0.2), kCentre + Vec3(0, 0.45, 0.3)),   // the sphere in a corner
+      LookAt(kCentre + Vec3(-0.2, 1.0, -0.4), kCentre + Vec3(0.42, 0, 0)),     // its limb along the image edge
+  };
+  for (size_t v = 0; v < views.size(); ++v) {
+    const DepthMap truth = SphereDepth(kCam, views[v], kCentre, kRadius);
+    auto r = map->Raycast(kCam, views[v], ro);
+    ASSERT_TRUE(r.ok());
+    std::vector<float> errors;
+    size_t missed = 0, truth_hits = 0;
+    for (size_t i = 0; i < truth.size(); ++i) {
+      const bool t = truth.data()[i] > ro.min_depth_m, h = IsValidDepth(r->depth.data()[i]);
+      truth_hits += t;
+      if (t && h) errors.push_back(std::abs(truth.data()[i] - r->depth.data()[i]));
+      missed += t && !h;
+    }
+    ASSERT_GT(truth_hits, 500u) << "view " << v;
+    ASSERT_FALSE(errors.empty());
+    std::nth_element(errors.begin(), errors.begin() + errors.size() / 2, errors.end());
+    std::cout << "view " << v << ": " << truth_hits << " sphere pixels, missed " << missed << ", median |error| "
+              << errors[errors.size() / 2] * 1000 << " mm\n";
+    EXPECT_LT(missed, truth_hits / 20) << "view " << v;
+    EXPECT_LT(errors[errors.size() / 2], 0.005) << "view " << v;
+  }
+}
+
 TEST(TsdfMapTest, NeighbouringBlockMeshesShareBorderVertices) {
   auto map = FusedSphere();
   map->UpdateMesh();

@@ -727,18 +727,40 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
   std::vector<float> ray_x(static_cast<size_t>(W));
   for (int x = 0; x < W; ++x) ray_x[size_t(x)] = (x - cx) / fx;
 
-  // Where rays can first meet an allocated block: per tile of pixels, the
-  // nearest camera z of the blocks whose projection may cover it (t along
-  // these rays is z-depth). A ray starts a little before that, in empty
-  // space: marching from min_depth_m would cross only empty blocks up to
-  // there and enter the first block at the same face, so the result is the
-  // same; rays of tiles no block covers are skipped.
+  // Where rays can first meet an allocated block: per tile of pixels, a
+  // lower bound of the depth (t along these rays is z-depth) at which any
+  // of its rays enters any block whose projection may cover it. A ray starts
+  // a little before that, in empty space: marching from min_depth_m would
+  // cross only empty blocks up to there and enter the first block at the
+  // same face, so the result is the same; rays of tiles no block covers are
+  // skipped. Per block and tile the bound is the larger of the block's
+  // nearest corner depth and, per axis whose slab does not hold the camera,
+  // the depth at which the tile's rays can first reach the slab's near face:
+  // its distance over the largest component of their directions towards it
+  // (an affine function of the pixel, largest at a corner pixel of the tile).
   constexpr int kTile = 4;
   const int tiles_x = (W + kTile - 1) / kTile, tiles_y = (H + kTile - 1) / kTile;
   const float kNone = std::numeric_limits<float>::infinity();
   const int threads = ResolveThreads(options_.num_threads);
   std::vector<std::vector<float>> tile_z(static_cast<size_t>(threads));
   const Eigen::Matrix3f R_cw = R.transpose();
+  // Directions (world, per unit of depth) at the tiles' corner pixels:
+  // col_dir[2 tx + i] + row_dir[2 ty + j] for the first (0) / last (1)
+  // column and row of tile (tx, ty).
+  std::vector<Vec3f> col_dir(2 * size_t(tiles_x)), row_dir(2 * size_t(tiles_y));
+  for (int tx = 0; tx < tiles_x; ++tx) {
+    const int x0 = tx * kTile, x1 = std::min(W, x0 + kTile) - 1;
+    col_dir[2 * size_t(tx)] = R.col(0) * ray_x[size_t(x0)];
+    col_dir[2 * size_t(tx) + 1] = R.col(0) * ray_x[size_t(x1)];
+  }
+  for (int ty = 0; ty < tiles_y; ++ty) {
+    const int y0 = ty * kTile, y1 = std::min(H, y0 + kTile) - 1;
+    row_dir[2 * size_t(ty)] = R.col(1) * ((y0 - cy) / fy) + R.col(2);
+    row_dir[2 * size_t(ty) + 1] = R.col(1) * ((y1 - cy) / fy) + R.col(2);
+  }
+  // Only components of at least kMinToward count: the bound's rounding then
+  // stays far below the start margin at any depth.
+  constexpr float kMinToward = 0.05f;
   const size_t workers = ParallelChunks(slot_state_.size(), threads, 256, [&](size_t worker, size_t s0, size_t s1) {
     std::vector<float>& tz = tile_z[worker];
     if (tz.empty()) tz.assign(size_t(tiles_x) * size_t(tiles_y), kNone);
@@ -769,10 +791,28 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
         ty0 = std::max(0, int(std::floor(v_min)) - 1) / kTile;
         ty1 = std::min(H - 1, int(std::ceil(v_max)) + 1) / kTile;
       }
+      // The slabs' near faces, per axis: distance from the camera and the
+      // direction sign towards them (0: the camera is inside the slab).
+      float face_dist[3], toward[3];
+      const int bi[3] = {b.x, b.y, b.z};
+      for (int a = 0; a < 3; ++a) {
+        const float lo = bi[a] * bs, hi = (bi[a] + 1) * bs;
+        face_dist[a] = o[a] < lo ? lo - o[a] : o[a] > hi ? o[a] - hi : 0.0f;
+        toward[a] = o[a] < lo ? 1.0f : o[a] > hi ? -1.0f : 0.0f;
+      }
       for (int ty = ty0; ty <= ty1; ++ty) {
         for (int tx = tx0; tx <= tx1; ++tx) {
+          float bound = z_min;
+          for (int a = 0; a < 3; ++a) {
+            if (toward[a] == 0.0f) continue;
+            const float c0 = col_dir[2 * size_t(tx)][a], c1 = col_dir[2 * size_t(tx) + 1][a];
+            const float r0 = row_dir[2 * size_t(ty)][a], r1 = row_dir[2 * size_t(ty) + 1][a];
+            const float most = std::max(std::max(toward[a] * (c0 + r0), toward[a] * (c1 + r0)),
+                                        std::max(toward[a] * (c0 + r1), toward[a] * (c1 + r1)));
+            if (most >= kMinToward) bound = std::max(bound, face_dist[a] / most);
+          }
           float& t = tz[size_t(ty) * size_t(tiles_x) + size_t(tx)];
-          t = std::min(t, z_min);
+          t = std::min(t, bound);
         }
       }
     }
