@@ -758,8 +758,8 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
     row_dir[2 * size_t(ty)] = R.col(1) * ((y0 - cy) / fy) + R.col(2);
     row_dir[2 * size_t(ty) + 1] = R.col(1) * ((y1 - cy) / fy) + R.col(2);
   }
-  // Only components of at least kMinToward count: the bound's rounding then
-  // stays far below the start margin at any depth.
+  // Only components of at least kMinToward (away: at most -kMinToward) count:
+  // the bound's rounding then stays far below the start margin at any depth.
   constexpr float kMinToward = 0.05f;
   const size_t workers = ParallelChunks(slot_state_.size(), threads, 256, [&](size_t worker, size_t s0, size_t s1) {
     std::vector<float>& tz = tile_z[worker];
@@ -810,6 +810,7 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
             const float most = std::max(std::max(toward[a] * (c0 + r0), toward[a] * (c1 + r0)),
                                         std::max(toward[a] * (c0 + r1), toward[a] * (c1 + r1)));
             if (most >= kMinToward) bound = std::max(bound, face_dist[a] / most);
+            if (most <= -kMinToward) bound = kNone;  // every ray moves away from the slab: none meets the block
           }
           float& t = tz[size_t(ty) * size_t(tiles_x) + size_t(tx)];
           t = std::min(t, bound);
