@@ -8,7 +8,7 @@
 #     tandem tandem_server --listen 0.0.0.0:50051 --store /var/lib/tandem/store \
 #     --config configs/server/server.yaml
 # and a client from a second container (--network host, or a shared network), e.g. on a
-# rendered sequence:
+# rendered sequence (mkdir -p data first: podman does not create bind-mount folders):
 #   docker run --rm -v $PWD/data:/data tandem tandem_render_sequence --out /data/seq --frames 90
 #   docker run --rm --network host -v $PWD/data:/data tandem tandem_client --server 127.0.0.1:50051 \
 #     --dataset /data/seq --session-file /data/session.txt --out /data/traj.txt
@@ -19,7 +19,12 @@ FROM debian:12
 WORKDIR /opt/tandem
 # Packages first, in their own layer, so a source change does not reinstall them.
 COPY deploy/install-deps.sh deploy/install-deps.sh
-RUN bash deploy/install-deps.sh && rm -rf /var/lib/apt/lists/*
+# tini (image only, not a build dependency) is PID 1: it forwards docker stop's SIGTERM to the
+# command. A process that is PID 1 itself drops a SIGTERM that arrives before it installs its
+# handling (tandem_server's first second), and docker stop then ends in SIGKILL.
+RUN bash deploy/install-deps.sh \
+ && apt-get update -qq && apt-get install -y -qq --no-install-recommends tini >/dev/null \
+ && rm -rf /var/lib/apt/lists/*
 COPY . .
 # Compile jobs (default: all cores; --build-arg TANDEM_JOBS=2 on a shared machine).
 ARG TANDEM_JOBS=
@@ -32,4 +37,5 @@ RUN TANDEM_JOBS=${TANDEM_JOBS:-$(nproc)} bash deploy/build.sh -DTANDEM_CUDA=OFF 
  && mkdir -p /var/lib/tandem/store
 EXPOSE 50051
 VOLUME ["/var/lib/tandem/store"]
+ENTRYPOINT ["/usr/bin/tini", "--"]
 CMD ["bash", "deploy/run-demo.sh"]
