@@ -74,7 +74,10 @@ constexpr float kRayStartMargin = 0.05f;
 
 __device__ uint8_t ToByte(float v) { return uint8_t(RoundHalfAway(StdClamp(v, 0.f, 255.f))); }
 
-// TsdfMap::Raycast's tile pass, one thread per pool slot.
+// The tile pass, one thread per pool slot: per tile the nearest corner depth
+// of the blocks that may cover it. (TsdfMap::Raycast also bounds it by each
+// block's slabs, which only moves rays' starts within the empty space before
+// their first block: the results are the same.)
 __global__ void TileStartKernel(TileStartParams p) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   if (i >= p.num_keys) return;
@@ -139,8 +142,8 @@ __global__ void __launch_bounds__(128) RaycastKernel(RaycastParams p) {
   const Float3 dir3 = MatVec(p.T_world_cam.R, rcx, rcy, 1.0f);  // world direction per unit of z-depth
   const float dir[3] = {dir3.x, dir3.y, dir3.z};
 
-  // The CPU's ray start: a little before the nearest block of this
-  // pixel's tile, or no march at all where no block covers the tile.
+  // The ray start: a little before the nearest block of this pixel's tile,
+  // or no march at all where no block covers the tile.
   const float tile_z = __int_as_float(p.tiles[(y / kTileSide) * ((p.camera.width + kTileSide - 1) / kTileSide) +
                                               x / kTileSide]);
   const bool no_block = !(tile_z < 1e38f);
