@@ -9,7 +9,8 @@
 #     --config configs/server/server.yaml
 # and a client from a second container (--network host, or a shared network), e.g. on a
 # rendered sequence (mkdir -p data first: podman does not create bind-mount folders):
-#   docker run --rm -v $PWD/data:/data tandem tandem_render_sequence --out /data/seq --frames 90
+#   docker run --rm -v $PWD/data:/data tandem tandem_render_sequence --out /data/seq --frames 90 \
+#     --config configs/render/default.yaml
 #   docker run --rm --network host -v $PWD/data:/data tandem tandem_client --server 127.0.0.1:50051 \
 #     --dataset /data/seq --session-file /data/session.txt --out /data/traj.txt
 # tandem_server, tandem_client, tandem_viewer, tandem_run, tandem_render_sequence,
