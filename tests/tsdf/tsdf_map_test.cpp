@@ -192,6 +192,41 @@ TEST(TsdfMapTest, RaycastFromInsideTheBandAndAtGrazingAngles) {
   }
 }
 
+// The per-tile ray start only skips empty space before each ray's first
+// block, so marching every ray from min_depth_m gives the same ray-cast,
+// bit for bit: from views all around, inside and close to the fused band,
+// looking past the sphere, on an image whose last tiles are narrower.
+TEST(TsdfMapTest, RayStartBoundChangesNoPixel) {
+  auto map = FusedSphere();
+  const PinholeCamera cam{161, 122, 100.3, 61.7, 150, 150};  // 161 x 122: tiles of 1 and 2 at the borders
+  std::vector<SE3> views = SphereViews();
+  for (int i = 0; i < 24; ++i) {
+    const double a = 0.7 * i, r = kRadius + 0.02 + 0.05 * (i % 7);  // some poses in the band or a block
+    const Vec3 eye = kCentre + r * Vec3(std::cos(a), std::sin(a), 0.4 * std::sin(2.3 * a));
+    views.push_back(LookAt(eye, kCentre + Vec3(0.5 * std::sin(1.3 * a), 0.4 * std::cos(a), 0.2)));
+  }
+  size_t hits = 0;
+  for (size_t v = 0; v < views.size(); ++v) {
+    RaycastOptions ro;
+    ro.min_depth_m = 0.01f;
+    ro.compute_normals = true;
+    auto fast = map->Raycast(cam, views[v], ro);
+    ro.start_at_min_depth = true;
+    auto full = map->Raycast(cam, views[v], ro);
+    ASSERT_TRUE(fast.ok() && full.ok());
+    size_t differ = 0;
+    for (size_t i = 0; i < fast->depth.size(); ++i) {
+      hits += full->depth.data()[i] > 0;
+      const Rgb8 a = fast->color.data()[i], b = full->color.data()[i];
+      differ += fast->depth.data()[i] != full->depth.data()[i] || a.r != b.r || a.g != b.g || a.b != b.b ||
+                fast->normals_world.data()[i] != full->normals_world.data()[i];
+    }
+    EXPECT_EQ(differ, 0u) << "view " << v;
+  }
+  std::cout << views.size() << " views, " << hits << " hits\n";
+  EXPECT_GT(hits, 100000u);
+}
+
 TEST(TsdfMapTest, NeighbouringBlockMeshesShareBorderVertices) {
   auto map = FusedSphere();
   map->UpdateMesh();

@@ -768,29 +768,51 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
       if (slot_state_[slot] == kSlotFree) continue;
       const BlockIndex& b = slot_block_[slot];
       const Vec3f corner0 = R_cw * (Vec3f(b.x * bs, b.y * bs, b.z * bs) - o);
-      float z_min = kNone, z_max = -kNone, u_min = kNone, u_max = -kNone, v_min = kNone, v_max = -kNone;
+      Vec3f pc[8];  // the corners in the camera frame
+      float z_min = kNone, z_max = -kNone;
       for (int k = 0; k < 8; ++k) {
-        const Vec3f pc = corner0 + R_cw.col(0) * ((k & 1) * bs) + R_cw.col(1) * (((k >> 1) & 1) * bs) +
-                         R_cw.col(2) * (((k >> 2) & 1) * bs);
-        z_min = std::min(z_min, pc.z());
-        z_max = std::max(z_max, pc.z());
-        if (pc.z() > 1e-4f) {
-          const float u = fx * pc.x() / pc.z() + cx, v = fy * pc.y() / pc.z() + cy;
-          u_min = std::min(u_min, u);
-          u_max = std::max(u_max, u);
-          v_min = std::min(v_min, v);
-          v_max = std::max(v_max, v);
-        }
+        pc[k] = corner0 + R_cw.col(0) * ((k & 1) * bs) + R_cw.col(1) * (((k >> 1) & 1) * bs) +
+                R_cw.col(2) * (((k >> 2) & 1) * bs);
+        z_min = std::min(z_min, pc[k].z());
+        z_max = std::max(z_max, pc[k].z());
       }
       if (z_max < ro.min_depth_m || z_min >= ro.max_depth_m) continue;  // never reached by the march
-      int tx0 = 0, tx1 = tiles_x - 1, ty0 = 0, ty1 = tiles_y - 1;
-      if (z_min > 1e-3f) {  // wholly in front: the corners' bounding box holds its projection
-        if (u_max < -1.0f || v_max < -1.0f || u_min > float(W) || v_min > float(H)) continue;
-        tx0 = std::max(0, int(std::floor(u_min)) - 1) / kTile;
-        tx1 = std::min(W - 1, int(std::ceil(u_max)) + 1) / kTile;
-        ty0 = std::max(0, int(std::floor(v_min)) - 1) / kTile;
-        ty1 = std::min(H - 1, int(std::ceil(v_max)) + 1) / kTile;
+      // The tiles its projection may cover: the bounding box of the corners
+      // of its part at depth >= min_depth_m (what rays can reach; the box
+      // clipped there is convex, so its projection lies in that box): the
+      // box's corners at that depth or beyond and, for a box across that
+      // plane, where its edges cross it.
+      float u_min = kNone, u_max = -kNone, v_min = kNone, v_max = -kNone;
+      auto cover = [&](const Vec3f& p) {
+        constexpr float kFar = 1e7f;  // pixels; clamped before the int conversion below
+        const float u = std::clamp(fx * p.x() / p.z() + cx, -kFar, kFar);
+        const float v = std::clamp(fy * p.y() / p.z() + cy, -kFar, kFar);
+        u_min = std::min(u_min, u);
+        u_max = std::max(u_max, u);
+        v_min = std::min(v_min, v);
+        v_max = std::max(v_max, v);
+      };
+      const float zc = ro.min_depth_m;
+      for (int k = 0; k < 8; ++k) {
+        if (pc[k].z() >= zc) cover(pc[k]);
       }
+      if (z_min < zc) {
+        for (int k = 0; k < 8; ++k) {
+          for (int bit = 1; bit < 8; bit <<= 1) {
+            if (k & bit) continue;
+            const Vec3f &a = pc[k], &e = pc[k | bit];
+            if ((a.z() < zc) == (e.z() < zc)) continue;
+            Vec3f p = a + (e - a) * ((zc - a.z()) / (e.z() - a.z()));
+            p.z() = zc;
+            cover(p);
+          }
+        }
+      }
+      if (!(u_min <= u_max) || u_max < -1.0f || v_max < -1.0f || u_min > float(W) || v_min > float(H)) continue;
+      const int tx0 = std::max(0, int(std::floor(u_min)) - 1) / kTile;
+      const int tx1 = std::min(W - 1, int(std::ceil(u_max)) + 1) / kTile;
+      const int ty0 = std::max(0, int(std::floor(v_min)) - 1) / kTile;
+      const int ty1 = std::min(H - 1, int(std::ceil(v_max)) + 1) / kTile;
       // The slabs' near faces, per axis: distance from the camera and the
       // direction sign towards them (0: the camera is inside the slab).
       float face_dist[3], toward[3];
@@ -823,9 +845,10 @@ StatusOr<RaycastResult> TsdfMap::Raycast(const PinholeCamera& camera, const SE3&
     if (tile_z[w].empty()) continue;
     for (size_t i = 0; i < tile_start.size(); ++i) tile_start[i] = std::min(tile_start[i], tile_z[w][i]);
   }
-  // A little before the nearest corner (kRayStartMargin blocks, far above
-  // float rounding at any depth the march reaches).
+  // A little before the bound (kRayStartMargin blocks, far above float
+  // rounding at any depth the march reaches).
   for (float& t : tile_start) t = t == kNone ? kNone : std::max(ro.min_depth_m, t - kRayStartMargin * bs);
+  if (ro.start_at_min_depth) std::fill(tile_start.begin(), tile_start.end(), ro.min_depth_m);
 
   // The march (MarchTileRows, raycast_march.h) per tile row: 8-lane
   // packets where the CPU has AVX2, else 4 (SSE).

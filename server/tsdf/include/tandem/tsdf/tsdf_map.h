@@ -37,6 +37,10 @@ struct RaycastOptions {
   float max_depth_m = 10.0f;
   bool compute_color = true;
   bool compute_normals = false;
+  /// Every ray marched from min_depth_m rather than from the start its
+  /// pixel tile's blocks allow (a check: the same result, slower; the CUDA
+  /// map always starts from its own, looser bound).
+  bool start_at_min_depth = false;
 };
 
 /// A ray-cast view. Depth is z-depth, 0 where no surface was hit.
