@@ -3,7 +3,8 @@
 # (or deploy/build-image.sh, which also works with podman and no registry) and
 # run the main job with `docker run --rm -v $PWD/out:/opt/tandem/out tandem`.
 # The mapping server (sessions saved to the /var/lib/tandem/store volume on
-# `docker stop`, i.e. SIGTERM):
+# `docker stop`, i.e. SIGTERM; the server first finishes its queued map work,
+# which on the CPU can take longer than docker's 10 s: use `docker stop -t 60`):
 #   docker run -d --name tandem-server -p 50051:50051 -v tandem-store:/var/lib/tandem/store \
 #     tandem tandem_server --listen 0.0.0.0:50051 --store /var/lib/tandem/store \
 #     --config configs/server/server.yaml
@@ -34,7 +35,8 @@ ENV TANDEM_BUILD_DIR=/opt/tandem/build CCACHE_DISABLE=1
 RUN TANDEM_JOBS=${TANDEM_JOBS:-$(nproc)} bash deploy/build.sh -DTANDEM_CUDA=OFF -DTANDEM_BUILD_TESTS=OFF \
  && for exe in server/apps/tandem_server client/apps/tandem_client client/apps/tandem_viewer \
       client/apps/tandem_run common/render/tandem_render_sequence server/tsdf/tandem_fuse \
-      common/eval/tandem_eval; do ln -s "$TANDEM_BUILD_DIR/$exe" /usr/local/bin/; done \
+      common/eval/tandem_eval; do test -x "$TANDEM_BUILD_DIR/$exe" && ln -s "$TANDEM_BUILD_DIR/$exe" /usr/local/bin/ \
+      || { echo "not built: $exe" >&2; exit 1; }; done \
  && mkdir -p /var/lib/tandem/store
 EXPOSE 50051
 VOLUME ["/var/lib/tandem/store"]

@@ -81,20 +81,23 @@ nproc=$(ulimit -Hu)
 [ "$nproc" = unlimited ] || [ "$nproc" -gt 32768 ] && nproc=32768
 ulimits=(--ulimit "nofile=$nofile:$nofile" --ulimit "nproc=$nproc:$nproc")
 chosen=
+probe_err=$(mktemp)
 for try in "" "ulimits" "ulimits runc"; do
   flags=("${extra[@]}")
   [[ $try == *ulimits* ]] && flags+=("${ulimits[@]}")
   [[ $try == *runc* ]] && flags+=(--runtime runc)
-  if podman run --rm --network host "${flags[@]}" "$base" true >/dev/null 2>"${tmp:-/tmp}/probe.err"; then
+  if podman run --rm --network host "${flags[@]}" "$base" true >/dev/null 2>"$probe_err"; then
     chosen=1
     break
   fi
 done
 if [ -z "$chosen" ]; then
   echo "build-image.sh: podman cannot start a container here:" >&2
-  cat "${tmp:-/tmp}/probe.err" >&2
+  cat "$probe_err" >&2
+  rm -f "$probe_err"
   exit 1
 fi
+rm -f "$probe_err"
 echo "build-image.sh: podman flags: ${flags[*]:-(none)}"
 time podman build --pull=never --network host "${flags[@]}" "${build_args[@]}"
 podman image ls "$tag"

@@ -155,9 +155,10 @@ TEST(TsdfMapTest, RaycastReproducesFusedDepth) {
 
 // Rays start where a bound says they can first meet a block (per 4x4 tile
 // of pixels, from the blocks' corners and the tile's corner rays); a bound
-// that is too far skips surfaces. Views where it is tightest: the camera in
-// the fused band (its own block allocated), close to the surface, and the
-// sphere at the edge of the image, where rays graze it.
+// that is too far skips surfaces. Views close to the surface (the first
+// from inside the fused band: its own block starts every ray at
+// min_depth_m), and with the sphere at the edge of the image, where rays
+// graze it. RayStartBoundChangesNoPixel checks the bound bit for bit.
 TEST(TsdfMapTest, RaycastFromInsideTheBandAndAtGrazingAngles) {
   auto map = FusedSphere();
   RaycastOptions ro;
