@@ -44,6 +44,12 @@ double Seconds(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
 }
 
+// Polls `done` every `poll_ms` until it holds or `seconds` have passed.
+void WaitUntil(const std::function<bool()>& done, double seconds, int poll_ms = 20) {
+  const auto t0 = std::chrono::steady_clock::now();
+  while (!done() && Seconds(t0) < seconds) std::this_thread::sleep_for(std::chrono::milliseconds(poll_ms));
+}
+
 class MappingClientTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() { seq_ = new Sequence(service::testing::MakeSequence(3, 10)); }
@@ -234,10 +240,7 @@ TEST_F(MappingClientTest, ReconnectsAfterServerRestartAndResendsWhatWasNotStored
   client->SetCredentialsCallback([&](const SessionCredentials&) { ++credential_changes; });
   client->Start();
   for (size_t i = 0; i < 4; ++i) Feed(client.get(), i);
-  const auto t0 = std::chrono::steady_clock::now();
-  while (client->stats().keyframes_acknowledged < 4 && Seconds(t0) < 20) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
+  WaitUntil([&] { return client->stats().keyframes_acknowledged >= 4; }, 20);
   ASSERT_EQ(client->stats().keyframes_acknowledged, 4u);
   // The server goes away (saving the session); the VO goes on meanwhile.
   server_->Shutdown();
@@ -521,10 +524,7 @@ TEST_F(MappingClientTest, AFullSessionsRefusedKeyframesAreNotResentAfterAReconne
   auto client = OpenAndStart(MakeClient(), &log);
   ASSERT_TRUE(client);
   for (size_t i = 0; i < 4; ++i) Feed(client.get(), i);
-  const auto t0 = std::chrono::steady_clock::now();
-  while (client->stats().keyframes_rejected < 2 && Seconds(t0) < 20) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
+  WaitUntil([&] { return client->stats().keyframes_rejected >= 2; }, 20);
   ASSERT_EQ(client->stats().keyframes_rejected, 2u);
   server_->Shutdown();
   server_.reset();
@@ -560,11 +560,12 @@ TEST_F(MappingClientTest, AResumeRefusedForGoodEndsTheClientWithTheServersReason
   const SessionCredentials creds = client->credentials();
   client->Start();
   for (size_t i = 0; i < 4; ++i) Feed(client.get(), i);
-  const auto t0 = std::chrono::steady_clock::now();
-  while ((client->stats().keyframes_acknowledged < 4 || client->stats().keyframes_with_final_status < 3) &&
-         Seconds(t0) < 30) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
+  WaitUntil(
+      [&] {
+        const ClientStats s = client->stats();
+        return s.keyframes_acknowledged >= 4 && s.keyframes_with_final_status >= 3;
+      },
+      30);
   ASSERT_EQ(client->stats().keyframes_acknowledged, 4u);
   ASSERT_GE(client->stats().fused, 1u);
   ASSERT_GT(Describe(creds).blocks(), 1u);  // more than the restarted server's limit
@@ -616,10 +617,7 @@ TEST_F(MappingClientTest, AWindowRefusedForAFullQueueIsResentAndFused) {
   for (size_t i = 0; i < 3; ++i) client->AddKeyframe(Upload(i));
   // All three stored first (else keyframe 3 could hold the queue's place
   // when this window comes).
-  const auto t0 = std::chrono::steady_clock::now();
-  while (client->stats().keyframes_acknowledged < 3 && Seconds(t0) < 30) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(5));
-  }
+  WaitUntil([&] { return client->stats().keyframes_acknowledged >= 3; }, 30, /*poll_ms=*/5);
   ASSERT_EQ(client->stats().keyframes_acknowledged, 3u);
   client->UpdateWindow(window({0, 1}));  // reference 1: its map job is held
   ASSERT_TRUE(gate.WaitHeld(30));
@@ -821,10 +819,7 @@ TEST_F(MappingClientTest, MarginalisationNoticesLostWithTheServerAreWrittenAgain
     for (size_t k = 0; k <= i; ++k) w.push_back({k + 1, seq_->poses[k], 0, 0});
     client->UpdateWindow(w);
   }
-  const auto t0 = std::chrono::steady_clock::now();
-  while (client->stats().keyframes_acknowledged < 4 && Seconds(t0) < 20) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(20));
-  }
+  WaitUntil([&] { return client->stats().keyframes_acknowledged >= 4; }, 20);
   ASSERT_EQ(client->stats().keyframes_acknowledged, 4u);
   const SessionCredentials c = client->credentials();
   // The last save before the "crash": nothing marginalised yet.
